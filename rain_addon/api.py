@@ -1,0 +1,202 @@
+"""The public Python API: operators, the batch entry and the tests all go through here.
+
+Every function takes ``scene=None`` for the context scene. Errors in the input raise
+``RainError`` with a message for the user; nothing is changed in the scene then.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from .physics.ambient_map import AmbientMap
+from .physics.directions import overcast_directions
+from .physics.errors import RainError
+from .physics.illuminance import illuminance
+from .physics.params import MAP_FIELDS, RainParams
+
+__all__ = [
+    "RainError", "RainParams", "AmbientMap", "params_from_scene", "sky_illuminance",
+    "bake_ambient_map", "ambient_map", "map_status", "clear_ambient_map",
+]
+
+
+def _scene(scene):
+    if scene is None:
+        import bpy
+        scene = bpy.context.scene
+    if scene is None:
+        raise RainError("no scene")
+    return scene
+
+
+def params_from_scene(scene=None) -> RainParams:
+    """Scene.rain as a validated RainParams (raises RainError on NaN or out-of-range values)."""
+    s = _scene(scene).rain
+    return RainParams(
+        rain_rate=s.rain_rate, sky_illuminance=s.sky_illuminance,
+        aerosol_extinction=s.aerosol_extinction, extinction_model=s.extinction_model,
+        extinction_a=s.extinction_a, extinction_b=s.extinction_b,
+        extinction_linear=s.extinction_linear, cloud_base_model=s.cloud_base_model,
+        cloud_base_height=s.cloud_base_height, ground_level=s.ground_level,
+        ground_albedo=s.ground_albedo, wind=tuple(float(w) for w in s.wind),
+        lattice_spacing=s.lattice_spacing, direction_count=s.direction_count, seed=s.seed,
+        max_lattice_points=s.max_lattice_points, drop_reflectance=s.drop_reflectance,
+        drop_k=s.drop_k, drop_min_diameter=s.drop_min_diameter,
+        drop_max_diameter=s.drop_max_diameter, drop_budget=s.drop_budget,
+        streak_light=s.streak_light, method=s.method,
+    )
+
+
+def occluder(scene=None):
+    """A BVHTree occluder of the scene's evaluated, rendered geometry."""
+    from .blender.geometry import Occluder, scene_triangles
+    V, T = scene_triangles(_scene(scene))
+    return Occluder(V, T)
+
+
+def sky_illuminance(points, scene=None, directions=None, occluder_=None) -> np.ndarray:
+    """E_h (lux) at world points (N, 3) by direct ray casting with the scene's settings."""
+    scene = _scene(scene)
+    p = params_from_scene(scene)
+    P = np.asarray(points, np.float64).reshape(-1, 3)
+    if not np.all(np.isfinite(P)):
+        raise RainError("points must be finite")
+    M = int(p.direction_count if directions is None else directions)
+    if M < 1:
+        raise RainError("direction count must be at least 1")
+    occ = occluder_ or occluder(scene)
+    dirs = overcast_directions(M, p.seed)
+    blocked, _ = occ.visibility(P, dirs)
+    E, _ = illuminance(P[:, 2], dirs, blocked, p)
+    return E
+
+
+def bake_iter(scene=None, bounds=None, spacing=None, directions=None):
+    """Generator form of bake_ambient_map: yields (fraction, message); stores at the end."""
+    from .blender import bake
+    scene = _scene(scene)
+    p = params_from_scene(scene)
+    amap = yield from bake.bake_iter(scene, p, bounds, spacing, directions)
+    bake.store_map(scene, amap)
+    from .blender import handlers
+    handlers.map_changed(scene)
+    return amap
+
+
+def bake_ambient_map(scene=None, bounds=None, spacing=None, directions=None,
+                     progress=None) -> AmbientMap:
+    """Bake the ambient-light map and store it in the scene (saved with the .blend).
+
+    ``progress(fraction, message)`` is called as the bake goes; by default progress is printed
+    in background mode. Raises RainError on bad input, leaving any previous map in place.
+    """
+    import bpy
+    scene = _scene(scene)
+    if progress is None and bpy.app.background:
+        progress = _print_progress()
+    it = bake_iter(scene, bounds, spacing, directions)
+    try:
+        while True:
+            frac, msg = next(it)
+            if progress is not None:
+                progress(frac, msg)
+    except StopIteration as stop:
+        return stop.value
+
+
+def _print_progress():
+    t0 = time.perf_counter()
+    last = [-1.0]
+
+    def report(frac, msg):
+        if frac - last[0] < 0.1 and frac < 1.0:
+            return
+        last[0] = frac
+        el = time.perf_counter() - t0
+        left = el * (1 - frac) / frac if frac > 0 else float("nan")
+        print(f"Ambient Rain: bake {frac * 100:5.1f}%  {msg}  ({el:.1f} s elapsed, "
+              f"{left:.1f} s left)", file=sys.stderr, flush=True)
+    return report
+
+
+def ambient_map(scene=None) -> AmbientMap | None:
+    """The map stored in the scene, or None."""
+    from .blender import bake
+    return bake.load_map(_scene(scene))
+
+
+def clear_ambient_map(scene=None) -> None:
+    from .blender import bake
+    bake.clear_map(_scene(scene))
+
+
+def map_status(scene=None, check_geometry: bool = True) -> dict:
+    """{'state': 'missing'|'fresh'|'stale', 'reasons': [...], **info} of the stored map."""
+    from .blender.geometry import geometry_digest, scene_triangles
+    scene = _scene(scene)
+    amap = ambient_map(scene)
+    if amap is None:
+        return {"state": "missing", "reasons": ["no map baked"]}
+    info = dict(amap.info)
+    reasons = []
+    try:
+        p = params_from_scene(scene)
+        if info.get("settings_digest") != p.digest(MAP_FIELDS):
+            reasons.append("settings changed")
+    except RainError as e:
+        reasons.append(f"invalid settings: {e}")
+    if check_geometry:
+        V, T = scene_triangles(scene)
+        if info.get("geometry_digest") != geometry_digest(V, T):
+            reasons.append("geometry changed")
+    info.update(state="stale" if reasons else "fresh", reasons=reasons)
+    return info
+
+
+# --- Haze and world (blender/compositor.py, blender/world.py) -------------------------------
+
+def build_haze(scene=None):
+    """Add (or update) the add-on's haze node group in the scene's compositor tree; idempotent.
+    The user's own compositor nodes stay and stay connected around it."""
+    from .blender import compositor
+    return compositor.build_haze(_scene(scene))
+
+
+def remove_haze(scene=None) -> None:
+    """Remove the haze group and restore the user's compositor tree as it was."""
+    from .blender import compositor
+    compositor.remove_haze(_scene(scene))
+
+
+def setup_sky_world(scene=None):
+    """Set the world to the CIE overcast sky scaled from sky_illuminance (the user's world is kept
+    and can be restored with restore_world)."""
+    from .blender import world
+    return world.setup_sky_world(_scene(scene))
+
+
+def restore_world(scene=None) -> None:
+    from .blender import world
+    world.restore_world(_scene(scene))
+
+
+# --- Streaks (blender/streaks.py) ------------------------------------------------------------
+
+def build_streaks(scene=None):
+    """Create the streak layer (collection, view layer, material, frame handler)."""
+    from .blender import streaks
+    return streaks.build_streaks(_scene(scene))
+
+
+def remove_streaks(scene=None) -> None:
+    from .blender import streaks
+    streaks.remove_streaks(_scene(scene))
+
+
+def streaks_for_frame(scene, frame):
+    """The drops of a frame as numpy arrays (positions, velocities, diameters, E_R, opacity)."""
+    from .blender import streaks
+    return streaks.streaks_for_frame(_scene(scene), frame)

@@ -1,0 +1,1 @@
+"""bpy glue of the add-on: reading the scene, writing nodes and geometry. No physics here."""

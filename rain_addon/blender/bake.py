@@ -1,0 +1,122 @@
+"""The ambient-light map bake: lattice over the near region, sky ray casts, storage in the .blend."""
+
+from __future__ import annotations
+
+import datetime
+import time
+
+import numpy as np
+
+from ..physics.ambient_map import AmbientMap, lattice_points, lattice_shape
+from ..physics.directions import overcast_directions
+from ..physics.errors import RainError
+from ..physics.illuminance import illuminance
+from ..physics.params import MAP_FIELDS, RainParams
+from ..physics.sky import open_sky_illuminance
+from . import camera as cam_mod
+from .geometry import Occluder, geometry_digest, scene_triangles
+
+MAP_KEY = "ambient_rain_map"
+#: Random points at which each bake checks its interpolation against direct ray casts.
+CHECK_POINTS = 256
+#: Bytes of working memory a bake may use per lattice point and ray (flags and weights).
+_BYTES_PER_RAY = 24
+
+
+def near_region_bounds(scene, p: RainParams) -> tuple[np.ndarray, np.ndarray]:
+    """Box over the camera's near region (clip_start to where the largest drop covers one pixel)
+    across the frame range, padded by Scene.rain.map_padding."""
+    models = cam_mod.camera_models_over_frames(scene)
+    pts = []
+    for m in models:
+        far = float(min(m.clip_end, m.visible_distance(p.drop_max_diameter / 1000.0)))
+        near = min(m.clip_start, far * 0.5)
+        pts.append(m.corners(near, far))
+    pts = np.concatenate(pts)
+    pad = float(scene.rain.map_padding)
+    return pts.min(axis=0) - pad, pts.max(axis=0) + pad
+
+
+def bake_iter(scene, p: RainParams, bounds=None, spacing=None, directions=None):
+    """Generator: yields (fraction done, message) while baking; returns the AmbientMap.
+
+    Nothing is stored here (see store_map), so closing the generator early leaves the scene's
+    previous map untouched.
+    """
+    t0 = time.perf_counter()
+    spacing = float(p.lattice_spacing if spacing is None else spacing)
+    M = int(p.direction_count if directions is None else directions)
+    if M < 1:
+        raise RainError("direction count must be at least 1")
+    lo, hi = near_region_bounds(scene, p) if bounds is None else (np.asarray(bounds[0], float),
+                                                                   np.asarray(bounds[1], float))
+    shape = lattice_shape(lo, hi, spacing)
+    n = int(np.prod(shape))
+    if n > p.max_lattice_points:
+        raise RainError(f"the map would have {n:,} lattice points ({shape[0]}x{shape[1]}x"
+                        f"{shape[2]}), more than the limit of {p.max_lattice_points:,}: use a "
+                        "larger lattice spacing or smaller bounds")
+    V, T = scene_triangles(scene)
+    occ = Occluder(V, T)
+    dirs = overcast_directions(M, p.seed)
+    origin = np.asarray(lo, np.float64)
+    sp = np.full(3, spacing)
+    P = lattice_points(origin, sp, shape)
+    E = np.empty(n)
+    err = np.empty(n)
+    valid = np.ones(n, bool)
+    open_E = open_sky_illuminance(P[:, 2], p)
+    rays = 0
+    yield 0.0, f"baking {n:,} points x {M} directions"
+    for s, e, blocked, back in occ.visibility_chunks(P, dirs):
+        E[s:e], err[s:e] = illuminance(P[s:e, 2], dirs, blocked, p, open_E[s:e])
+        # Inside closed geometry: every ray blocked, most of them by back faces.
+        inside = blocked.all(axis=1) & (back.sum(axis=1) > 0.5 * M)
+        valid[s:e] = ~inside
+        rays += int(occ.candidate_distances(P[s:e] - occ.origin, dirs).astype(bool).sum())
+        yield e / n * 0.95, f"{e:,}/{n:,} points"
+    amap = AmbientMap(origin=origin, spacing=sp, E=E.reshape(shape), valid=valid.reshape(shape))
+    # Check the interpolation at random points against direct casts: a measured error.
+    rng = np.random.default_rng([p.seed, 7])
+    Q = lo + rng.random((CHECK_POINTS, 3)) * (np.asarray(hi) - lo)
+    bq, backq = occ.visibility(Q, dirs)
+    Eq, _ = illuminance(Q[:, 2], dirs, bq, p)
+    Ei = amap.sample(Q)
+    ok = ~(bq.all(axis=1) & (backq.sum(axis=1) > 0.5 * M))  # no drops inside geometry
+    Es = max(p.sky_illuminance, 1e-12)
+    interp_rms = float(np.sqrt(np.mean(((Ei - Eq)[ok] / Es) ** 2))) if ok.any() else 0.0
+    qmc_rms = float(np.sqrt(np.nanmean((err[valid] / Es) ** 2))) if valid.any() else 0.0
+    amap.info = {
+        "baked_at": datetime.datetime.now().isoformat(timespec="seconds"),
+        "bake_seconds": time.perf_counter() - t0,
+        "points": n,
+        "directions": M,
+        "rays_cast": rays,
+        "triangles": occ.n_triangles,
+        "error_sampling_rms": qmc_rms,
+        "error_interp_rms": interp_rms,
+        "error_rms": float(np.hypot(qmc_rms, interp_rms)),
+        "settings_digest": p.digest(MAP_FIELDS),
+        "geometry_digest": geometry_digest(V, T),
+        "bounds_min": [float(v) for v in lo],
+        "bounds_max": [float(v) for v in hi],
+    }
+    yield 1.0, "done"
+    return amap
+
+
+def store_map(scene, amap: AmbientMap) -> None:
+    """Write the map into the scene (saved with the .blend) in one assignment."""
+    scene[MAP_KEY] = amap.to_dict()
+
+
+def load_map(scene) -> AmbientMap | None:
+    d = scene.get(MAP_KEY)
+    if d is None:
+        return None
+    return AmbientMap.from_dict(d)
+
+
+def clear_map(scene) -> None:
+    if MAP_KEY in scene:
+        del scene[MAP_KEY]

@@ -1,0 +1,242 @@
+"""Occluders: the evaluated scene as world-space triangles, a BVHTree, and batched sky ray casts.
+
+The tree is built in a local frame centred on the geometry (float64 subtraction before the
+float32 BVH), so a city 1e5 m from the origin casts exactly like one at the origin. Ray casts
+run in forked workers that inherit the prebuilt tree (BVHTree cannot be pickled).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import multiprocessing
+import os
+
+import bpy
+import numpy as np
+
+#: Collection holding the add-on's own objects; they never occlude the sky.
+RAIN_COLLECTION = "Rain (Ambient Rain)"
+OWNED_KEY = "ambient_rain_owned"
+
+_GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META", "CURVES", "POINTCLOUD"}
+
+
+def _render_hidden_objects(scene) -> set:
+    """Names of objects that are in no collection enabled for rendering."""
+    visible: set = set()
+
+    def walk(coll, hidden: bool):
+        hidden = hidden or coll.hide_render
+        if not hidden:
+            visible.update(o.name for o in coll.objects)
+        for c in coll.children:
+            walk(c, hidden)
+
+    walk(scene.collection, False)
+    return {o.name for o in scene.objects} - visible
+
+
+def _is_own(ob) -> bool:
+    ob = ob.original if hasattr(ob, "original") else ob
+    if ob.get(OWNED_KEY):
+        return True
+    return any(c.name == RAIN_COLLECTION for c in ob.users_collection)
+
+
+def scene_triangles(scene, depsgraph=None) -> tuple[np.ndarray, np.ndarray]:
+    """World-space vertices (V, 3) float64 and triangles (T, 3) int64 of every object that
+    renders: modifiers, geometry nodes and collection instances evaluated; objects hidden for
+    rendering and the add-on's own rain objects left out."""
+    if depsgraph is None:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+    hidden = _render_hidden_objects(scene)
+    local_cache: dict = {}
+    verts, tris = [], []
+    n = 0
+    for inst in depsgraph.object_instances:
+        ob = inst.object
+        if ob.type not in _GEOMETRY_TYPES or ob.type in {"CURVES", "POINTCLOUD"}:
+            continue
+        orig = ob.original
+        src = inst.parent.original if inst.is_instance and inst.parent else orig
+        if orig.hide_render or src.hide_render or src.name in hidden or _is_own(orig):
+            continue
+        key = (ob.data.name if ob.data else ob.name, ob.name, inst.is_instance)
+        if key not in local_cache:
+            try:
+                me = ob.to_mesh()
+            except RuntimeError:
+                me = None
+            if me is None:
+                local_cache[key] = None
+            else:
+                me.calc_loop_triangles()
+                co = np.empty(len(me.vertices) * 3, np.float32)
+                me.vertices.foreach_get("co", co)
+                tri = np.empty(len(me.loop_triangles) * 3, np.int32)
+                me.loop_triangles.foreach_get("vertices", tri)
+                local_cache[key] = (co.reshape(-1, 3).astype(np.float64), tri.reshape(-1, 3))
+                ob.to_mesh_clear()
+        data = local_cache[key]
+        if data is None or len(data[1]) == 0:
+            continue
+        co, tri = data
+        M = np.array(inst.matrix_world, dtype=np.float64)
+        verts.append(co @ M[:3, :3].T + M[:3, 3])
+        tris.append(tri.astype(np.int64) + n)
+        n += len(co)
+    if not verts:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    return np.concatenate(verts), np.concatenate(tris)
+
+
+def geometry_digest(V: np.ndarray, T: np.ndarray) -> str:
+    """A hash of the occluding geometry, to tell when a baked map is stale."""
+    h = hashlib.sha1()
+    h.update(np.ascontiguousarray(np.round(V, 5)).tobytes())
+    h.update(np.ascontiguousarray(T).tobytes())
+    return h.hexdigest()[:16]
+
+
+class Occluder:
+    """A BVHTree of world triangles in a local frame, with batched visibility queries."""
+
+    def __init__(self, V: np.ndarray, T: np.ndarray):
+        from mathutils.bvhtree import BVHTree
+
+        V = np.asarray(V, np.float64).reshape(-1, 3)
+        T = np.asarray(T, np.int64).reshape(-1, 3)
+        # Drop degenerate (zero-area) triangles: they cannot block light and upset the tree.
+        if len(T):
+            a, b, c = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
+            area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+            T = T[area2 > 1e-20 * max(1.0, float(np.abs(V).max()) ** 2)]
+        self.n_triangles = len(T)
+        if len(T):
+            used = V[np.unique(T)]
+            self.lo, self.hi = used.min(axis=0), used.max(axis=0)
+            self.origin = np.round((self.lo + self.hi) / 2.0)
+            self.extent = float(max(np.max(self.hi - self.lo), 1e-6))
+            Vl = (V - self.origin).astype(np.float32)
+            self.bvh = BVHTree.FromPolygons(Vl.tolist(), T.tolist(), all_triangles=True)
+        else:
+            self.lo = self.hi = self.origin = np.zeros(3)
+            self.extent = 0.0
+            self.bvh = None
+        # Start rays a hair off the point so a point on a surface does not hit that surface.
+        self.eps = 1e-6 * max(self.extent, 1e-3)
+
+    @property
+    def top(self) -> float:
+        """World z of the highest occluder (-inf when there is none)."""
+        return float(self.hi[2]) if self.bvh is not None else -np.inf
+
+    def candidate_distances(self, P_local: np.ndarray, D: np.ndarray) -> np.ndarray:
+        """(N, M) ray lengths to leave the geometry's box, or 0 where the ray misses the box
+        and no cast is needed (the answer is known: the sky is visible)."""
+        lo = self.lo - self.origin - 2 * self.eps
+        hi = self.hi - self.origin + 2 * self.eps
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / D  # (M, 3), inf where a component is 0
+            t1 = (lo[None, None, :] - P_local[:, None, :]) * inv[None, :, :]
+            t2 = (hi[None, None, :] - P_local[:, None, :]) * inv[None, :, :]
+        t1 = np.nan_to_num(t1, nan=-np.inf)
+        t2 = np.nan_to_num(t2, nan=np.inf)
+        tmin = np.minimum(t1, t2)
+        tmax = np.maximum(t1, t2)
+        # A zero direction component with the origin outside that slab: never inside it.
+        zero = D[None, :, :] == 0
+        outside = (P_local[:, None, :] < lo) | (P_local[:, None, :] > hi)
+        tmin = np.where(zero & outside, np.inf, np.where(zero, -np.inf, tmin))
+        tmax = np.where(zero & outside, -np.inf, np.where(zero, np.inf, tmax))
+        t_enter = np.maximum(tmin.max(axis=2), 0.0)
+        t_exit = tmax.min(axis=2)
+        return np.where(t_exit > t_enter, t_exit, 0.0)
+
+    def visibility_chunks(self, points, dirs, workers=None, chunk_rays=60_000):
+        """Yield (start, end, blocked, backface) per batch of points: blocked[i, j] is True
+        when the ray from point i along dirs[j] hits geometry, backface when it hits a
+        triangle from behind. Rays that cannot reach the geometry's box are not cast.
+        Closing the generator stops the workers."""
+        P = np.asarray(points, np.float64).reshape(-1, 3)
+        D = np.asarray(dirs, np.float64).reshape(-1, 3)
+        N, M = len(P), len(D)
+        if N == 0:
+            return
+        if self.bvh is None:
+            z = np.zeros((N, M), bool)
+            yield 0, N, z, z
+            return
+        Pl = P - self.origin
+        per = max(1, chunk_rays // max(M, 1))
+        chunks = [(s, min(N, s + per)) for s in range(0, N, per)]
+        workers = _worker_count(workers, N * M)
+        global _JOB
+        _JOB = (self, Pl, D)
+        pool = None
+        try:
+            if workers <= 1:
+                results = map(_cast_chunk, chunks)
+            else:
+                pool = multiprocessing.get_context("fork").Pool(min(workers, len(chunks)))
+                results = pool.imap(_cast_chunk, chunks)
+            for (s, e), (b, bf) in zip(chunks, results):
+                yield s, e, b, bf
+        finally:
+            if pool is not None:
+                pool.terminate()
+                pool.join()
+            _JOB = None
+
+    def visibility(self, points, dirs, workers=None):
+        """(blocked, backface) flags, both (N, M), for all rays at once."""
+        P = np.asarray(points, np.float64).reshape(-1, 3)
+        N, M = len(P), len(np.asarray(dirs).reshape(-1, 3))
+        blocked = np.zeros((N, M), bool)
+        back = np.zeros((N, M), bool)
+        for s, e, b, bf in self.visibility_chunks(P, dirs, workers):
+            blocked[s:e] = b
+            back[s:e] = bf
+        return blocked, back
+
+
+_JOB = None
+
+
+def _worker_count(requested: int | None, n_rays: int) -> int:
+    if requested is not None:
+        return max(1, int(requested))
+    if not hasattr(os, "fork") or n_rays < 200_000:
+        return 1
+    env = os.environ.get("AMBIENT_RAIN_WORKERS")
+    return max(1, int(env)) if env else (os.cpu_count() or 1)
+
+
+def _cast_chunk(span):
+    """Cast the rays of points [s, e): the one per-ray Python loop of the add-on."""
+    from mathutils import Vector
+
+    occ, Pl, D = _JOB
+    s, e = span
+    P = Pl[s:e]
+    dist = occ.candidate_distances(P, D)
+    blocked = np.zeros(dist.shape, bool)
+    back = np.zeros(dist.shape, bool)
+    dirs_v = [Vector(d) for d in D]
+    rc = occ.bvh.ray_cast
+    eps = occ.eps
+    for i in range(len(P)):
+        js = np.nonzero(dist[i])[0]
+        if len(js) == 0:
+            continue
+        o = P[i]
+        # Every sky direction points up, so lifting the start by eps clears the surface the
+        # point sits on (a point on the ground sees the whole sky) without skipping occluders.
+        start = Vector((o[0], o[1], o[2] + eps))
+        row_d = dist[i].tolist()
+        for j in js.tolist():
+            loc, nor, _, _ = rc(start, dirs_v[j], row_d[j])
+            if loc is not None:
+                blocked[i, j] = True
+                back[i, j] = nor.dot(dirs_v[j]) > 0.0
+    return blocked, back

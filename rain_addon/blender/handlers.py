@@ -1,0 +1,25 @@
+"""Hooks run when the map changes, and the add-on's app handlers (added and removed cleanly)."""
+
+from __future__ import annotations
+
+#: Functions ``f(scene)`` run after a bake stores a new map (or the map is cleared).
+MAP_HOOKS: list = []
+
+
+def map_changed(scene) -> None:
+    for hook in list(MAP_HOOKS):
+        hook(scene)
+
+
+def add_handler(handler_list, func) -> None:
+    """Append func to a bpy.app.handlers list, replacing a stale copy from an earlier load
+    of the add-on (same module and name), so reloading never duplicates a handler."""
+    remove_handler(handler_list, func)
+    handler_list.append(func)
+
+
+def remove_handler(handler_list, func) -> None:
+    key = (func.__module__.rsplit(".", 1)[-1], func.__qualname__)
+    for h in list(handler_list):
+        if (getattr(h, "__module__", "").rsplit(".", 1)[-1], getattr(h, "__qualname__", "")) == key:
+            handler_list.remove(h)

@@ -1,0 +1,128 @@
+"""Operators: thin wrappers over api.py that report errors and progress."""
+
+from __future__ import annotations
+
+import time
+
+import bpy
+
+from .. import api
+from ..physics.errors import RainError
+
+
+class RAIN_OT_bake_map(bpy.types.Operator):
+    """Bake the ambient-light map: sky illuminance with occlusion on a lattice (Esc cancels)"""
+
+    bl_idname = "rain.bake_map"
+    bl_label = "Bake Ambient Map"
+    bl_options = {"REGISTER"}
+
+    _it = None
+    _timer = None
+
+    @classmethod
+    def poll(cls, context) -> bool:
+        scene = context.scene
+        if scene is None:
+            return False
+        if scene.camera is None and scene.rain.map_bounds_mode == "AUTO":
+            cls.poll_message_set("The scene needs a camera (or a custom map region)")
+            return False
+        return True
+
+    def _bounds(self, scene):
+        s = scene.rain
+        if s.map_bounds_mode == "CUSTOM":
+            return tuple(s.map_bounds_min), tuple(s.map_bounds_max)
+        return None
+
+    def execute(self, context) -> set[str]:
+        t0 = time.perf_counter()
+        try:
+            amap = api.bake_ambient_map(context.scene, bounds=self._bounds(context.scene))
+        except RainError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self._report_done(amap, time.perf_counter() - t0)
+        return {"FINISHED"}
+
+    def invoke(self, context, event) -> set[str]:
+        if bpy.app.background:
+            return self.execute(context)
+        try:
+            self._it = api.bake_iter(context.scene, bounds=self._bounds(context.scene))
+            next(self._it)
+        except RainError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self._t0 = time.perf_counter()
+        wm = context.window_manager
+        wm.progress_begin(0, 100)
+        self._timer = wm.event_timer_add(0.05, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event) -> set[str]:
+        wm = context.window_manager
+        if event.type == "ESC":
+            self._finish(context)
+            self.report({"WARNING"}, "Bake cancelled; the previous map is kept")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        try:
+            frac, msg = next(self._it)
+            wm.progress_update(int(frac * 100))
+            context.workspace.status_text_set(f"Baking ambient map: {frac * 100:.0f}% ({msg}), "
+                                              "Esc to cancel")
+        except StopIteration as stop:
+            self._finish(context, close=False)
+            self._report_done(stop.value, time.perf_counter() - self._t0)
+            return {"FINISHED"}
+        except RainError as e:
+            self._finish(context)
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        return {"RUNNING_MODAL"}
+
+    def _finish(self, context, close: bool = True) -> None:
+        if close and self._it is not None:
+            self._it.close()
+        self._it = None
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+        for area in context.screen.areas if context.screen else ():
+            area.tag_redraw()
+
+    def _report_done(self, amap, seconds: float) -> None:
+        i = amap.info
+        self.report({"INFO"}, f"Ambient map baked: {i['points']:,} points in {seconds:.1f} s, "
+                              f"error ~{i['error_rms'] * 100:.2f}% of E (RMS)")
+
+
+class RAIN_OT_clear_map(bpy.types.Operator):
+    """Delete the baked ambient-light map from the scene"""
+
+    bl_idname = "rain.clear_map"
+    bl_label = "Clear Ambient Map"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context) -> bool:
+        if context.scene is None or api.ambient_map(context.scene) is None:
+            cls.poll_message_set("No map is baked")
+            return False
+        return True
+
+    def execute(self, context) -> set[str]:
+        api.clear_ambient_map(context.scene)
+        return {"FINISHED"}
+
+
+CLASSES = (RAIN_OT_bake_map, RAIN_OT_clear_map)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -1,0 +1,1 @@
+"""Pure-numpy physics of the method: no bpy here, every function has units and a source."""

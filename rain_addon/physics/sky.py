@@ -1,0 +1,99 @@
+"""CIE standard overcast sky, rain extinction, cloud-base height and sky-light attenuation.
+
+Units: illuminance E in lux, luminance in cd/m^2, lengths in metres, extinction in 1/m
+unless a name ends in ``_km``. Sources: CIE S 011/E:2003 (overcast sky); Weber et al. 2015
+(power-law rain extinction); the paper's linear form; rain-physics.md (cloud-base heuristic).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .params import RainParams
+
+
+def zenith_luminance(E: float) -> float:
+    """L_z = 9 E / (7 pi) (cd/m^2) of the CIE overcast sky with horizontal illuminance E (lux)."""
+    return 9.0 * E / (7.0 * np.pi)
+
+
+def overcast_luminance(sin_altitude, E: float) -> np.ndarray:
+    """CIE overcast luminance L(gamma) = L_z (1 + 2 sin gamma) / 3 (cd/m^2) above the horizon."""
+    s = np.clip(np.asarray(sin_altitude, dtype=np.float64), 0.0, 1.0)
+    return zenith_luminance(E) * (1.0 + 2.0 * s) / 3.0
+
+
+def horizon_luminance(E: float) -> float:
+    """L at the horizon, L_z / 3 = 3 E / (7 pi): also the airlight of deep isotropic haze."""
+    return 3.0 * E / (7.0 * np.pi)
+
+
+def rain_extinction_km(p: RainParams) -> float:
+    """sigma_rain(R) in 1/km: 'POWER' a R^b (Weber 2015), or the paper's 'LINEAR' sigma_rain R."""
+    R = p.rain_rate
+    if R <= 0.0:
+        return 0.0
+    if p.extinction_model == "LINEAR":
+        return p.extinction_linear * R
+    return p.extinction_a * R ** p.extinction_b
+
+
+def extinction_per_m(p: RainParams) -> float:
+    """Total extinction sigma = sigma_par + sigma_rain(R), in 1/m."""
+    return (p.aerosol_extinction + rain_extinction_km(p)) / 1000.0
+
+
+def cloud_base_height(p: RainParams) -> float:
+    """Height H(R) (m above ground_level) of the cloud/rain boundary the sky is mapped onto.
+
+    'POWER': 1500 R^-0.28 m clamped to 300..2000 m, a heuristic (no published H(R) exists,
+    rain-physics.md); R = 0 gives the 2000 m clamp. 'FIXED': cloud_base_height.
+    """
+    if p.cloud_base_model == "FIXED":
+        return float(p.cloud_base_height)
+    if p.rain_rate <= 0.0:
+        return 2000.0
+    return float(np.clip(1500.0 * p.rain_rate ** -0.28, 300.0, 2000.0))
+
+
+def transmittance(z, cos_zenith, sigma: float, H_abs: float) -> np.ndarray:
+    """tau = exp(-sigma s) along the path from height z to the cloud base at world height H_abs.
+
+    s = (H_abs - z) / cos(theta). Exact limits: sigma = 0 or z >= H_abs give 1; a grazing
+    direction (cos -> 0) below the cloud base gives 0. Broadcasts z against cos_zenith.
+    """
+    z = np.asarray(z, dtype=np.float64)
+    c = np.asarray(cos_zenith, dtype=np.float64)
+    shape = np.broadcast_shapes(z.shape, c.shape)
+    if sigma <= 0.0:
+        return np.ones(shape)
+    dz = np.broadcast_to(np.maximum(H_abs - z, 0.0), shape)
+    c = np.broadcast_to(np.maximum(c, 0.0), shape)
+    out = np.ones(shape)
+    below = dz > 0.0
+    with np.errstate(divide="ignore", over="ignore"):
+        s = np.where(below, dz / np.where(c > 0.0, c, 1.0), 0.0)
+        out = np.where(below & (c > 0.0), np.exp(-sigma * s), out)
+    out = np.where(below & (c <= 0.0), 0.0, out)
+    return out
+
+
+def open_sky_illuminance(z, p: RainParams, n_quad: int = 2048) -> np.ndarray:
+    """E_h (lux) of an unobstructed point at height z: the attenuated sky integrated in closed form
+    over azimuth and by Gauss-Legendre over the zenith angle (exactly E when sigma = 0).
+
+    Used where no ray can hit anything ("no rays where the answer is known").
+    """
+    z = np.atleast_1d(np.asarray(z, dtype=np.float64))
+    sigma = extinction_per_m(p)
+    E = p.sky_illuminance
+    if sigma <= 0.0:
+        return np.full(z.shape, float(E))
+    H_abs = p.ground_level + cloud_base_height(p)
+    # E = int_0^1 L(mu) tau(mu) mu dmu * 2 pi, mu = cos(zenith) = sin(altitude)
+    x, w = np.polynomial.legendre.leggauss(n_quad)
+    mu = 0.5 * (x + 1.0)
+    w = 0.5 * w
+    L = overcast_luminance(mu, E)
+    tau = transmittance(z[:, None], mu[None, :], sigma, H_abs)
+    return 2.0 * np.pi * (tau * (L * mu * w)[None, :]).sum(axis=1)
