@@ -116,6 +116,9 @@ class RainSettings(bpy.types.PropertyGroup):
                            default=True, update=_changed)
     use_streaks: BoolProperty(name="Streaks", description="Draw near raindrop streaks",
                               default=True, update=_changed)
+    # State kept so that removal restores what the user had (not shown in the UI)
+    previous_world: PointerProperty(type=bpy.types.World, options={"HIDDEN"})
+    previous_compositor: PointerProperty(type=bpy.types.NodeTree, options={"HIDDEN"})
 
 
 CLASSES = (RainSettings,)
