@@ -123,7 +123,8 @@ class Occluder:
             self.lo = self.hi = self.origin = np.zeros(3)
             self.extent = 0.0
             self.bvh = None
-        # Start rays a hair off the point so a point on a surface does not hit that surface.
+        # Hits closer than this are the surface a point lies on, or float32 noise of a large
+        # triangle (a 2 km wall resolves ~0.1 mm): they are stepped over, not counted.
         self.eps = 1e-6 * max(self.extent, 1e-3)
 
     @property
@@ -229,14 +230,20 @@ def _cast_chunk(span):
         js = np.nonzero(dist[i])[0]
         if len(js) == 0:
             continue
-        o = P[i]
-        # Every sky direction points up, so lifting the start by eps clears the surface the
-        # point sits on (a point on the ground sees the whole sky) without skipping occluders.
-        start = Vector((o[0], o[1], o[2] + eps))
+        o = Vector(P[i])
         row_d = dist[i].tolist()
         for j in js.tolist():
-            loc, nor, _, _ = rc(start, dirs_v[j], row_d[j])
+            d = dirs_v[j]
+            loc, nor, _, t = rc(o, d, row_d[j])
+            # A hit closer than eps is the surface the point lies on (or float32 noise of a
+            # large triangle): step past it and cast on, at most a few times.
+            steps = 0
+            while loc is not None and t < eps and steps < 4:
+                start = loc + d * eps
+                left = row_d[j] - t - eps
+                loc, nor, _, t = rc(start, d, left) if left > 0 else (None, None, None, None)
+                steps += 1
             if loc is not None:
                 blocked[i, j] = True
-                back[i, j] = nor.dot(dirs_v[j]) > 0.0
+                back[i, j] = nor.dot(d) > 0.0
     return blocked, back

@@ -85,7 +85,7 @@ class RainSettings(bpy.types.PropertyGroup):
         "closely but bakes longer", 2.0, unit="LENGTH", min=0.0, max=10000.0, soft_min=0.1)
     direction_count: IntProperty(
         name="Directions", description="Sky rays per map point. More rays, less noise near walls",
-        default=128, min=0, max=65536, soft_min=16, soft_max=4096, update=_changed)
+        default=384, min=0, max=65536, soft_min=16, soft_max=4096, update=_changed)
     seed: IntProperty(name="Seed", description="Seed of the direction set and of the rain field",
                       default=0, min=0, update=_changed)
     max_lattice_points: IntProperty(

@@ -32,13 +32,17 @@ def illuminance(z, dirs: np.ndarray, blocked: np.ndarray, p: RainParams,
     sigma = extinction_per_m(p)
     H_abs = p.ground_level + cloud_base_height(p)
     tau = transmittance(z[:, None], dirs[None, :, 2], sigma, H_abs)
-    lost = tau * blocked
-    w = p.sky_illuminance / M
-    E = np.maximum(open_E - w * lost.sum(axis=1), 0.0)
+    seen = tau * ~blocked
+    # Ratio estimator: exact for an open sky (ratio 1) and exactly 0 when every ray is blocked.
+    tsum = tau.sum(axis=1)
+    E = open_E * np.divide(seen.sum(axis=1), tsum, out=np.zeros(len(z)), where=tsum > 0)
     K = ERROR_SUBSETS
     if M >= 2 * K:
-        sub = np.stack([lost[:, k::K].mean(axis=1) for k in range(K)], axis=1)
-        err = p.sky_illuminance * sub.std(axis=1, ddof=1) / np.sqrt(K)
+        sub = np.stack([
+            np.divide(seen[:, k::K].sum(axis=1), tau[:, k::K].sum(axis=1),
+                      out=np.zeros(len(z)), where=tau[:, k::K].sum(axis=1) > 0)
+            for k in range(K)], axis=1) * open_E[:, None]
+        err = sub.std(axis=1, ddof=1) / np.sqrt(K)
     else:
         err = np.full(len(z), np.nan)
     return E, err

@@ -30,7 +30,7 @@ class RainParams:
     ground_albedo: float = 0.2             # world below the horizon (see blender/world.py)
     wind: tuple[float, float] = (0.0, 0.0)  # m/s, horizontal wind (paper's assumption 1)
     lattice_spacing: float = 2.0           # m
-    direction_count: int = 128             # rays per lattice point
+    direction_count: int = 384             # rays per point: <= ~0.6% of E worst case at walls
     seed: int = 0
     max_lattice_points: int = 2_000_000
     drop_reflectance: float = 0.5          # r in I_v = r k E_R + (1-r) I_T

@@ -1,0 +1,261 @@
+"""Preset files (TOML): loading, validation against RainParams, and writing (no bpy).
+
+A preset file looks like::
+
+    [preset]
+    name = "JMA heavy rain (強い雨)"
+    description = "JMA 強い雨: 20-30 mm/h"
+    kind = "rain"                 # "rain", "sky" or "full"
+    source = "JMA forecast terms"   # optional
+
+    [settings]
+    rain_rate = 25.0              # keys are Scene.rain / RainParams field names
+
+Every key and value is checked against the RainParams fields, ``params._LIMITS`` and
+``params._CHOICES``; a bad file raises RainError naming the file and the key, and a caller
+applies nothing then.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import re
+import tomllib
+
+from .errors import RainError
+from .params import _CHOICES, _LIMITS, RainParams
+
+KINDS = ("rain", "sky", "full")
+_HEADER_KEYS = {"name": True, "description": False, "kind": True, "source": False}
+_FIELDS = {f.name: f for f in dataclasses.fields(RainParams)}
+#: Fields whose value must be an integer (the rest of the numeric fields take int or float).
+_INT_FIELDS = {"direction_count", "seed", "max_lattice_points", "drop_budget"}
+#: Limits of fields that params._LIMITS does not bound (an IntProperty's range).
+_EXTRA_LIMITS = {"seed": (0, 2**31 - 1, "")}
+
+#: The keys a saved preset of each kind holds (a "full" preset holds every field).
+KIND_KEYS = {
+    "sky": ("sky_illuminance", "ground_albedo"),
+    "rain": ("rain_rate", "aerosol_extinction", "extinction_model", "extinction_a",
+             "extinction_b", "extinction_linear", "cloud_base_model", "cloud_base_height", "wind"),
+    "full": tuple(_FIELDS),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """One validated preset file."""
+
+    name: str
+    kind: str
+    settings: dict
+    description: str = ""
+    source: str = ""
+    path: str = ""
+
+    @property
+    def id(self) -> str:
+        """The file name without .toml: what --preset and the menu refer to."""
+        return os.path.splitext(os.path.basename(self.path))[0]
+
+
+def setting_keys() -> tuple[str, ...]:
+    """Every key a [settings] table may hold."""
+    return tuple(_FIELDS)
+
+
+def validate_settings(settings: dict, where: str = "preset") -> dict:
+    """Check each key and value; return a normalised copy (floats as float, wind as a tuple).
+
+    ``where`` (usually the file name) starts every error message.
+    """
+    if not isinstance(settings, dict):
+        raise RainError(f"{where}: [settings] must be a table")
+    out = {}
+    for key, value in settings.items():
+        out[key] = _check_value(key, value, where)
+    return out
+
+
+def _check_value(key: str, v, where: str):
+    if key not in _FIELDS:
+        raise RainError(f"{where}: unknown setting '{key}' (known: {', '.join(sorted(_FIELDS))})")
+    if key == "wind":
+        if (not isinstance(v, (list, tuple)) or len(v) != 2
+                or not all(_is_number(w) for w in v)):
+            raise RainError(f"{where}: 'wind' must be a list of two numbers in m/s, got {v!r}")
+        w = tuple(float(x) for x in v)
+        if not all(math.isfinite(x) and abs(x) <= 100 for x in w):
+            raise RainError(f"{where}: 'wind' = {list(w)} m/s must be within ±100 m/s")
+        return w
+    if key in _CHOICES:
+        if v not in _CHOICES[key]:
+            raise RainError(f"{where}: '{key}' must be one of {', '.join(_CHOICES[key])}, "
+                            f"got {v!r}")
+        return v
+    lo, hi, unit = _LIMITS.get(key) or _EXTRA_LIMITS[key]
+    if key in _INT_FIELDS:
+        if not isinstance(v, int) or isinstance(v, bool):
+            raise RainError(f"{where}: '{key}' must be an integer, got {v!r}")
+    elif not _is_number(v):
+        raise RainError(f"{where}: '{key}' must be a number{_unit(unit)}, got {v!r}")
+    if not math.isfinite(v) or not lo <= v <= hi:
+        raise RainError(f"{where}: '{key}' = {v}{_unit(unit)} is out of range [{lo}, {hi}]")
+    return int(v) if key in _INT_FIELDS else float(v)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _unit(unit: str) -> str:
+    return f" {unit}" if unit else ""
+
+
+def parse_preset(text: str, where: str = "preset", path: str = "") -> Preset:
+    """A Preset from TOML text; RainError (naming ``where`` and the key) on any problem."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise RainError(f"{where}: not valid TOML: {e}") from None
+    for table in data:
+        if table not in ("preset", "settings"):
+            raise RainError(f"{where}: unknown table [{table}] (expected [preset] and [settings])")
+    head = data.get("preset")
+    if not isinstance(head, dict):
+        raise RainError(f"{where}: missing [preset] table")
+    for key in head:
+        if key not in _HEADER_KEYS:
+            raise RainError(f"{where}: unknown key 'preset.{key}' "
+                            f"(known: {', '.join(_HEADER_KEYS)})")
+    for key, required in _HEADER_KEYS.items():
+        if required and key not in head:
+            raise RainError(f"{where}: missing 'preset.{key}'")
+        if key in head and not isinstance(head[key], str):
+            raise RainError(f"{where}: 'preset.{key}' must be a string")
+    if not head["name"].strip():
+        raise RainError(f"{where}: 'preset.name' is empty")
+    if head["kind"] not in KINDS:
+        raise RainError(f"{where}: 'preset.kind' must be one of {', '.join(KINDS)}, "
+                        f"got {head['kind']!r}")
+    settings = validate_settings(data.get("settings", {}), where)
+    if not settings:
+        raise RainError(f"{where}: [settings] is empty: a preset must set something")
+    return Preset(name=head["name"], kind=head["kind"], settings=settings,
+                  description=head.get("description", ""), source=head.get("source", ""),
+                  path=path)
+
+
+def load_preset(path: str) -> Preset:
+    """Read and validate one .toml preset file."""
+    where = os.path.basename(path)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read()
+    except OSError as e:
+        raise RainError(f"{where}: cannot read preset: {e.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise RainError(f"{where}: not UTF-8 text") from None
+    return parse_preset(text, where, os.path.abspath(path))
+
+
+def merged_params(base: RainParams, preset: Preset) -> RainParams:
+    """``base`` with the preset's settings, validated as a whole (e.g. drop sizes in order)."""
+    try:
+        return dataclasses.replace(base, **preset.settings)
+    except RainError as e:
+        raise RainError(f"{os.path.basename(preset.path) or preset.name}: {e}") from None
+
+
+def discover(folders) -> list[Preset]:
+    """Every valid preset in the folders, sorted by kind, then its main value, then name.
+
+    A file that fails to load is skipped here; ``discover_errors`` lists them for the UI.
+    """
+    return sorted(_scan(folders)[0], key=_sort_key)
+
+
+def discover_errors(folders) -> list[str]:
+    return _scan(folders)[1]
+
+
+def _scan(folders):
+    found, errors = [], []
+    for folder in folders:
+        if not folder or not os.path.isdir(folder):
+            continue
+        for fn in sorted(os.listdir(folder)):
+            if fn.endswith(".toml"):
+                try:
+                    found.append(load_preset(os.path.join(folder, fn)))
+                except RainError as e:
+                    errors.append(str(e))
+    return found, errors
+
+
+def _sort_key(p: Preset):
+    main = {"rain": "rain_rate", "sky": "sky_illuminance"}.get(p.kind)
+    return (KINDS.index(p.kind), p.settings.get(main, math.inf) if main else 0.0, p.name)
+
+
+def find_preset(ref: str, folders) -> Preset:
+    """A preset by file path, file id (name without .toml) or display name."""
+    if ref.endswith(".toml") or os.sep in ref:
+        if not os.path.isfile(ref):
+            raise RainError(f"preset file not found: {ref}")
+        return load_preset(ref)
+    presets, errors = _scan(folders)
+    for p in presets:
+        if ref in (p.id, p.name):
+            return p
+    for e in errors:  # a broken file of that name: say why rather than "not found"
+        if e.startswith(f"{ref}.toml:"):
+            raise RainError(e)
+    ids = ", ".join(sorted(p.id for p in presets))
+    raise RainError(f"no preset named '{ref}' (available: {ids})")
+
+
+def safe_file_id(name: str) -> str:
+    """An ASCII file id for a display name ("My rain 2" -> "my_rain_2")."""
+    s = re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
+    return s or "preset"
+
+
+def dump_preset(name: str, kind: str, settings: dict, description: str = "",
+                source: str = "") -> str:
+    """TOML text of a preset; validated first, and parsed back to make sure it round-trips."""
+    if kind not in KINDS:
+        raise RainError(f"preset kind must be one of {', '.join(KINDS)}, got {kind!r}")
+    clean = validate_settings(dict(settings), f"preset '{name}'")
+    lines = ["[preset]", f"name = {_toml_str(name)}"]
+    if description:
+        lines.append(f"description = {_toml_str(description)}")
+    lines.append(f"kind = {_toml_str(kind)}")
+    if source:
+        lines.append(f"source = {_toml_str(source)}")
+    lines += ["", "[settings]"]
+    for k, v in clean.items():
+        lines.append(f"{k} = {_toml_value(v)}")
+    text = "\n".join(lines) + "\n"
+    parse_preset(text, f"preset '{name}'")
+    return text
+
+
+def _toml_str(s: str) -> str:
+    out = s.replace("\\", "\\\\").replace('"', '\\"')
+    out = out.replace("\n", "\\n").replace("\t", "\\t").replace("\r", "\\r")
+    return f'"{out}"'
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, str):
+        return _toml_str(v)
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, float):
+        return repr(v)
+    return str(int(v))

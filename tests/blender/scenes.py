@@ -1,0 +1,50 @@
+"""Small test scenes built from boxes and planes (world coordinates, metres)."""
+
+import bpy
+import numpy as np
+
+
+def mesh_object(scene, name, verts, faces, location=(0, 0, 0)):
+    me = bpy.data.meshes.new(name)
+    me.from_pydata([tuple(map(float, v)) for v in verts], [], [tuple(f) for f in faces])
+    me.update()
+    ob = bpy.data.objects.new(name, me)
+    ob.location = location
+    scene.collection.objects.link(ob)
+    return ob
+
+
+def box(scene, name, lo, hi):
+    """A closed axis-aligned box with outward normals."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    v = [(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    f = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    return mesh_object(scene, name, v, f)
+
+
+def plane(scene, name, lo, hi, z):
+    return mesh_object(scene, name, [(lo[0], lo[1], z), (hi[0], lo[1], z), (hi[0], hi[1], z),
+                                     (lo[0], hi[1], z)], [(0, 1, 2, 3)])
+
+
+def disc(scene, name, radius, z, segments=512, center=(0.0, 0.0)):
+    a = np.arange(segments) * 2 * np.pi / segments
+    v = [(center[0], center[1], z)] + [(center[0] + radius * np.cos(t),
+                                        center[1] + radius * np.sin(t), z) for t in a]
+    f = [(0, 1 + i, 1 + (i + 1) % segments) for i in range(segments)]
+    return mesh_object(scene, name, v, f)
+
+
+def camera(scene, location=(0, -10, 1.6), rotation=(np.pi / 2, 0, 0), lens=35.0):
+    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    cam.data.lens = lens
+    cam.location = location
+    cam.rotation_euler = rotation
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    return cam
+
+
+def no_extinction(scene):
+    scene.rain.rain_rate = 0.0
+    scene.rain.aerosol_extinction = 0.0
