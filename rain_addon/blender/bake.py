@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import time
 
@@ -96,7 +97,8 @@ def bake_iter(scene, p: RainParams, bounds=None, spacing=None, directions=None):
         "error_sampling_rms": qmc_rms,
         "error_interp_rms": interp_rms,
         "error_rms": float(np.hypot(qmc_rms, interp_rms)),
-        "settings_digest": p.digest(MAP_FIELDS),
+        "settings_digest": dataclasses.replace(p, lattice_spacing=spacing,
+                                               direction_count=M).digest(MAP_FIELDS),
         "geometry_digest": geometry_digest(V, T),
         "bounds_min": [float(v) for v in lo],
         "bounds_max": [float(v) for v in hi],

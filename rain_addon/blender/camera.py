@@ -33,7 +33,10 @@ def camera_model(scene, camera=None) -> CameraModel:
     zc = -c[:, 2]
     sx, sy = c[:, 0] / zc, c[:, 1] / zc
     res = render_resolution(scene)
-    M = np.array(cam.matrix_world, dtype=np.float64)
+    import bpy
+    # The evaluated camera: a freshly moved object has no up-to-date matrix_world otherwise.
+    dg = bpy.context.evaluated_depsgraph_get()
+    M = np.array(cam.evaluated_get(dg).matrix_world, dtype=np.float64)
     return CameraModel(matrix=M, frame=(float(sx.min()), float(sx.max()), float(sy.min()),
                                         float(sy.max())),
                        resolution=res, clip_start=float(cam.data.clip_start),
