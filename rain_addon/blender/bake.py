@@ -67,14 +67,12 @@ def bake_iter(scene, p: RainParams, bounds=None, spacing=None, directions=None):
     err = np.empty(n)
     valid = np.ones(n, bool)
     open_E = open_sky_illuminance(P[:, 2], p)
-    rays = 0
     yield 0.0, f"baking {n:,} points x {M} directions"
     for s, e, blocked, back in occ.visibility_chunks(P, dirs):
         E[s:e], err[s:e] = illuminance(P[s:e, 2], dirs, blocked, p, open_E[s:e])
         # Inside closed geometry: every ray blocked, most of them by back faces.
         inside = blocked.all(axis=1) & (back.sum(axis=1) > 0.5 * M)
         valid[s:e] = ~inside
-        rays += int(occ.candidate_distances(P[s:e] - occ.origin, dirs).astype(bool).sum())
         yield e / n * 0.95, f"{e:,}/{n:,} points"
     amap = AmbientMap(origin=origin, spacing=sp, E=E.reshape(shape), valid=valid.reshape(shape))
     # Check the interpolation at random points against direct casts: a measured error.
@@ -92,7 +90,7 @@ def bake_iter(scene, p: RainParams, bounds=None, spacing=None, directions=None):
         "bake_seconds": time.perf_counter() - t0,
         "points": n,
         "directions": M,
-        "rays_cast": rays,
+        "rays_cast": occ.rays_cast,
         "triangles": occ.n_triangles,
         "error_sampling_rms": qmc_rms,
         "error_interp_rms": interp_rms,

@@ -126,6 +126,7 @@ class Occluder:
         # Hits closer than this are the surface a point lies on, or float32 noise of a large
         # triangle (a 2 km wall resolves ~0.1 mm): they are stepped over, not counted.
         self.eps = 1e-6 * max(self.extent, 1e-3)
+        self.rays_cast = 0  # running count of rays actually cast
 
     @property
     def top(self) -> float:
@@ -181,7 +182,8 @@ class Occluder:
             else:
                 pool = multiprocessing.get_context("fork").Pool(min(workers, len(chunks)))
                 results = pool.imap(_cast_chunk, chunks)
-            for (s, e), (b, bf) in zip(chunks, results):
+            for (s, e), (b, bf, n_cast) in zip(chunks, results):
+                self.rays_cast += n_cast
                 yield s, e, b, bf
         finally:
             if pool is not None:
@@ -246,4 +248,4 @@ def _cast_chunk(span):
             if loc is not None:
                 blocked[i, j] = True
                 back[i, j] = nor.dot(d) > 0.0
-    return blocked, back
+    return blocked, back, int(np.count_nonzero(dist))

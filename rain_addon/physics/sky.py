@@ -7,6 +7,8 @@ unless a name ends in ``_km``. Sources: CIE S 011/E:2003 (overcast sky); Weber e
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .params import RainParams
@@ -78,7 +80,7 @@ def transmittance(z, cos_zenith, sigma: float, H_abs: float) -> np.ndarray:
     return out
 
 
-def open_sky_illuminance(z, p: RainParams, n_quad: int = 2048) -> np.ndarray:
+def open_sky_illuminance(z, p: RainParams, n_quad: int = 256) -> np.ndarray:
     """E_h (lux) of an unobstructed point at height z: the attenuated sky integrated in closed form
     over azimuth and by Gauss-Legendre over the zenith angle (exactly E when sigma = 0).
 
@@ -91,9 +93,13 @@ def open_sky_illuminance(z, p: RainParams, n_quad: int = 2048) -> np.ndarray:
         return np.full(z.shape, float(E))
     H_abs = p.ground_level + cloud_base_height(p)
     # E = int_0^1 L(mu) tau(mu) mu dmu * 2 pi, mu = cos(zenith) = sin(altitude)
-    x, w = np.polynomial.legendre.leggauss(n_quad)
-    mu = 0.5 * (x + 1.0)
-    w = 0.5 * w
+    mu, w = _gauss_legendre_01(n_quad)
     L = overcast_luminance(mu, E)
     tau = transmittance(z[:, None], mu[None, :], sigma, H_abs)
     return 2.0 * np.pi * (tau * (L * mu * w)[None, :]).sum(axis=1)
+
+
+@functools.lru_cache(maxsize=8)
+def _gauss_legendre_01(n: int) -> tuple[np.ndarray, np.ndarray]:
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w

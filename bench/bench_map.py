@@ -1,0 +1,103 @@
+"""Ambient-map benchmark (issue 2): rays per second, error against a dense reference for several
+direction counts, and the default bake of the ~20k-triangle demo street.
+
+    .venv/bin/python bench/bench_map.py
+
+Prints its figures; nothing is asserted (targets are read off the output).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import time
+
+os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="rain_bench_"))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+
+import rain_addon  # noqa: E402
+from rain_addon import api  # noqa: E402
+from rain_addon.demo.street import build_street_scene  # noqa: E402
+from rain_addon.physics.directions import overcast_directions  # noqa: E402
+from rain_addon.physics.illuminance import illuminance  # noqa: E402
+
+REF_DIRECTIONS = 16384
+
+
+def street_points(scene, occ, n, lo, hi, seed=0):
+    """Random points in the box that are not inside geometry (as the dense cast tells)."""
+    rng = np.random.default_rng(seed)
+    P = lo + rng.random((n * 2, 3)) * (np.asarray(hi) - lo)
+    dirs = overcast_directions(64, 99)
+    b, bf = occ.visibility(P, dirs)
+    inside = b.all(axis=1) & (bf.sum(axis=1) > 32)
+    return P[~inside][:n]
+
+
+def main() -> None:
+    rain_addon.register()
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    info = build_street_scene(scene)
+    p = api.params_from_scene(scene)
+    print(f"demo street: {info['triangles']:,} triangles; E = {p.sky_illuminance:.0f} lux, "
+          f"R = {p.rain_rate} mm/h; {os.cpu_count()} cores")
+    t = time.perf_counter()
+    occ = api.occluder(scene)
+    print(f"gather triangles + build BVHTree: {time.perf_counter() - t:.3f} s")
+
+    lo, hi = (np.asarray(v, float) for v in info["bounds"])
+    P = street_points(scene, occ, 400, lo, hi)
+    ref_dirs = overcast_directions(REF_DIRECTIONS, 12345)
+    t = time.perf_counter()
+    b, _ = occ.visibility(P, ref_dirs)
+    t_ref = time.perf_counter() - t
+    E_ref, _ = illuminance(P[:, 2], ref_dirs, b, p)
+    cast = int(occ.candidate_distances(P - occ.origin, ref_dirs).astype(bool).sum())
+    print(f"reference: {len(P)} points x {REF_DIRECTIONS} directions, {cast:,} rays cast "
+          f"(of {len(P) * REF_DIRECTIONS:,}) in {t_ref:.2f} s = {cast / t_ref / 1e6:.2f} M rays/s "
+          f"on {os.cpu_count()} workers")
+    for w in (1, os.cpu_count()):
+        t = time.perf_counter()
+        occ.visibility(P[:200], ref_dirs[:2048], workers=w)
+        dt = time.perf_counter() - t
+        c = int(occ.candidate_distances(P[:200] - occ.origin, ref_dirs[:2048]).astype(bool).sum())
+        print(f"  {w} worker(s): {c / dt / 1e6:.2f} M rays/s")
+
+    print("\nsky_illuminance error against the reference (relative to E), street points:")
+    print(f"{'directions':>10} {'RMS %':>8} {'max %':>8} {'time s':>8}")
+    Es = p.sky_illuminance
+    for M in (32, 64, 128, 256, 384, 512, 1024, 2048):
+        t = time.perf_counter()
+        E = api.sky_illuminance(P, scene, directions=M, occluder_=occ)
+        dt = time.perf_counter() - t
+        d = (E - E_ref) / Es
+        print(f"{M:>10} {np.sqrt(np.mean(d * d)) * 100:>8.3f} {np.abs(d).max() * 100:>8.3f} "
+              f"{dt:>8.3f}")
+
+    print("\ndefault bake of the street (Scene.rain defaults, camera near region over the "
+          "frame range):")
+    t = time.perf_counter()
+    amap = api.bake_ambient_map(scene, progress=lambda f, m: None)
+    dt = time.perf_counter() - t
+    i = amap.info
+    blo, bhi = amap.bounds
+    Q = street_points(scene, occ, 400, blo, bhi, seed=5)
+    bq, _ = occ.visibility(Q, ref_dirs)
+    Eq, _ = illuminance(Q[:, 2], ref_dirs, bq, p)
+    d = (amap.sample(Q) - Eq) / Es
+    print(f"  lattice {amap.shape} = {i['points']:,} points x {i['directions']} directions, "
+          f"{i['rays_cast']:,} rays cast, {dt:.2f} s")
+    print(f"  measured error at {len(Q)} random points: RMS {np.sqrt(np.mean(d * d)) * 100:.3f}% "
+          f"of E, max {np.abs(d).max() * 100:.3f}%")
+    print(f"  the bake's own estimate: {i['error_rms'] * 100:.3f}% (sampling "
+          f"{i['error_sampling_rms'] * 100:.3f}%, interpolation {i['error_interp_rms'] * 100:.3f}%)")
+    rain_addon.unregister()
+
+
+if __name__ == "__main__":
+    main()
