@@ -43,7 +43,8 @@ def params_from_scene(scene=None) -> RainParams:
         cloud_base_height=s.cloud_base_height, ground_level=s.ground_level,
         ground_albedo=s.ground_albedo, wind=tuple(float(w) for w in s.wind),
         lattice_spacing=s.lattice_spacing, direction_count=s.direction_count, seed=s.seed,
-        max_lattice_points=s.max_lattice_points, drop_reflectance=s.drop_reflectance,
+        max_lattice_points=s.max_lattice_points, max_bake_minutes=s.max_bake_minutes,
+        drop_reflectance=s.drop_reflectance,
         drop_k=s.drop_k, drop_min_diameter=s.drop_min_diameter,
         drop_max_diameter=s.drop_max_diameter, drop_budget=s.drop_budget,
         streak_light=s.streak_light, method=s.method,
@@ -200,3 +201,85 @@ def streaks_for_frame(scene, frame):
     """The drops of a frame as numpy arrays (positions, velocities, diameters, E_R, opacity)."""
     from .blender import streaks
     return streaks.streaks_for_frame(_scene(scene), frame)
+
+
+# --- The whole chain (the panel's Set up / Remove buttons and the batch entry) ---------------
+
+def map_bounds(scene=None):
+    """The bake region Scene.rain asks for: the custom box, or None for the camera near region."""
+    s = _scene(scene).rain
+    if s.map_bounds_mode == "CUSTOM":
+        return tuple(s.map_bounds_min), tuple(s.map_bounds_max)
+    return None
+
+
+def _put_back_map(scene, old: AmbientMap | None) -> None:
+    from .blender import bake, handlers
+    if old is None:
+        bake.clear_map(scene)
+    else:
+        bake.store_map(scene, old)
+    handlers.map_changed(scene)
+
+
+def setup_rain(scene=None, bake: bool = True) -> None:
+    """Set up everything on the scene, in the method's order: the overcast-sky world, the
+    ambient-light map bake (``bake=False`` keeps the map stored in the scene), the haze in the
+    compositor (if Scene.rain.use_haze) and the streak layer (if use_streaks).
+
+    All or nothing: when a step fails, the steps already done are undone (the user's world and
+    compositor restored, the previous map put back) and RainError is raised.
+    """
+    scene = _scene(scene)
+    p = params_from_scene(scene)
+    old_map = ambient_map(scene)
+    undo = []
+    try:
+        setup_sky_world(scene)
+        undo.append(restore_world)
+        if bake:
+            undo.append(lambda sc: _put_back_map(sc, old_map))
+            bake_ambient_map(scene, bounds=map_bounds(scene))
+        elif old_map is None and p.method == "PHYSICAL":
+            raise RainError("the scene has no baked ambient-light map: bake it first (or set up "
+                            "with baking)")
+        if scene.rain.use_haze:
+            undo.append(remove_haze)
+            build_haze(scene)
+        if scene.rain.use_streaks:
+            undo.append(remove_streaks)
+            build_streaks(scene)
+    except Exception as e:
+        for step in reversed(undo):
+            try:
+                step(scene)
+            except Exception as e2:  # keep undoing the rest; the first error is the news
+                print(f"Ambient Rain: while undoing a failed set-up: {e2}", file=sys.stderr)
+        if isinstance(e, RainError):
+            raise
+        raise RainError(f"setting up rain failed: {type(e).__name__}: {e}") from e
+
+
+def remove_rain(scene=None) -> None:
+    """Remove everything the add-on added to the scene: streak layer, haze, sky world (the
+    user's world and compositor restored), the baked map and its viewport preview.
+
+    Every part is attempted; if any fails, RainError lists what was left.
+    """
+    from .blender import handlers, map_preview
+    scene = _scene(scene)
+    errors = []
+
+    def clear(sc):
+        clear_ambient_map(sc)
+        handlers.map_changed(sc)
+
+    for name, step in (("streaks", remove_streaks), ("haze", remove_haze),
+                       ("world", restore_world), ("map", clear),
+                       ("map preview", map_preview.remove_preview)):
+        try:
+            step(scene)
+        except Exception as e:
+            errors.append(f"{name}: {type(e).__name__}: {e}")
+    if errors:
+        raise RainError("removing rain did not finish: " + "; ".join(errors))

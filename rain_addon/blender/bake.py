@@ -63,6 +63,7 @@ def bake_iter(scene, p: RainParams, bounds=None, spacing=None, directions=None):
     origin = np.asarray(lo, np.float64)
     sp = np.full(3, spacing)
     P = lattice_points(origin, sp, shape)
+    check_time(occ, P, dirs, p.max_bake_minutes)
     E = np.empty(n)
     err = np.empty(n)
     valid = np.ones(n, bool)
@@ -103,6 +104,26 @@ def bake_iter(scene, p: RainParams, bounds=None, spacing=None, directions=None):
     }
     yield 1.0, "done"
     return amap
+
+
+#: Rays per second and core assumed when estimating a bake's time (measured: ~0.7-1.1 M/s).
+RAYS_PER_SECOND_PER_CORE = 5e5
+
+
+def check_time(occ: Occluder, P: np.ndarray, dirs: np.ndarray, max_minutes: float) -> float:
+    """Estimate the bake's casting time from a sample of points; refuse if over the limit."""
+    if occ.bvh is None or len(P) == 0:
+        return 0.0
+    sample = P[np.linspace(0, len(P) - 1, min(len(P), 512)).astype(np.int64)]
+    frac = float(occ.candidate_distances(sample - occ.origin, dirs).astype(bool).mean())
+    rays = frac * len(P) * len(dirs)
+    import os
+    seconds = rays / (RAYS_PER_SECOND_PER_CORE * (os.cpu_count() or 1))
+    if seconds > max_minutes * 60.0:
+        raise RainError(f"the bake would cast about {rays:,.0f} rays, roughly {seconds / 60:.0f} "
+                        f"min on this machine, more than the limit of {max_minutes:g} min: use a "
+                        "larger lattice spacing, fewer directions or smaller bounds")
+    return seconds
 
 
 def store_map(scene, amap: AmbientMap) -> None:

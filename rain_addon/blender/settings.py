@@ -91,6 +91,9 @@ class RainSettings(bpy.types.PropertyGroup):
     max_lattice_points: IntProperty(
         name="Max Map Points", description="A bake with more lattice points than this is refused",
         default=2_000_000, min=1, update=_changed)
+    max_bake_minutes: _f(
+        "Max Bake Time (min)", "A bake estimated to take longer than this is refused",
+        30.0, min=0.0, max=10000.0)
     # Streaks
     method: EnumProperty(
         name="Method", description="How streaks are lit",

@@ -33,6 +33,7 @@ class RainParams:
     direction_count: int = 384             # rays per point: <= ~0.6% of E worst case at walls
     seed: int = 0
     max_lattice_points: int = 2_000_000
+    max_bake_minutes: float = 30.0
     drop_reflectance: float = 0.5          # r in I_v = r k E_R + (1-r) I_T
     drop_k: float = 0.13                   # k, 1/sr (Monte-Carlo drop radiance / E_h, rain-physics.md)
     drop_min_diameter: float = 0.5         # mm
@@ -73,6 +74,7 @@ _LIMITS = {
     "lattice_spacing": (1e-4, 1e4, "m"),
     "direction_count": (1, 65536, "rays"),
     "max_lattice_points": (1, 100_000_000, "points"),
+    "max_bake_minutes": (0.0, 10000.0, "min"),
     "drop_reflectance": (0.0, 1.0, ""),
     "drop_k": (0.0, 10.0, "1/sr"),
     "drop_min_diameter": (0.01, 10.0, "mm"),

@@ -151,3 +151,12 @@ def test_nan_setting_is_refused(scene):
     scene.rain.rain_rate = float("nan")
     with pytest.raises(RainError, match="rain_rate"):
         api.params_from_scene(scene)
+
+
+def test_bake_over_the_time_limit_is_refused(scene):
+    courtyard(scene)
+    scene.rain.max_bake_minutes = 0.001
+    with pytest.raises(RainError, match="min"):
+        api.bake_ambient_map(scene, bounds=((-6, -6, 0.5), (6, 6, 4.5)), spacing=0.5,
+                             directions=1024)
+    assert api.ambient_map(scene) is None
