@@ -126,3 +126,61 @@ class RAIN_OT_clear_map(bpy.types.Operator):
 
 CLASSES = (RAIN_OT_bake_map, RAIN_OT_clear_map)
 register, unregister = bpy.utils.register_classes_factory(CLASSES)
+
+
+class RAIN_OT_setup(bpy.types.Operator):
+    """Set up rain on this scene: overcast-sky world, ambient-map bake, haze in the compositor
+    and the streak layer (all or nothing: a failure undoes the steps already done)"""
+
+    bl_idname = "rain.setup"
+    bl_label = "Set Up Rain"
+    bl_options = {"REGISTER", "UNDO"}
+
+    bake: bpy.props.BoolProperty(name="Bake Map", default=True,
+                                 description="Bake the ambient map (off: keep the stored map)")
+
+    @classmethod
+    def poll(cls, context) -> bool:
+        scene = context.scene
+        if scene is None:
+            return False
+        if scene.camera is None:
+            cls.poll_message_set("The scene needs a camera")
+            return False
+        return True
+
+    def execute(self, context) -> set[str]:
+        t0 = time.perf_counter()
+        try:
+            api.setup_rain(context.scene, bake=self.bake)
+        except RainError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Rain set up in {time.perf_counter() - t0:.1f} s")
+        return {"FINISHED"}
+
+
+class RAIN_OT_remove(bpy.types.Operator):
+    """Remove all the add-on added: streaks, haze, sky world, map and preview (your world and
+    compositor nodes are restored)"""
+
+    bl_idname = "rain.remove"
+    bl_label = "Remove Rain"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context) -> bool:
+        return context.scene is not None
+
+    def execute(self, context) -> set[str]:
+        try:
+            api.remove_rain(context.scene)
+        except RainError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, "Rain removed")
+        return {"FINISHED"}
+
+
+CLASSES = CLASSES + (RAIN_OT_setup, RAIN_OT_remove)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -1,38 +1,238 @@
-"""The N-panel: View3D > Sidebar > Rain."""
+"""The N-panel: View3D > Sidebar > Rain, with sections that follow the method."""
 
 from __future__ import annotations
 
 import bpy
 
+from .. import api
+from ..physics.errors import RainError
+from ..physics.sky import cloud_base_height, extinction_per_m
+from . import map_preview
 from .bake import MAP_KEY
 
+#: Koschmieder: visibility (2% contrast) = 3.912 / sigma.
+_KOSCHMIEDER = 3.912
+_status_cache: dict = {}
 
-class RAIN_PT_main(bpy.types.Panel):
-    bl_label = "Ambient Rain"
-    bl_idname = "RAIN_PT_main"
+
+def map_state(scene) -> dict:
+    """api.map_status without the geometry hash (cheap), plus the watcher's geometry flag.
+
+    Cached on the stored map's bake time and the current settings, so a redraw of the panel
+    does not unpack a large map again."""
+    d = scene.get(MAP_KEY)
+    if d is None:
+        st = {"state": "missing", "reasons": ["no map baked"]}
+    else:
+        info = d.get("info", {})
+        try:
+            digest = api.params_from_scene(scene).digest()
+        except RainError as e:
+            digest = str(e)
+        key = (scene.name_full, str(info.get("baked_at")), float(info.get("bake_seconds", 0.0)),
+               digest)
+        st = _status_cache.get(scene.name_full)
+        if st is None or st[0] != key:
+            st = (key, api.map_status(scene, check_geometry=False))
+            _status_cache[scene.name_full] = st
+        st = dict(st[1])
+        st["reasons"] = list(st.get("reasons", []))
+        st.setdefault("shape", tuple(int(n) for n in d.get("shape", ())))
+    why = map_preview.geometry_change(scene)
+    if why and st["state"] != "missing":
+        st["state"] = "stale"
+        st["reasons"].append(why)
+    return st
+
+
+def status_lines(st: dict) -> list[tuple[str, str]]:
+    """(icon, text) lines describing a map state, for the panel."""
+    if st["state"] == "missing":
+        return [("ERROR", "No map baked: streaks have no sky light")]
+    lines = [("CHECKMARK", "Map fresh")] if st["state"] == "fresh" else \
+            [("ERROR", "Map stale: " + "; ".join(st["reasons"]))]
+    shape = "x".join(str(int(n)) for n in st.get("shape", ())) or "?"
+    lines += [
+        ("TIME", f"Baked {str(st.get('baked_at', '?')).replace('T', ' ')} "
+                 f"in {float(st.get('bake_seconds', 0.0)):.1f} s"),
+        ("LIGHTPROBE_VOLUME", f"{int(st.get('points', 0)):,} points ({shape}), "
+                              f"{int(st.get('directions', 0))} rays each"),
+        ("INFO", f"Error ~{float(st.get('error_rms', 0.0)) * 100:.2f}% of E (RMS: sampling "
+                 f"{float(st.get('error_sampling_rms', 0.0)) * 100:.2f}%, interpolation "
+                 f"{float(st.get('error_interp_rms', 0.0)) * 100:.2f}%)"),
+    ]
+    return lines
+
+
+class _RainPanel:
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "Rain"
 
+    @classmethod
+    def poll(cls, context) -> bool:
+        return context.scene is not None and hasattr(context.scene, "rain")
+
+
+class RAIN_PT_main(_RainPanel, bpy.types.Panel):
+    bl_label = "Ambient Rain"
+    bl_idname = "RAIN_PT_main"
+
     def draw(self, context) -> None:
         layout = self.layout
         s = context.scene.rain
+        row = layout.row(align=True)
+        row.menu("RAIN_MT_presets", text="Presets", icon="PRESET")
+        row.operator("rain.save_preset", text="", icon="ADD")
+        row.menu("RAIN_MT_delete_preset", text="", icon="REMOVE")
+        col = layout.column(align=True)
+        col.prop(s, "rain_rate")
+        col.prop(s, "sky_illuminance")
+        col.prop(s, "method")
+        row = layout.row(align=True)
+        row.scale_y = 1.4
+        row.operator("rain.setup", icon="OUTLINER_OB_FORCE_FIELD")
+        row.operator("rain.remove", icon="X")
+        st = map_state(context.scene)
+        icon, text = status_lines(st)[0]
+        layout.label(text=text, icon=icon)
+
+
+class RAIN_PT_sky(_RainPanel, bpy.types.Panel):
+    bl_label = "Sky"
+    bl_idname = "RAIN_PT_sky"
+    bl_parent_id = "RAIN_PT_main"
+
+    def draw(self, context) -> None:
+        layout = self.layout
+        layout.use_property_split = True
+        s = context.scene.rain
+        layout.menu("RAIN_MT_sky_presets", text="Overcast Sky Presets", icon="PRESET")
         col = layout.column()
         col.prop(s, "sky_illuminance")
+        col.prop(s, "ground_albedo")
+        col.separator()
+        col.prop(s, "cloud_base_model")
+        sub = col.column()
+        sub.active = s.cloud_base_model == "FIXED"
+        sub.prop(s, "cloud_base_height")
+        col.prop(s, "ground_level")
+        try:
+            H = cloud_base_height(api.params_from_scene(context.scene))
+            col.label(text=f"Cloud base {H:,.0f} m above ground", icon="OUTLINER_OB_VOLUME")
+        except RainError as e:
+            col.label(text=str(e), icon="ERROR")
+
+
+class RAIN_PT_rain(_RainPanel, bpy.types.Panel):
+    bl_label = "Rain"
+    bl_idname = "RAIN_PT_rain"
+    bl_parent_id = "RAIN_PT_main"
+
+    def draw(self, context) -> None:
+        layout = self.layout
+        layout.use_property_split = True
+        s = context.scene.rain
+        layout.menu("RAIN_MT_rain_presets", text="Rain Intensity Presets", icon="PRESET")
+        col = layout.column()
         col.prop(s, "rain_rate")
         col.prop(s, "aerosol_extinction")
-        col.separator()
+        col.prop(s, "extinction_model")
+        if s.extinction_model == "POWER":
+            col.prop(s, "extinction_a")
+            col.prop(s, "extinction_b")
+        else:
+            col.prop(s, "extinction_linear")
+        col.prop(s, "wind")
+        try:
+            sigma = extinction_per_m(api.params_from_scene(context.scene)) * 1000.0
+            vis = f"{_KOSCHMIEDER / sigma:,.1f} km" if sigma > 0 else "unlimited"
+            col.label(text=f"Extinction {sigma:.3f} /km, visibility {vis}", icon="INFO")
+        except RainError as e:
+            col.label(text=str(e), icon="ERROR")
+
+
+class RAIN_PT_haze(_RainPanel, bpy.types.Panel):
+    bl_label = "Haze"
+    bl_idname = "RAIN_PT_haze"
+    bl_parent_id = "RAIN_PT_main"
+
+    def draw_header(self, context) -> None:
+        self.layout.prop(context.scene.rain, "use_haze", text="")
+
+    def draw(self, context) -> None:
+        layout = self.layout
+        layout.use_property_split = True
+        s = context.scene.rain
+        layout.active = s.use_haze
+        col = layout.column()
+        col.prop(s, "aerosol_extinction")
+        col.prop(s, "method")
+        if s.method == "CONVENTIONAL":
+            col.label(text="The conventional method adds no haze (Fig. 5b)", icon="INFO")
+        else:
+            col.label(text="Haze thickens with distance, rain rate and extinction",
+                      icon="INFO")
+
+
+class RAIN_PT_streaks(_RainPanel, bpy.types.Panel):
+    bl_label = "Streaks"
+    bl_idname = "RAIN_PT_streaks"
+    bl_parent_id = "RAIN_PT_main"
+
+    def draw_header(self, context) -> None:
+        self.layout.prop(context.scene.rain, "use_streaks", text="")
+
+    def draw(self, context) -> None:
+        layout = self.layout
+        layout.use_property_split = True
+        s = context.scene.rain
+        layout.active = s.use_streaks
+        col = layout.column()
+        col.prop(s, "method")
+        col.prop(s, "streak_light")
+        col.prop(s, "drop_reflectance")
+        col.prop(s, "drop_k")
+        col.prop(s, "drop_min_diameter")
+        col.prop(s, "drop_max_diameter")
+        col.prop(s, "drop_budget")
+
+
+class RAIN_PT_map(_RainPanel, bpy.types.Panel):
+    bl_label = "Ambient Map"
+    bl_idname = "RAIN_PT_map"
+    bl_parent_id = "RAIN_PT_main"
+
+    def draw(self, context) -> None:
+        layout = self.layout
+        scene = context.scene
+        s = scene.rain
+        st = map_state(scene)
+        box = layout.box()
+        for icon, text in status_lines(st):
+            box.label(text=text, icon=icon)
+        row = layout.row(align=True)
+        row.scale_y = 1.2
+        row.operator("rain.bake_map", icon="LIGHT_SUN")
+        row.operator("rain.check_map", text="", icon="FILE_REFRESH")
+        row.operator("rain.clear_map", text="", icon="TRASH")
+        shown = map_preview.preview_object(scene) is not None
+        layout.operator("rain.map_preview", icon="HIDE_OFF" if shown else "HIDE_ON",
+                        text="Hide Map Preview" if shown else "Show Map Preview",
+                        depress=shown)
+        col = layout.column()
+        col.use_property_split = True
+        col.prop(s, "map_bounds_mode")
+        if s.map_bounds_mode == "CUSTOM":
+            col.prop(s, "map_bounds_min")
+            col.prop(s, "map_bounds_max")
+        else:
+            col.prop(s, "map_padding")
         col.prop(s, "lattice_spacing")
         col.prop(s, "direction_count")
-        col.operator("rain.bake_map", icon="LIGHT_SUN")
-        d = context.scene.get(MAP_KEY)
-        if d is not None:
-            info = d.get("info", {})
-            col.label(text=f"Map: {int(info.get('points', 0)):,} points, "
-                           f"{float(info.get('bake_seconds', 0)):.1f} s, "
-                           f"~{float(info.get('error_rms', 0)) * 100:.2f}% error")
-        col.operator("rain.clear_map", icon="TRASH")
+        col.prop(s, "seed")
+        col.prop(s, "max_lattice_points")
 
 
-CLASSES = (RAIN_PT_main,)
+CLASSES = (RAIN_PT_main, RAIN_PT_sky, RAIN_PT_rain, RAIN_PT_haze, RAIN_PT_streaks, RAIN_PT_map)
 register, unregister = bpy.utils.register_classes_factory(CLASSES)
