@@ -1,0 +1,488 @@
+"""Raindrops near the camera: sizes, fall speed, a seeded world-space rain field, streak quads.
+
+Pure numpy, no bpy. Units: diameters in mm where a name says ``_mm`` and in metres otherwise,
+speeds in m/s, times in s, positions in world metres, illuminance in lux.
+
+The rain field
+--------------
+Diameters are split into narrow bins, uniform in fall speed (at most BIN_DV m/s and
+BIN_MAX_DD mm wide), so that one velocity per bin, v_b = (wind_x, wind_y, -v(D_b)), moves the
+whole bin with an error of at most BIN_DV/2 against the drop's own Atlas speed. A bin's field at
+time t is a static field shifted by v_b t. The static field is a lattice of cubic cells (edge
+chosen per bin so a cell holds about CELL_TARGET drops); a cell's drops come from a
+counter-based hash (splitmix64) of (seed, bin, ix, iy, iz) and the drop's index k in the cell:
+no random-number-generator state anywhere, so a frame depends only on the settings, the seed
+and the time t = frame / fps. The same id at t + dt is the same drop moved by v_b dt, whatever
+the camera does, and the field never repeats (the hash of every cell is different).
+
+A cell with expected count lambda holds floor(lambda) + (u < frac(lambda)) drops (less variance
+than Poisson, the same mean), each at a uniform position in the cell with a diameter from the
+Marshall-Palmer law truncated to the bin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .camera import CameraModel
+
+#: Marshall & Palmer (1948) intercept, m^-3 mm^-1.
+N0 = 8000.0
+#: Widest fall-speed spread inside one diameter bin (m/s): per-drop speed error <= BIN_DV / 2.
+BIN_DV = 0.25
+#: Widest diameter bin (mm): bounds the culling waste of a bin's far distance.
+BIN_MAX_DD = 0.5
+#: Mean drops per hash cell.
+CELL_TARGET = 8.0
+#: Smallest on-screen streak width, in pixels (thinner drops are widened and made fainter).
+MIN_WIDTH_PX = 1.0
+
+_M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_C1 = np.uint64(0xBF58476D1CE4E5B9)
+_C2 = np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31 = np.uint64(30), np.uint64(27), np.uint64(31)
+
+
+# --- Drop sizes and speeds -------------------------------------------------------------------
+
+def mp_lambda(rain_rate) -> np.ndarray:
+    """Marshall-Palmer slope Lambda = 4.1 R^-0.21 (1/mm), R in mm/h (> 0)."""
+    return 4.1 * np.asarray(rain_rate, np.float64) ** -0.21
+
+
+def mp_density(rain_rate: float, d0_mm, d1_mm) -> np.ndarray:
+    """Drops per m^3 with diameters in [d0, d1] mm: N0/Lambda (e^-Lambda d0 - e^-Lambda d1)."""
+    if rain_rate <= 0.0:
+        return np.zeros(np.broadcast(np.asarray(d0_mm), np.asarray(d1_mm)).shape)
+    lam = float(mp_lambda(rain_rate))
+    return N0 / lam * (np.exp(-lam * np.asarray(d0_mm, np.float64))
+                       - np.exp(-lam * np.asarray(d1_mm, np.float64)))
+
+
+def fall_speed(d_mm) -> np.ndarray:
+    """Terminal fall speed (m/s) of Atlas, Srivastava & Sekhon (1973), clipped at 0:
+    v = 9.65 - 10.3 exp(-0.6 D), D in mm (sea-level air)."""
+    return np.maximum(0.0, 9.65 - 10.3 * np.exp(-0.6 * np.asarray(d_mm, np.float64)))
+
+
+def diameter_for_speed(v) -> np.ndarray:
+    """Inverse of fall_speed for 0 <= v < 9.65 m/s (mm)."""
+    return -np.log((9.65 - np.asarray(v, np.float64)) / 10.3) / 0.6
+
+
+def size_bins(d_min_mm: float, d_max_mm: float) -> np.ndarray:
+    """Bin edges (mm) from d_min to d_max, uniform in fall speed, at most BIN_DV m/s and
+    BIN_MAX_DD mm wide."""
+    v0, v1 = float(fall_speed(d_min_mm)), float(fall_speed(d_max_mm))
+    n = max(1, int(np.ceil((v1 - v0) / BIN_DV - 1e-9)))
+    inner = diameter_for_speed(np.linspace(v0, v1, n + 1)[1:-1]) if n > 1 else np.zeros(0)
+    edges = np.concatenate([[d_min_mm], inner[inner > d_min_mm], [d_max_mm]])
+    out = [edges[0]]
+    for e in edges[1:]:
+        k = int(np.ceil((e - out[-1]) / BIN_MAX_DD - 1e-9))
+        out.extend(np.linspace(out[-1], e, k + 1)[1:])
+    return np.asarray(out)
+
+
+def sample_diameter(u, lam: float, d0, d1) -> np.ndarray:
+    """Inverse CDF of exp(-lam D) truncated to [d0, d1] (mm) at uniforms u in [0, 1)."""
+    u = np.asarray(u, np.float64)
+    a = np.exp(-lam * np.asarray(d0, np.float64))
+    b = np.exp(-lam * np.asarray(d1, np.float64))
+    return -np.log(a - u * (a - b)) / lam
+
+
+def mean_fall_velocity(p) -> np.ndarray:
+    """Velocity (m/s) of the drops one sees, weighted by N(D) D^3 (the near region of a drop
+    reaches to a depth proportional to D, so its volume grows as D^3): the direction the
+    rain-shadow map is baked along."""
+    d = np.linspace(p.drop_min_diameter, p.drop_max_diameter, 512)
+    lam = float(mp_lambda(max(p.rain_rate, 1e-6)))
+    w = np.exp(-lam * d) * d ** 3
+    v = float((fall_speed(d) * w).sum() / w.sum())
+    return np.array([p.wind[0], p.wind[1], -v])
+
+
+# --- Counter-based hashing -------------------------------------------------------------------
+
+def splitmix64(x: np.ndarray) -> np.ndarray:
+    """The splitmix64 finaliser on uint64 arrays (wrapping arithmetic)."""
+    with np.errstate(over="ignore"):
+        z = np.asarray(x, np.uint64) + _GOLDEN
+        z = (z ^ (z >> _S30)) * _C1
+        z = (z ^ (z >> _S27)) * _C2
+        return z ^ (z >> _S31)
+
+
+def _u64(a) -> np.ndarray:
+    return np.asarray(a).astype(np.int64).view(np.uint64)
+
+
+def cell_hash(seed: int, bin_index, ijk: np.ndarray) -> np.ndarray:
+    """uint64 key of cells (N, 3) int64; ``bin_index`` a scalar or one per cell."""
+    h = splitmix64(np.uint64(seed) ^ np.uint64(0xA0761D6478BD642F))
+    h = splitmix64(h ^ _u64(np.broadcast_to(bin_index, (len(ijk),))))
+    ijk = _u64(ijk)
+    h = splitmix64(h ^ ijk[:, 0])
+    h = splitmix64(h ^ ijk[:, 1])
+    return splitmix64(h ^ ijk[:, 2])
+
+
+def unit_float(h: np.ndarray, bits: int = 53, shift: int = 11) -> np.ndarray:
+    """Uniform [0, 1) from ``bits`` bits of h starting at bit ``shift``."""
+    mask = np.uint64((1 << bits) - 1)
+    return ((h >> np.uint64(shift)) & mask).astype(np.float64) * (1.0 / (1 << bits))
+
+
+# --- Bins of the field -----------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class FieldBins:
+    """The bins of one rain field: edges (mm), densities (m^-3), cell edges (m), velocities."""
+
+    edges: np.ndarray      # (B+1,) mm
+    density: np.ndarray    # (B,) drops per m^3
+    cell: np.ndarray       # (B,) m
+    velocity: np.ndarray   # (B, 3) m/s
+    lam: float             # Marshall-Palmer Lambda, 1/mm
+
+
+def field_bins(p) -> FieldBins:
+    edges = size_bins(p.drop_min_diameter, p.drop_max_diameter)
+    if p.rain_rate <= 0:
+        dens = np.zeros(len(edges) - 1)
+        lam = 1.0
+    else:
+        lam = float(mp_lambda(p.rain_rate))
+        dens = mp_density(p.rain_rate, edges[:-1], edges[1:])
+    with np.errstate(divide="ignore"):
+        cell = np.where(dens > 0, np.cbrt(CELL_TARGET / np.maximum(dens, 1e-300)), np.inf)
+    # One speed per bin: the mid speed of the bin's speed range (error <= BIN_DV / 2).
+    vb = 0.5 * (fall_speed(edges[:-1]) + fall_speed(edges[1:]))
+    vel = np.stack([np.full_like(vb, p.wind[0]), np.full_like(vb, p.wind[1]), -vb], axis=1)
+    return FieldBins(edges=edges, density=dens, cell=cell, velocity=vel, lam=lam)
+
+
+# --- Culling against the camera --------------------------------------------------------------
+
+def _inv3(R: np.ndarray) -> np.ndarray:
+    """Inverse of a 3x3 matrix by its adjugate (np.linalg.inv goes through LAPACK, whose
+    thread start-up costs milliseconds on a busy machine)."""
+    a, b, c = R[0]
+    d, e, f = R[1]
+    g, h, i = R[2]
+    adj = np.array([[e * i - f * h, c * h - b * i, b * f - c * e],
+                    [f * g - d * i, a * i - c * g, c * d - a * f],
+                    [d * h - e * g, b * g - a * h, a * e - b * d]])
+    return adj / (a * adj[0, 0] + b * adj[1, 0] + c * adj[2, 0])
+
+
+def _camera_frame(cam: CameraModel):
+    M = np.asarray(cam.matrix, np.float64)
+    return M[:3, 3], _inv3(M[:3, :3])
+
+
+def _apply(P: np.ndarray, t: np.ndarray, RT: np.ndarray) -> np.ndarray:
+    """(P - t) @ RT without BLAS (a 3-wide matmul is cheaper as column operations)."""
+    out = np.empty_like(P)
+    x = P[:, 0] - t[0]
+    y = P[:, 1] - t[1]
+    z = P[:, 2] - t[2]
+    for j in range(3):
+        np.multiply(x, RT[0, j], out=out[:, j])
+        out[:, j] += y * RT[1, j]
+        out[:, j] += z * RT[2, j]
+    return out
+
+
+def _far_limit(cam: CameraModel, d_m) -> np.ndarray:
+    return np.minimum(cam.visible_distance(d_m), cam.clip_end)
+
+
+def _cells_near(cam: CameraModel, cell: float, shift: np.ndarray, near: float, far: float,
+                pad: float, cam_t: np.ndarray, RinvT: np.ndarray) -> np.ndarray:
+    """Integer cells (N, 3) of a lattice of edge ``cell``, displaced by ``shift``, that may hold
+    points of the frustum [near, far] grown by ``pad`` metres."""
+    corners = cam.corners(near, far)
+    lo = np.floor((corners.min(axis=0) - pad - shift) / cell).astype(np.int64)
+    hi = np.floor((corners.max(axis=0) + pad - shift) / cell).astype(np.int64)
+    n = hi - lo + 1
+    if np.prod(n.astype(np.float64)) > 5e7:
+        raise MemoryError("rain field query too large")
+    g = np.indices(tuple(int(v) for v in n)).reshape(3, -1).T + lo
+    c = _apply((g + 0.5) * cell + shift, cam_t, RinvT)
+    depth = -c[:, 2]
+    r = 0.5 * np.sqrt(3.0) * cell + pad
+    x0, x1, y0, y1 = cam.frame
+    ok = (depth >= near - r) & (depth <= far + r)
+    ok &= (c[:, 0] - x1 * depth) <= r * np.hypot(1.0, x1)
+    ok &= (x0 * depth - c[:, 0]) <= r * np.hypot(1.0, x0)
+    ok &= (c[:, 1] - y1 * depth) <= r * np.hypot(1.0, y1)
+    ok &= (y0 * depth - c[:, 1]) <= r * np.hypot(1.0, y0)
+    return g[ok]
+
+
+def _expand(ch: np.ndarray, lam: np.ndarray):
+    """Per-drop (cell row, drop hash) of cells with expected counts lam (one per cell):
+    floor(lam) + (u < frac(lam)) drops each."""
+    base = np.floor(lam)
+    counts = (base + (unit_float(splitmix64(ch ^ np.uint64(0x632BE59BD9B4E019)))
+                      < lam - base)).astype(np.int64)
+    total = int(counts.sum())
+    row = np.repeat(np.arange(len(ch)), counts)
+    start = np.cumsum(counts) - counts
+    k = np.arange(total, dtype=np.int64) - np.repeat(start, counts)
+    with np.errstate(over="ignore"):
+        ids = splitmix64(ch[row] ^ (_u64(k + 1) * _GOLDEN))
+    return row, ids
+
+
+def _cell_drops(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray, t: float):
+    """Positions (N, 3) at time t, ids and bins of every drop of the given cells."""
+    cb = np.asarray(cell_bins, np.int64)
+    ch = cell_hash(p.seed, cb, cells)
+    s_c = bins.cell[cb]
+    row, ids = _expand(ch, bins.density[cb] * s_c ** 3)
+    base = cells * s_c[:, None] + bins.velocity[cb] * t
+    # 3 x 21 bits of one hash place the drop in its cell (cell / 2^21: micrometres).
+    hp = splitmix64(ids)
+    sr = s_c[row]
+    P = base[row]
+    P[:, 0] += unit_float(hp, 21, 1) * sr
+    P[:, 1] += unit_float(hp, 21, 22) * sr
+    P[:, 2] += unit_float(hp, 21, 43) * sr
+    return P, ids, cb[row]
+
+
+def _diameters(bins: FieldBins, ids: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Each drop's diameter (m): Marshall-Palmer truncated to its bin, from its own hash."""
+    hd = splitmix64(ids ^ np.uint64(0x5851F42D4C957F2D))
+    return sample_diameter(unit_float(hd, 32, 0), bins.lam, bins.edges[b],
+                           bins.edges[b + 1]) / 1000.0
+
+
+def drops_of_cells(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray,
+                   t: float) -> dict:
+    """Every drop of the given cells (N, 3) of bins ``cell_bins`` at time t: positions (m),
+    diameters (m), ids (uint64), bins. The static field is shifted by v_b t."""
+    P, ids, b = _cell_drops(p, bins, cells, cell_bins, t)
+    return dict(positions=P, diameters=_diameters(bins, ids, b), ids=ids,
+                bins=b.astype(np.int32))
+
+
+def box_drops(p, lo, hi, t: float = 0.0, bins: FieldBins | None = None) -> dict:
+    """All drops of the field inside the box [lo, hi] at time t (for tests and tools)."""
+    bins = field_bins(p) if bins is None else bins
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    cl, bl = [], []
+    for b in np.nonzero(bins.density > 0)[0]:
+        s, shift = bins.cell[b], bins.velocity[b] * t
+        i0 = np.floor((lo - shift) / s).astype(np.int64)
+        i1 = np.floor((hi - shift) / s).astype(np.int64)
+        g = np.indices(tuple(int(v) for v in i1 - i0 + 1)).reshape(3, -1).T + i0
+        cl.append(g)
+        bl.append(np.full(len(g), b))
+    if not cl:
+        return _empty()
+    d = drops_of_cells(p, bins, np.concatenate(cl), np.concatenate(bl), t)
+    P = d["positions"]
+    keep = np.all((P >= lo) & (P < hi), axis=1)
+    return {k: a[keep] for k, a in d.items()}
+
+
+def _empty() -> dict:
+    return dict(positions=np.zeros((0, 3)), velocities=np.zeros((0, 3)), diameters=np.zeros(0),
+                ids=np.zeros(0, np.uint64), bins=np.zeros(0, np.int32), depth=np.zeros(0))
+
+
+# --- The drops of one instant ----------------------------------------------------------------
+
+def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=None,
+                bins: FieldBins | None = None) -> dict:
+    """All drops of the field at time t (s) whose streak can be resolved by the camera.
+
+    A drop is kept when its centre is in front of the camera between clip_start and
+    min(clip_end, visible_distance(D)), inside the image grown by its streak's half length
+    (so a streak entering from outside the frame is drawn), and (with ``shadow``, a
+    RainShadow) above the highest blocker on its fall column.
+
+    Returns positions (N, 3) m, velocities (N, 3) m/s, diameters (N,) m, ids (N,) uint64,
+    bins (N,) int, u_keep (N,) uniforms for the drop budget, and the time.
+    """
+    bins = field_bins(p) if bins is None else bins
+    near = float(cam.clip_start)
+    speeds = np.linalg.norm(bins.velocity, axis=1)
+    cam_t, Rinv = _camera_frame(cam)
+    RinvT = Rinv.T
+    cl, bl = [], []
+    for b in np.nonzero(bins.density > 0)[0]:
+        far_b = float(_far_limit(cam, bins.edges[b + 1] / 1000.0))
+        if far_b <= near:
+            continue
+        pad = 0.5 * speeds[b] * exposure + bins.edges[b + 1] / 1000.0
+        cells = _cells_near(cam, float(bins.cell[b]), bins.velocity[b] * t, near, far_b, pad,
+                            cam_t, RinvT)
+        cl.append(cells)
+        bl.append(np.full(len(cells), b))
+    if not cl or sum(len(c) for c in cl) == 0:
+        out = _empty()
+    else:
+        P, ids, b = _cell_drops(p, bins, np.concatenate(cl), np.concatenate(bl), t)
+        c = _apply(P, cam_t, RinvT)
+        depth = -c[:, 2]
+        far_b = np.array([_far_limit(cam, e / 1000.0) for e in bins.edges[1:]])
+        idx = np.nonzero((depth >= near) & (depth <= far_b[b]))[0]
+        P, ids, b, c, depth = P[idx], ids[idx], b[idx], c[idx], depth[idx]
+        D = _diameters(bins, ids, b)
+        ok = depth <= _far_limit(cam, D)
+        x0, x1, y0, y1 = cam.frame
+        # Image rectangle grown by the streak's half length on screen (slope units).
+        inv = 1.0 / depth
+        m = (0.5 * exposure) * speeds[b] * inv + D * inv + cam.pixel_angle
+        sx, sy = c[:, 0] * inv, c[:, 1] * inv
+        ok &= (sx >= x0 - m) & (sx <= x1 + m) & (sy >= y0 - m) & (sy <= y1 + m)
+        idx = np.nonzero(ok)[0]
+        b = b[idx]
+        out = dict(positions=P[idx], velocities=bins.velocity[b], diameters=D[idx],
+                   ids=ids[idx], bins=b.astype(np.int32), depth=depth[idx])
+    if shadow is not None and len(out["ids"]):
+        keep = shadow.is_open(out["positions"])
+        out = {k: a[keep] for k, a in out.items()}
+    out["u_keep"] = unit_float(splitmix64(out["ids"] ^ np.uint64(0xD1B54A32D192ED03)))
+    out["time"] = float(t)
+    return out
+
+
+def apply_budget(drops: dict, budget: int) -> tuple[dict, float]:
+    """Keep at most ``budget`` drops, chosen by each drop's own hash (the same drops stay chosen
+    from frame to frame), and return the opacity scale N / kept that keeps the mean
+    contribution of the layer unchanged (1 when nothing is dropped)."""
+    n = len(drops["ids"])
+    if n <= budget:
+        return drops, 1.0
+    if budget <= 0:
+        return {k: (a[:0] if isinstance(a, np.ndarray) else a) for k, a in drops.items()}, 1.0
+    keep = np.argpartition(drops["u_keep"], budget - 1)[:budget]
+    keep.sort()
+    out = {k: (a[keep] if isinstance(a, np.ndarray) else a) for k, a in drops.items()}
+    return out, n / budget
+
+
+# --- What each streak looks like -------------------------------------------------------------
+
+def streak_width(cam: CameraModel, positions, diameters, min_px: float = MIN_WIDTH_PX,
+                 depth=None):
+    """World width (m) of each streak: D, but at least min_px pixels at the drop's depth."""
+    if depth is None:
+        depth = -cam.to_camera(positions)[:, 2]
+    return np.maximum(np.asarray(diameters, np.float64), (min_px * cam.pixel_angle) * depth)
+
+
+def time_coverage(diameters, speeds, exposure: float) -> np.ndarray:
+    """Garg & Nayar's per-pixel time coverage min(1, D / (v T)); 1 for a zero exposure."""
+    D = np.asarray(diameters, np.float64)
+    vT = np.asarray(speeds, np.float64) * float(exposure)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = np.where(vT > 0, D / np.where(vT > 0, vT, 1.0), 1.0)
+    return np.minimum(1.0, a)
+
+
+def streak_opacity(diameters, speeds, widths, exposure: float, reflectance: float,
+                   budget_scale: float = 1.0) -> np.ndarray:
+    """Material alpha of each streak: min(1, a * r * (D / width) * budget_scale).
+
+    Per covered pixel and moment a drop shows I_v = r I_R + (1 - r) I_T; over the exposure a
+    pixel is covered for a fraction a, so pixel = a r I_R + (1 - a r) I_T: an alpha-over with
+    alpha = a r of the emission I_R. A streak widened to one pixel is made fainter by D/width
+    and a thinned-out layer (drop budget) brighter by N/kept, so the mean is kept (the clip at
+    1 only binds for streaks that are already opaque).
+    """
+    a = time_coverage(diameters, speeds, exposure)
+    wf = np.asarray(diameters, np.float64) / np.asarray(widths, np.float64)
+    return np.minimum(1.0, a * reflectance * wf * budget_scale)
+
+
+def streak_quads(cam: CameraModel, positions, velocities, diameters, widths,
+                 exposure: float, origin=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """(N, 4, 3) float32 corners of camera-facing quads from the drop's place at shutter open
+    (t - T/2) to shutter close (t + T/2), each end grown by D/2: length v T + D, width
+    ``widths``. Coordinates relative to ``origin`` (the mesh object's location).
+
+    The quad's side is fall x view (normalised), so it faces the camera around the streak's
+    axis; looking straight along the fall line the camera's x axis is used instead."""
+    o = np.asarray(origin, np.float64)
+    P = (np.asarray(positions, np.float64) - o).astype(np.float32)
+    V = np.asarray(velocities, np.float32)
+    D = np.asarray(diameters, np.float32)
+    speed = np.sqrt(np.einsum("ij,ij->i", V, V))
+    moving = speed > 0
+    fall = V / np.where(moving, speed, 1.0)[:, None]
+    if not moving.all():
+        fall[~moving] = (0.0, 0.0, -1.0)
+    view = P - (np.asarray(cam.position, np.float64) - o).astype(np.float32)
+    side = np.empty_like(P)
+    side[:, 0] = fall[:, 1] * view[:, 2] - fall[:, 2] * view[:, 1]
+    side[:, 1] = fall[:, 2] * view[:, 0] - fall[:, 0] * view[:, 2]
+    side[:, 2] = fall[:, 0] * view[:, 1] - fall[:, 1] * view[:, 0]
+    n = np.sqrt(np.einsum("ij,ij->i", side, side))
+    bad = n < 1e-12
+    if bad.any():
+        cam_x = np.asarray(cam.matrix, np.float64)[:3, 0]
+        side[bad] = cam_x / np.linalg.norm(cam_x)
+        n[bad] = 1.0
+    side *= (0.5 * np.asarray(widths, np.float32) / n)[:, None]
+    fall *= (0.5 * float(exposure) * speed + 0.5 * D)[:, None]
+    Q = np.empty((len(P), 4, 3), np.float32)
+    a = P - fall
+    b = P + fall
+    np.subtract(a, side, out=Q[:, 0])
+    np.add(a, side, out=Q[:, 1])
+    np.add(b, side, out=Q[:, 2])
+    np.subtract(b, side, out=Q[:, 3])
+    return Q
+
+
+def streak_layer(p, cam: CameraModel, t: float, exposure: float, shadow=None,
+                 sample_E=None, sky_E=None, bins: FieldBins | None = None) -> dict:
+    """The drops of one instant with everything a renderer needs.
+
+    ``sample_E(points) -> lux`` gives E_R (the ambient-light map); ``sky_E(z) -> lux`` is the
+    fall-back without a map. PHYSICAL: E_R per drop ('PER_DROP') or one value at the centroid
+    of the frame's drops ('CENTER', the paper's single value), r = drop_reflectance.
+    CONVENTIONAL (paper Fig. 5b): E_R = sky_illuminance everywhere, r = 0.5.
+
+    Adds to field_drops' dict: E_R (lux), widths (m), opacity (alpha), emission (k E_R in
+    cd/m^2), count_total (before the budget), budget_scale, exposure, light_source.
+    """
+    drops = field_drops(p, cam, t, exposure, shadow, bins)
+    total = len(drops["ids"])
+    drops, scale = apply_budget(drops, int(p.drop_budget))
+    P, D = drops["positions"], drops["diameters"]
+    speed = np.sqrt(np.einsum("ij,ij->i", drops["velocities"], drops["velocities"]))
+    if p.method == "CONVENTIONAL":
+        E = np.full(len(D), float(p.sky_illuminance))
+        r = 0.5
+        source = "constant"
+    else:
+        r = float(p.drop_reflectance)
+        if p.streak_light == "CENTER" and len(D):
+            Q = P.mean(axis=0, keepdims=True)
+        else:
+            Q = P
+        if sample_E is not None:
+            E, source = np.asarray(sample_E(Q), np.float64), "map"
+        elif sky_E is not None:
+            E, source = np.asarray(sky_E(Q[:, 2]), np.float64), "open sky"
+        else:
+            E, source = np.full(len(Q), float(p.sky_illuminance)), "constant"
+        if len(E) != len(D):
+            E = np.full(len(D), float(E[0]) if len(E) else 0.0)
+    W = streak_width(cam, P, D, depth=drops.get("depth"))
+    drops.update(
+        E_R=E, widths=W, opacity=streak_opacity(D, speed, W, exposure, r, scale),
+        emission=float(p.drop_k) * E, count_total=total, budget_scale=scale,
+        exposure=float(exposure), light_source=source)
+    return drops

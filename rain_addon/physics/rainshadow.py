@@ -1,0 +1,132 @@
+"""The rain-shadow map: the highest occluder on each fall column, so no rain falls under roofs.
+
+Pure numpy. A fall column is the line through a point along the fall direction d (a unit
+vector with d_z < 0). Columns are named by where they cross the plane z = Z_REF: a point P lies
+on the column q = P_xy - (d_xy / d_z) (P_z - Z_REF) (a shear; vertical columns without wind).
+The map stores, on a square grid of q, the height of the first hit of a ray cast down the
+column from above the scene: the highest occluder on the column. A drop at P exists only if
+P_z is above that height: otherwise its upstream ray (against its velocity) hits geometry.
+
+The grid is aligned to multiples of its spacing in a world-fixed frame, so a column's height
+does not depend on the bounds a map was baked over: two bakes over different regions agree
+wherever they overlap (frames rendered in any order or process see the same rain).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+#: Height of a column with nothing on it.
+NO_BLOCKER = -1.0e30
+#: World z of the plane that names the columns.
+Z_REF = 0.0
+#: Finest grid spacing (m); coarser by powers of two when the region needs more than MAX_CELLS.
+SPACING = 0.05
+MAX_CELLS = 1 << 20
+
+
+def column_coords(points, direction) -> np.ndarray:
+    """(N, 2) column coordinates q of world points along the fall direction."""
+    P = np.asarray(points, np.float64).reshape(-1, 3)
+    d = np.asarray(direction, np.float64)
+    slope = d[:2] / d[2]
+    return P[:, :2] - slope[None, :] * (P[:, 2:3] - Z_REF)
+
+
+def fall_direction(velocity) -> np.ndarray:
+    """Unit fall direction of a velocity; straight down when it does not fall (v_z >= 0)."""
+    v = np.asarray(velocity, np.float64)
+    if not v[2] < -1e-9:
+        return np.array([0.0, 0.0, -1.0])
+    return v / np.linalg.norm(v)
+
+
+def grid_for_bounds(lo, hi, direction, spacing: float = SPACING,
+                    max_cells: int = MAX_CELLS) -> tuple[np.ndarray, float, tuple[int, int]]:
+    """(origin (2,), spacing, shape) of a world-aligned grid covering the columns of the box
+    [lo, hi]. The spacing doubles until the grid has at most max_cells cells."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])])
+    q = column_coords(corners, direction)
+    qlo, qhi = q.min(axis=0), q.max(axis=0)
+    h = float(spacing)
+    while True:
+        i0 = np.floor(qlo / h).astype(np.int64)
+        i1 = np.ceil(qhi / h).astype(np.int64)
+        shape = tuple(int(v) for v in (i1 - i0 + 1))
+        if shape[0] * shape[1] <= max_cells:
+            return i0 * h, h, shape
+        h *= 2.0
+
+
+def column_centres(origin, spacing: float, shape) -> np.ndarray:
+    """(nx*ny, 2) column coordinates of the cell centres (x slowest)."""
+    ax = [origin[i] + spacing * np.arange(shape[i]) for i in range(2)]
+    g = np.meshgrid(*ax, indexing="ij")
+    return np.stack([g[0].ravel(), g[1].ravel()], axis=1)
+
+
+def column_rays(q, direction, z_top: float) -> np.ndarray:
+    """(N, 3) starts, at height z_top, of rays cast down the columns q along the direction."""
+    d = np.asarray(direction, np.float64)
+    q = np.asarray(q, np.float64).reshape(-1, 2)
+    xy = q + (d[:2] / d[2])[None, :] * (z_top - Z_REF)
+    return np.concatenate([xy, np.full((len(q), 1), z_top)], axis=1)
+
+
+@dataclasses.dataclass
+class RainShadow:
+    """Highest blocker height (world z) on each fall column of a grid."""
+
+    origin: np.ndarray      # (2,) column coordinates of cell [0, 0] (its centre)
+    spacing: float          # m
+    heights: np.ndarray     # (nx, ny) world z, NO_BLOCKER where the column is open
+    direction: np.ndarray   # (3,) unit fall direction
+    info: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.heights.shape)
+
+    def blocker_height(self, points) -> np.ndarray:
+        """Height of the highest blocker on each point's column (nearest cell); NO_BLOCKER
+        outside the grid."""
+        q = column_coords(points, self.direction)
+        ij = np.rint((q - self.origin) / self.spacing).astype(np.int64)
+        nx, ny = self.shape
+        inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+        out = np.full(len(q), NO_BLOCKER)
+        out[inside] = self.heights[ij[inside, 0], ij[inside, 1]]
+        return out
+
+    def is_open(self, points) -> np.ndarray:
+        """True where nothing is above the point on its fall column (rain can be there)."""
+        P = np.asarray(points, np.float64).reshape(-1, 3)
+        return P[:, 2] > self.blocker_height(P)
+
+    def covers(self, lo, hi) -> bool:
+        """Whether the grid holds every column of the box [lo, hi]."""
+        o, h, shape = grid_for_bounds(lo, hi, self.direction, self.spacing, 1 << 62)
+        i0 = np.rint((o - self.origin) / self.spacing)
+        return bool(np.all(i0 >= 0) and np.all(i0 + np.array(shape) <= np.array(self.shape)))
+
+    def to_dict(self) -> dict:
+        return {"origin": np.asarray(self.origin, np.float64),
+                "spacing": float(self.spacing),
+                "shape": np.asarray(self.shape, np.int32),
+                "heights": np.ascontiguousarray(self.heights, np.float64).ravel(),
+                "direction": np.asarray(self.direction, np.float64),
+                "info": dict(self.info)}
+
+    @classmethod
+    def from_dict(cls, d) -> "RainShadow":
+        shape = tuple(int(v) for v in np.asarray(d["shape"]))
+        info = {}
+        for k, v in dict(d.get("info", {})).items():
+            info[k] = v.to_list() if hasattr(v, "to_list") else v
+        return cls(origin=np.array(d["origin"], np.float64), spacing=float(d["spacing"]),
+                   heights=np.array(d["heights"], np.float64).reshape(shape),
+                   direction=np.array(d["direction"], np.float64), info=info)
