@@ -128,6 +128,67 @@ CLASSES = (RAIN_OT_bake_map, RAIN_OT_clear_map)
 register, unregister = bpy.utils.register_classes_factory(CLASSES)
 
 
+# --- Haze and sky world (issue 3: blender/compositor.py, blender/world.py) ----------------------
+
+class _ApiOperator(bpy.types.Operator):
+    """Runs one api function on the context scene, reporting RainError."""
+
+    bl_options = {"REGISTER", "UNDO"}
+    _call = None
+
+    def execute(self, context) -> set[str]:
+        try:
+            type(self)._call(context.scene)
+        except RainError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+class RAIN_OT_build_haze(_ApiOperator):
+    """Add the rain haze to the compositor (your own nodes stay connected around it)"""
+
+    bl_idname = "rain.build_haze"
+    bl_label = "Add Rain Haze"
+    _call = staticmethod(api.build_haze)
+
+    @classmethod
+    def poll(cls, context) -> bool:
+        if context.scene is None or context.scene.camera is None:
+            cls.poll_message_set("The scene needs a camera: its position sets the airlight")
+            return False
+        return True
+
+
+class RAIN_OT_remove_haze(_ApiOperator):
+    """Remove the rain haze and restore the compositor as it was"""
+
+    bl_idname = "rain.remove_haze"
+    bl_label = "Remove Rain Haze"
+    _call = staticmethod(api.remove_haze)
+
+
+class RAIN_OT_setup_sky_world(_ApiOperator):
+    """Light the scene with the CIE overcast sky at the set illuminance (your world is kept)"""
+
+    bl_idname = "rain.setup_sky_world"
+    bl_label = "Use Overcast Sky"
+    _call = staticmethod(api.setup_sky_world)
+
+
+class RAIN_OT_restore_world(_ApiOperator):
+    """Put back the world and exposure the scene had before the overcast sky"""
+
+    bl_idname = "rain.restore_world"
+    bl_label = "Restore World"
+    _call = staticmethod(api.restore_world)
+
+
+CLASSES = CLASSES + (RAIN_OT_build_haze, RAIN_OT_remove_haze, RAIN_OT_setup_sky_world,
+                     RAIN_OT_restore_world)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)
+
+
 class RAIN_OT_setup(bpy.types.Operator):
     """Set up rain on this scene: overcast-sky world, ambient-map bake, haze in the compositor
     and the streak layer (all or nothing: a failure undoes the steps already done)"""

@@ -1,0 +1,540 @@
+"""The rain haze as the add-on's own compositor node group, and the slot for the streak layer.
+
+The haze group "Ambient Rain Haze" (a CompositorNodeTree used through a CompositorNodeGroup node)
+evaluates physics/haze.py's formula in float32:
+
+    x   = sigma * (d + 1e10 * [d > d_bg])          background counts as infinitely far
+    f   = 1 - e^(-x) = 2 t / (1 + t),  t = tanh(x / 2)   (accurate for tiny x, no 1 - exp)
+    rgb = rgb0 (1 - f) + A * alpha * f,   alpha kept   (premultiplied consistent)
+
+Inputs Image, Alpha, Depth come from Render Layers; Sigma (1/scene unit), Airlight (Blender
+radiance) and Background Depth are values on the group node, updated without a rebuild: by
+settings.UPDATE_HOOKS when a setting changes and by handlers.MAP_HOOKS when a map is baked. For
+an animated camera the Airlight and Background Depth follow it frame by frame as LINEAR
+keyframes on the node's inputs, one per frame of the scene's range, written on each update
+(the camera is stepped through the frames under camera.frames_sampled). Not a frame handler:
+in an animation render (bpy 5.0.1) the compositor of frame N used the node values from before
+render_pre of frame N, so values set in render_pre, frame_change_pre or frame_change_post came
+one frame late, while F-curves are evaluated with the frame (tests/blender/test_compositor.py
+renders such an animation). A render_pre handler refreshes the values of a still camera.
+d_bg = 0.999 clip_end: Cycles writes 1e10 for the world,
+EEVEE about clip_end, so both come out as pure airlight with no inf or NaN. sigma = 0 gives
+x = 0, f = 0 exactly and the image unchanged; the 'CONVENTIONAL' method and use_haze = False set
+sigma = 0.
+
+E_hv (the horizontal sky illuminance at the camera) is read from the stored ambient-light map
+when the camera is inside the map's box, else cast directly (api.sky_illuminance).
+
+Tree handling: with no compositor tree, the add-on makes its own ("Ambient Rain Compositor":
+Render Layers -> haze -> Group Output) and removal unsets and deletes it. With a user tree, the
+haze node goes right after the Render Layers Image output: every link from RL.Image is rewired to
+come from the haze node; removal links RL.Image back to the same sockets and deletes only the
+add-on's nodes. What removal restores (pass flags, film transparency, use_compositing) is kept as
+custom properties on the add-on's nodes, which are marked with ROLE_KEY.
+"""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+
+from ..physics import haze as hz
+from ..physics.errors import RainError
+
+GROUP_NAME = "Ambient Rain Haze"
+TREE_NAME = "Ambient Rain Compositor"
+#: Custom property naming the role of each node the add-on adds to a compositor tree.
+ROLE_KEY = "ambient_rain_role"
+#: Bumped when the group's inside changes, so an old file's group is rebuilt.
+GROUP_VERSION = 1
+
+_FLOAT_INPUTS = (
+    # name, default, description
+    ("Alpha", 1.0, "Render Layers alpha (1 for an opaque film)"),
+    ("Depth", 0.0, "Render Layers depth, scene units"),
+    ("Sigma", 0.0, "Extinction sigma per scene unit (0: image unchanged)"),
+    ("Airlight", 0.0, "Airlight A = k_s E_hv / 110, Blender radiance"),
+    ("Background Depth", 1.0e9, "Depths above this count as the world background (infinite)"),
+)
+
+
+# --- The node group -----------------------------------------------------------------------------
+
+def haze_group() -> bpy.types.NodeTree:
+    """The add-on's haze node group, created (or rebuilt if from an older version) on demand."""
+    ng = bpy.data.node_groups.get(GROUP_NAME)
+    if ng is not None and ng.bl_idname == "CompositorNodeTree" \
+            and ng.get("ambient_rain_version") == GROUP_VERSION:
+        return ng
+    if ng is None or ng.bl_idname != "CompositorNodeTree":
+        ng = bpy.data.node_groups.new(GROUP_NAME, "CompositorNodeTree")
+    _build_group(ng)
+    return ng
+
+
+def _build_group(ng) -> None:
+    ng.nodes.clear()
+    ng.interface.clear()
+    ng.interface.new_socket(name="Image", in_out="INPUT", socket_type="NodeSocketColor")
+    for name, default, desc in _FLOAT_INPUTS:
+        s = ng.interface.new_socket(name=name, in_out="INPUT", socket_type="NodeSocketFloat")
+        s.default_value = default
+        s.description = desc
+    ng.interface.new_socket(name="Image", in_out="OUTPUT", socket_type="NodeSocketColor")
+    N, L = ng.nodes, ng.links
+    gi = N.new("NodeGroupInput")
+    go = N.new("NodeGroupOutput")
+    gi.location, go.location = (-900, 0), (700, 0)
+
+    def math(op, a, b=None, loc=(0, 0), c=None):
+        n = N.new("ShaderNodeMath")
+        n.operation = op
+        n.location = loc
+        for i, v in enumerate((a, b, c)):
+            if v is None:
+                continue
+            if isinstance(v, (int, float)):
+                n.inputs[i].default_value = float(v)
+            else:
+                L.new(v, n.inputs[i])
+        return n.outputs[0]
+
+    gt = math("GREATER_THAN", gi.outputs["Depth"], gi.outputs["Background Depth"], (-700, 100))
+    d = math("MULTIPLY_ADD", gt, hz.BACKGROUND_DEPTH, (-550, 100), c=gi.outputs["Depth"])
+    x = math("MULTIPLY", d, gi.outputs["Sigma"], (-400, 100))
+    t = math("TANH", math("MULTIPLY", x, 0.5, (-250, 100)), None, (-100, 100))
+    f = math("DIVIDE", math("MULTIPLY", t, 2.0, (50, 150)), math("ADD", t, 1.0, (50, 50)),
+             (200, 100))
+    aa = math("MULTIPLY", gi.outputs["Airlight"], gi.outputs["Alpha"], (200, -100))
+    mix = N.new("ShaderNodeMix")
+    mix.data_type, mix.blend_type, mix.clamp_factor = "RGBA", "MIX", False
+    mix.location = (350, 0)
+    sock = {s.identifier: s for s in mix.inputs}
+    L.new(f, sock["Factor_Float"])
+    L.new(gi.outputs["Image"], sock["A_Color"])
+    L.new(aa, sock["B_Color"])
+    sa = N.new("CompositorNodeSetAlpha")
+    sa.location = (520, 0)
+    sa.inputs["Type"].default_value = "Replace Alpha"
+    L.new(next(s for s in mix.outputs if s.identifier == "Result_Color"), sa.inputs["Image"])
+    L.new(gi.outputs["Alpha"], sa.inputs["Alpha"])
+    L.new(sa.outputs["Image"], go.inputs["Image"])
+    ng["ambient_rain_version"] = GROUP_VERSION
+
+
+# --- Finding the add-on's nodes -------------------------------------------------------------------
+
+def _role(tree, role: str):
+    if tree is None:
+        return None
+    return next((n for n in tree.nodes if n.get(ROLE_KEY) == role), None)
+
+
+def haze_node(scene):
+    """The haze group node in the scene's compositor tree, or None."""
+    return _role(scene.compositing_node_group, "haze")
+
+
+def _main_rlayers(tree, scene):
+    rls = [n for n in tree.nodes if n.bl_idname == "CompositorNodeRLayers"
+           and n.get(ROLE_KEY) is None and (n.scene is None or n.scene == scene)]
+    if not rls:
+        return None
+    linked = [n for n in rls if n.outputs["Image"].is_linked]
+    return min(linked or rls, key=lambda n: n.name)
+
+
+def _view_layer(scene, rl):
+    return scene.view_layers.get(rl.layer) or scene.view_layers[0]
+
+
+# --- Values --------------------------------------------------------------------------------------
+
+def camera_illuminance(scene, positions) -> np.ndarray:
+    """E_hv (lux) at world positions (N, 3): the stored map inside its box, else cast directly
+    (one occluder for all the positions)."""
+    from .. import api
+    P = np.asarray(positions, np.float64).reshape(-1, 3)
+    E = np.empty(len(P))
+    rest = np.ones(len(P), bool)
+    amap = api.ambient_map(scene)
+    if amap is not None:
+        lo, hi = amap.bounds
+        tol = 1e-6 * float(np.max(amap.spacing))
+        inside = np.all((P >= lo - tol) & (P <= hi + tol), axis=1)
+        if inside.any():
+            E[inside] = amap.sample(P[inside])
+        rest = ~inside
+    if rest.any():
+        E[rest] = api.sky_illuminance(P[rest], scene)
+    return E
+
+
+def camera_position(scene) -> np.ndarray:
+    """The scene camera's world position at the scene's current frame.
+
+    Read from the evaluated depsgraph, which evaluates the current frame first: in render_pre
+    of an animation render the original camera still holds the previous frame's transform."""
+    cam = scene.camera
+    ctx = bpy.context
+    if getattr(ctx, "scene", None) == scene and getattr(ctx, "view_layer", None) is not None:
+        cam = cam.evaluated_get(ctx.evaluated_depsgraph_get())
+    return np.array(cam.matrix_world.translation, np.float64)
+
+
+def _animated(ob) -> bool:
+    while ob is not None:
+        if ob.animation_data is not None or ob.constraints:
+            return True
+        ob = ob.parent
+    return False
+
+
+def camera_track(scene):
+    """(frames, positions (F, 3), clip_end (F,)) of an animated camera over the frame range, or
+    None for a still camera (or a one-frame range)."""
+    from . import camera as cam_mod
+    cam = scene.camera
+    if not (_animated(cam) or cam.data.animation_data is not None) \
+            or scene.frame_end <= scene.frame_start:
+        return None
+    frames = np.arange(scene.frame_start, scene.frame_end + 1)
+    P = np.empty((len(frames), 3))
+    clip = np.empty(len(frames))
+    with cam_mod.frames_sampled(scene):
+        for i, f in enumerate(frames):
+            scene.frame_set(int(f))
+            P[i] = cam.matrix_world.translation
+            clip[i] = cam.data.clip_end
+    return frames, P, clip
+
+
+def haze_values(scene, track: bool = True) -> dict:
+    """The haze node's values: 'sigma' (per scene unit: sigma per metre times
+    unit_settings.scale_length), 'airlight', 'background_depth' and 'E_hv' at the current frame,
+    and for an animated camera (with track=True) 'frames' with per-frame 'airlight_track' and
+    'background_track'. Raises RainError for invalid settings or a missing camera."""
+    from .. import api
+    p = api.params_from_scene(scene)
+    cam = scene.camera
+    if cam is None or cam.type != "CAMERA":
+        raise RainError("the haze needs a scene camera (its position sets the airlight)")
+    scale = float(scene.unit_settings.scale_length) or 1.0
+    sigma = hz.haze_extinction(p) * scale if scene.rain.use_haze else 0.0
+    tr = camera_track(scene) if track else None
+    P = camera_position(scene).reshape(1, 3)
+    if tr is not None:
+        P = np.concatenate([P, tr[1]])
+    E = camera_illuminance(scene, P)
+    v = {"sigma": sigma, "airlight": float(hz.airlight(E[0])),
+         "background_depth": hz.background_threshold(cam.data.clip_end), "E_hv": float(E[0])}
+    if tr is not None:
+        v.update(frames=tr[0], airlight_track=hz.airlight(E[1:]), E_track=E[1:],
+                 background_track=hz.background_threshold(1.0) * tr[2])
+    return v
+
+
+# Per-frame values are keyframes on the node's inputs, not values set by a frame handler: in an
+# animation render (bpy 5.0.1) the compositor of frame N used the node values from before
+# render_pre of frame N, so values set in render_pre, frame_change_pre or frame_change_post
+# lagged one frame; F-curves are evaluated with the frame itself.
+_ANIMATED_INPUTS = (("Airlight", "airlight_track"), ("Background Depth", "background_track"))
+
+
+def _channelbag(tree):
+    from bpy_extras import anim_utils
+    ad = tree.animation_data
+    if ad is None or ad.action is None:
+        return None
+    return anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
+
+
+def _write_track(tree, node, frames, values) -> None:
+    sock = node.inputs[values[0]]
+    path = sock.path_from_id("default_value")
+    if tree.animation_data is None or tree.animation_data.action is None:
+        node["created_action"] = True
+    cb = _channelbag(tree)
+    fc = cb.fcurves.find(path) if cb is not None else None
+    if fc is None:
+        sock.keyframe_insert("default_value", frame=float(frames[0]))
+        fc = _channelbag(tree).fcurves.find(path)
+    kp = fc.keyframe_points
+    kp.clear()
+    kp.add(len(frames))
+    kp.foreach_set("co", np.column_stack([frames, values[1]]).astype(np.float32).ravel())
+    kp.foreach_set("interpolation", np.ones(len(frames), np.int32))  # LINEAR (subframes)
+    fc.update()
+
+
+def _clear_track(tree, node) -> None:
+    cb = _channelbag(tree)
+    if cb is None:
+        return
+    for name, _ in _ANIMATED_INPUTS:
+        fc = cb.fcurves.find(node.inputs[name].path_from_id("default_value"))
+        if fc is not None:
+            cb.fcurves.remove(fc)
+    if node.get("created_action") and len(cb.fcurves) == 0:
+        action = tree.animation_data.action
+        tree.animation_data_clear()
+        if action.users == 0:
+            bpy.data.actions.remove(action)
+        node["created_action"] = False
+
+
+def _set_values(node, v: dict) -> None:
+    tree = node.id_data
+    node.inputs["Sigma"].default_value = v["sigma"]
+    node["E_hv"] = v["E_hv"]
+    if "frames" in v:
+        for name, key in _ANIMATED_INPUTS:
+            _write_track(tree, node, v["frames"], (name, v[key]))
+        node["E_hv_track"] = [float(e) for e in v["E_track"]]
+        node["track_frames"] = [int(f) for f in v["frames"]]
+    elif "track" not in v:
+        _clear_track(tree, node)
+        for key in ("E_hv_track", "track_frames"):
+            if key in node:
+                del node[key]
+    node.inputs["Airlight"].default_value = v["airlight"]
+    node.inputs["Background Depth"].default_value = v["background_depth"]
+
+
+def update_haze(scene, track: bool = True) -> bool:
+    """Set the haze node's values (and per-frame keyframes for an animated camera); False when
+    there is no haze node."""
+    node = haze_node(scene)
+    if node is None:
+        return False
+    v = haze_values(scene, track)
+    if not track:
+        v["track"] = False  # keep the keyframes
+    _set_values(node, v)
+    return True
+
+
+# --- Build and remove ---------------------------------------------------------------------------
+
+def build_haze(scene):
+    """Add the haze group to the scene's compositor (own tree if it has none); idempotent.
+
+    Returns the haze group node. Raises RainError, changing nothing, for bad settings, no camera,
+    or a user tree without a Render Layers node."""
+    values = haze_values(scene)
+    node = haze_node(scene)
+    if node is not None:
+        haze_group()  # rebuild the inside if an old version
+        _set_values(node, values)
+        return node
+    tree = scene.compositing_node_group
+    if tree is not None and _main_rlayers(tree, scene) is None:
+        raise RainError(f"the compositor tree '{tree.name}' has no Render Layers node to add "
+                        "the haze after")
+    group = haze_group()
+    own = tree is None
+    if own:
+        tree = bpy.data.node_groups.new(TREE_NAME, "CompositorNodeTree")
+        tree.interface.new_socket(name="Image", in_out="OUTPUT", socket_type="NodeSocketColor")
+        rl = tree.nodes.new("CompositorNodeRLayers")
+        rl.location = (-400, 0)
+        go = tree.nodes.new("NodeGroupOutput")
+        go.location = (400, 0)
+        tree.links.new(rl.outputs["Image"], go.inputs[0])
+        tree["ambient_rain_owned"] = True
+    rl = _main_rlayers(tree, scene)
+    node = tree.nodes.new("CompositorNodeGroup")
+    node.node_tree = group
+    node.name = node.label = GROUP_NAME
+    node.location = (rl.location.x + 300, rl.location.y)
+    node[ROLE_KEY] = "haze"
+    node["own_tree"] = own
+    node["rlayers"] = rl.name
+    vl = _view_layer(scene, rl)
+    node["view_layer"] = vl.name
+    node["prev_use_pass_z"] = bool(vl.use_pass_z)
+    node["prev_use_compositing"] = bool(scene.render.use_compositing)
+    vl.use_pass_z = True
+    scene.render.use_compositing = True
+    targets = [lk.to_socket for lk in rl.outputs["Image"].links]
+    for lk in list(rl.outputs["Image"].links):
+        tree.links.remove(lk)
+    tree.links.new(rl.outputs["Image"], node.inputs["Image"])
+    tree.links.new(rl.outputs["Alpha"], node.inputs["Alpha"])
+    tree.links.new(rl.outputs["Depth"], node.inputs["Depth"])
+    for s in targets:
+        tree.links.new(node.outputs["Image"], s)
+    _set_values(node, values)
+    if own:
+        scene.compositing_node_group = tree
+    return node
+
+
+def remove_haze(scene) -> None:
+    """Remove the haze (and streak) nodes and restore the compositor and flags as they were."""
+    tree = scene.compositing_node_group
+    node = haze_node(scene)
+    if node is None:
+        return
+    set_streak_layer(scene, None)
+    _clear_track(tree, node)
+    rl = tree.nodes.get(node.get("rlayers", ""))
+    vl = scene.view_layers.get(node.get("view_layer", ""))
+    if vl is not None:
+        vl.use_pass_z = bool(node.get("prev_use_pass_z", False))
+    scene.render.use_compositing = bool(node.get("prev_use_compositing", True))
+    if node.get("own_tree"):
+        scene.compositing_node_group = None
+        if tree.users == 0 and tree.get("ambient_rain_owned"):
+            bpy.data.node_groups.remove(tree)
+    else:
+        targets = [lk.to_socket for lk in node.outputs["Image"].links]
+        tree.nodes.remove(node)
+        if rl is not None:
+            for s in targets:
+                tree.links.new(rl.outputs["Image"], s)
+    group = bpy.data.node_groups.get(GROUP_NAME)
+    if group is not None and group.users == 0:
+        bpy.data.node_groups.remove(group)
+
+
+# --- The streak layer slot (issue 4) -------------------------------------------------------------
+
+def set_streak_layer(scene, view_layer_name: str | None):
+    """Composite the streak view layer over the hazed image (premultiplied alpha-over), or remove
+    it with None. Builds the haze first if needed. Returns the alpha-over node (or None).
+
+    The streak layer needs a transparent film (its holdout alpha). If the film was opaque, it is
+    made transparent and the main layer's background is put back before the haze from Cycles'
+    Environment pass, so the sky is hazed as in an opaque-film render; all flags are restored
+    when the layer is removed. The background is Image + Environment, not an alpha-over of
+    Image onto Environment: Cycles' Environment pass is already weighted by the background's
+    coverage (1 - alpha) at object edges; Image + Env reproduced an opaque-film render to 2e-6
+    while the alpha-over was off by up to 3.4 at edge pixels (bpy 5.0.1, checked in
+    tests/blender/test_compositor.py). The haze's Alpha input is then 1 (opaque).
+    """
+    tree = scene.compositing_node_group
+    over = _role(tree, "streak_over")
+    if view_layer_name is None:
+        if over is not None:
+            _remove_streak(scene, tree, over)
+        return None
+    if scene.view_layers.get(view_layer_name) is None:
+        raise RainError(f"there is no view layer '{view_layer_name}' for the streaks")
+    node = build_haze(scene)
+    tree = scene.compositing_node_group
+    over = _role(tree, "streak_over")
+    if over is not None:
+        _role(tree, "streak_rlayers").layer = view_layer_name
+        return over
+    L = tree.links
+    srl = tree.nodes.new("CompositorNodeRLayers")
+    srl.scene, srl.layer = scene, view_layer_name
+    srl[ROLE_KEY] = "streak_rlayers"
+    srl.location = (node.location.x, node.location.y - 350)
+    over = tree.nodes.new("CompositorNodeAlphaOver")
+    over.name = over.label = "Ambient Rain Streaks Over"
+    over[ROLE_KEY] = "streak_over"
+    over.location = (node.location.x + 250, node.location.y)
+    over.inputs["Straight Alpha"].default_value = False
+    targets = [lk.to_socket for lk in node.outputs["Image"].links]
+    for lk in list(node.outputs["Image"].links):
+        L.remove(lk)
+    L.new(node.outputs["Image"], over.inputs["Background"])
+    L.new(srl.outputs["Image"], over.inputs["Foreground"])
+    for s in targets:
+        L.new(over.outputs["Image"], s)
+    over["prev_film_transparent"] = bool(scene.render.film_transparent)
+    if not scene.render.film_transparent:
+        scene.render.film_transparent = True
+        rl = tree.nodes[node["rlayers"]]
+        vl = scene.view_layers[node["view_layer"]]
+        over["prev_use_pass_environment"] = bool(vl.use_pass_environment)
+        vl.use_pass_environment = True
+        env = tree.nodes.new("ShaderNodeMix")
+        env.data_type, env.blend_type, env.clamp_factor = "RGBA", "ADD", False
+        env.name = env.label = "Ambient Rain Background"
+        env[ROLE_KEY] = "env_over"
+        env.location = (node.location.x - 150, node.location.y + 200)
+        sock = {s.identifier: s for s in env.inputs}
+        sock["Factor_Float"].default_value = 1.0
+        for lk in list(node.inputs["Image"].links) + list(node.inputs["Alpha"].links):
+            L.remove(lk)
+        L.new(rl.outputs["Image"], sock["A_Color"])
+        L.new(rl.outputs["Environment"], sock["B_Color"])
+        L.new(next(o for o in env.outputs if o.identifier == "Result_Color"),
+              node.inputs["Image"])
+        node.inputs["Alpha"].default_value = 1.0
+    return over
+
+
+def _remove_streak(scene, tree, over) -> None:
+    L = tree.links
+    node = _role(tree, "haze")
+    targets = [lk.to_socket for lk in over.outputs["Image"].links]
+    srl = _role(tree, "streak_rlayers")
+    if srl is not None:
+        tree.nodes.remove(srl)
+    prev_film = bool(over.get("prev_film_transparent", True))
+    prev_env = over.get("prev_use_pass_environment")
+    tree.nodes.remove(over)
+    for s in targets:
+        L.new(node.outputs["Image"], s)
+    env = _role(tree, "env_over")
+    if env is not None:
+        rl = tree.nodes[node["rlayers"]]
+        tree.nodes.remove(env)
+        L.new(rl.outputs["Image"], node.inputs["Image"])
+        L.new(rl.outputs["Alpha"], node.inputs["Alpha"])
+    scene.render.film_transparent = prev_film
+    vl = scene.view_layers.get(node.get("view_layer", ""))
+    if vl is not None and prev_env is not None:
+        vl.use_pass_environment = bool(prev_env)
+
+
+# --- Hooks and handlers -------------------------------------------------------------------------
+
+def _hook(scene) -> None:
+    from . import camera
+    if camera.SAMPLING_FRAMES or haze_node(scene) is None:
+        return
+    try:
+        update_haze(scene)
+    except RainError as e:  # invalid settings while typing: keep the last good values
+        print(f"Ambient Rain: haze not updated: {e}")
+
+
+@bpy.app.handlers.persistent
+def _on_render_pre(scene, depsgraph=None) -> None:
+    """A still camera moved since the last update: refresh the values (never the keyframes:
+    stepping frames during a render is not allowed)."""
+    from . import camera
+    node = haze_node(scene)
+    if camera.SAMPLING_FRAMES or node is None or "track_frames" in node:
+        return
+    try:
+        update_haze(scene, track=False)
+    except RainError as e:
+        print(f"Ambient Rain: haze not updated: {e}")
+
+
+def _drop_hook(lst) -> None:
+    """Remove _hook, and a stale copy from an earlier load of the add-on, from a hook list."""
+    key = (__name__.rsplit(".", 1)[-1], _hook.__qualname__)
+    lst[:] = [h for h in lst if (getattr(h, "__module__", "").rsplit(".", 1)[-1],
+                                 getattr(h, "__qualname__", "")) != key]
+
+
+def register() -> None:
+    from . import handlers, settings
+    for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
+        _drop_hook(lst)
+        lst.append(_hook)
+    handlers.add_handler(bpy.app.handlers.render_pre, _on_render_pre)
+
+
+def unregister() -> None:
+    from . import handlers, settings
+    for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
+        _drop_hook(lst)
+    handlers.remove_handler(bpy.app.handlers.render_pre, _on_render_pre)
