@@ -2,7 +2,9 @@
 
 Inside Blender (options after "--")::
 
-    blender -b scene.blend --python-expr "import bl_ext.user_default.ambient_rain.rain_addon.batch as b; b.main()" -- --frames 1-10
+    blender -b scene.blend --python-exit-code 1 --python-expr \
+        "import bl_ext.user_default.ambient_rain.rain_addon.batch as b; b.main()" \
+        -- --frames 1-10
 
 With bpy as a module::
 

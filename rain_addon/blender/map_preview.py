@@ -1,9 +1,11 @@
 """The map in the viewport (markers coloured by E) and a watcher that flags geometry edits.
 
-The preview is a mesh of small octahedra, one per lattice point, in the add-on's collection and
-marked as its own, so it never occludes the sky and never renders. Colour: E / E_soc through a
-dark-blue (sky blocked) to yellow (open sky) ramp, as a FLOAT_COLOR point attribute shown by its
-material and by Solid shading with Color: Attribute.
+The preview is a mesh of small octahedra, one per lattice point, marked as the add-on's own
+(OWNED_KEY), so it never occludes the sky, and hidden from renders. It has a collection of its
+own: the streak layer excludes RAIN_COLLECTION from the main view layer, which would hide it.
+Colour: E over the open sky's E at that height, through a dark-blue (sky blocked) to yellow
+(open sky) ramp, as a FLOAT_COLOR point attribute shown by its material and by Solid shading
+with Color: Attribute.
 """
 
 from __future__ import annotations
@@ -14,10 +16,12 @@ from bpy.app.handlers import persistent
 
 from .. import api
 from ..physics.errors import RainError
+from ..physics.sky import open_sky_illuminance
 from . import camera as cam_mod
-from .geometry import OWNED_KEY, RAIN_COLLECTION, _is_own
+from .geometry import OWNED_KEY, _is_own
 
 PREVIEW_NAME = "Rain Map Preview"
+PREVIEW_COLLECTION = "Rain Map Preview (Ambient Rain)"
 ATTRIBUTE = "rain_E"
 #: Most markers drawn; a larger lattice is shown at every k-th point along each axis.
 MAX_MARKERS = 20_000
@@ -38,6 +42,16 @@ def colormap(t) -> np.ndarray:
 def preview_object(scene=None):
     ob = bpy.data.objects.get(PREVIEW_NAME)
     return ob if ob is not None and ob.get(OWNED_KEY) else None
+
+
+def open_fraction(scene, P: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """E as a fraction of the unobstructed sky's E at the same height (1: open sky, 0: sky
+    fully blocked): rain dims even the open sky, so E / E_soc alone would look uniformly dark."""
+    try:
+        open_E = open_sky_illuminance(P[:, 2], api.params_from_scene(scene))
+    except RainError:
+        open_E = np.full(len(E), max(float(np.max(E, initial=0.0)), 1e-9))
+    return E / np.maximum(open_E, 1e-9)
 
 
 def preview_points(amap, max_markers: int = MAX_MARKERS):
@@ -63,9 +77,9 @@ def _octahedra(P: np.ndarray, r: float):
 
 
 def _collection(scene):
-    coll = bpy.data.collections.get(RAIN_COLLECTION)
+    coll = bpy.data.collections.get(PREVIEW_COLLECTION)
     if coll is None:
-        coll = bpy.data.collections.new(RAIN_COLLECTION)
+        coll = bpy.data.collections.new(PREVIEW_COLLECTION)
         coll[OWNED_KEY] = True
     if coll.name not in scene.collection.children:
         scene.collection.children.link(coll)
@@ -99,7 +113,7 @@ def build_preview(scene=None, max_markers: int = MAX_MARKERS):
     P, E, step = preview_points(amap, max_markers)
     r = 0.12 * float(np.min(amap.spacing)) * step
     V, F = _octahedra(P, r)
-    col = np.repeat(colormap(E / max(scene.rain.sky_illuminance, 1e-9)), 6, axis=0)
+    col = np.repeat(colormap(open_fraction(scene, P, E)), 6, axis=0)
     remove_preview(scene, keep_material=True)
     me = bpy.data.meshes.new(PREVIEW_NAME)
     me.vertices.add(len(V))
@@ -124,8 +138,8 @@ def build_preview(scene=None, max_markers: int = MAX_MARKERS):
 
 
 def remove_preview(scene=None, keep_material: bool = False) -> bool:
-    """Delete the preview object, its mesh and material, and the add-on collection if that is
-    left empty. True when something was removed."""
+    """Delete the preview object, its mesh, material and collection. True when something was
+    removed."""
     ob = preview_object(scene)
     removed = ob is not None
     if ob is not None:
@@ -136,7 +150,7 @@ def remove_preview(scene=None, keep_material: bool = False) -> bool:
     mat = bpy.data.materials.get(PREVIEW_NAME)
     if not keep_material and mat is not None and mat.get(OWNED_KEY) and mat.users == 0:
         bpy.data.materials.remove(mat)
-    coll = bpy.data.collections.get(RAIN_COLLECTION)
+    coll = bpy.data.collections.get(PREVIEW_COLLECTION)
     if (coll is not None and not keep_material and coll.get(OWNED_KEY)
             and not coll.objects and not coll.children):
         bpy.data.collections.remove(coll)

@@ -64,6 +64,26 @@ def status_lines(st: dict) -> list[tuple[str, str]]:
     return lines
 
 
+#: Settings of the map section that are not drawn by name above: any property added to
+#: RainSettings later and not placed in a section shows up here, so no setting is unreachable.
+_MAP_PANEL_EXTRA = True
+_PLACED = {
+    "sky_illuminance", "ground_albedo", "cloud_base_model", "cloud_base_height", "ground_level",
+    "rain_rate", "aerosol_extinction", "extinction_model", "extinction_a", "extinction_b",
+    "extinction_linear", "wind", "use_haze", "use_streaks", "method", "streak_light",
+    "drop_reflectance", "drop_k", "drop_min_diameter", "drop_max_diameter", "drop_budget",
+    "map_bounds_mode", "map_bounds_min", "map_bounds_max", "map_padding", "lattice_spacing",
+    "direction_count", "seed", "max_lattice_points", "max_bake_minutes",
+}
+
+
+def _draw_others(layout, s, _flag) -> None:
+    for p in s.bl_rna.properties:
+        if (p.identifier not in _PLACED and p.identifier not in ("rna_type", "name")
+                and not p.is_hidden and p.type != "POINTER"):
+            layout.prop(s, p.identifier)
+
+
 class _RainPanel:
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
@@ -232,6 +252,8 @@ class RAIN_PT_map(_RainPanel, bpy.types.Panel):
         col.prop(s, "direction_count")
         col.prop(s, "seed")
         col.prop(s, "max_lattice_points")
+        col.prop(s, "max_bake_minutes")
+        _draw_others(col, s, _MAP_PANEL_EXTRA)
 
 
 CLASSES = (RAIN_PT_main, RAIN_PT_sky, RAIN_PT_rain, RAIN_PT_haze, RAIN_PT_streaks, RAIN_PT_map)
