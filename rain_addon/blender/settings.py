@@ -32,7 +32,8 @@ class RainSettings(bpy.types.PropertyGroup):
         "brightness of the whole picture: 2000 very dark, 5000 dark, 15000 normal overcast day",
         10000.0, min=0.0, max=200000.0, soft_min=500.0, soft_max=30000.0, step=10000, precision=0)
     ground_albedo: _f(
-        "Ground Albedo", "Reflectance of the ground the world shows below the horizon",
+        "Ground Albedo", "Reflectance of the ground the world shows below the horizon: a brighter "
+        "ground brightens what the scene reflects from below",
         0.2, min=0.0, max=1.0, subtype="FACTOR")
     # Rain
     rain_rate: _f(
@@ -50,20 +51,25 @@ class RainSettings(bpy.types.PropertyGroup):
         items=[("POWER", "Power Law", "sigma_rain = a R^b (Weber et al. 2015: 0.312 R^0.67 1/km)"),
                ("LINEAR", "Linear (paper)", "sigma_rain = k R, the paper's linear form")],
         default="POWER", update=_changed)
-    extinction_a: _f("Power-law a (1/km)", "Coefficient a of sigma_rain = a R^b", 0.312,
+    extinction_a: _f("Power-law a (1/km)", "Coefficient a of sigma_rain = a R^b in 1/km "
+                     "(Weber 2015: 0.312). Larger values make the same rain hazier", 0.312,
                      min=0.0, max=100.0, precision=3)
-    extinction_b: _f("Power-law b", "Exponent b of sigma_rain = a R^b", 0.67,
+    extinction_b: _f("Power-law b", "Exponent b of sigma_rain = a R^b (Weber 2015: 0.67): "
+                     "how fast the haze thickens as the rain gets heavier", 0.67,
                      min=0.0, max=3.0, precision=3)
-    extinction_linear: _f("Linear k (1/km per mm/h)", "k of sigma_rain = k R", 0.096,
+    extinction_linear: _f("Linear k (1/km per mm/h)", "k of the paper's sigma_rain = k R, "
+                          "in 1/km per mm/h: haze added per mm/h of rain", 0.096,
                           min=0.0, max=100.0, precision=3)
     cloud_base_model: EnumProperty(
         name="Cloud Base", description="Height of the cloud/rain boundary the sky sits on",
         items=[("POWER", "From Rain Rate", "H = 1500 R^-0.28 m, clamped to 300..2000 m (heuristic)"),
                ("FIXED", "Fixed Height", "A fixed cloud-base height")],
         default="POWER", update=_changed)
-    cloud_base_height: _f("Cloud Base Height", "Cloud-base height above the ground (Fixed)",
+    cloud_base_height: _f("Cloud Base Height", "Cloud-base height above the ground (Fixed model). "
+                          "A lower base means a shorter, less dimmed path for the sky light",
                           1000.0, unit="LENGTH", min=1.0, max=20000.0)
-    ground_level: _f("Ground Level", "World Z of the ground the cloud base is measured from",
+    ground_level: _f("Ground Level", "World Z of the ground the cloud base is measured "
+                     "from (set it to your street level)",
                      0.0, unit="LENGTH", min=-1e7, max=1e7)
     wind: FloatVectorProperty(
         name="Wind (m/s)", description="Horizontal wind velocity; drops fall slanted with it",
@@ -75,10 +81,15 @@ class RainSettings(bpy.types.PropertyGroup):
                ("CUSTOM", "Custom Box", "The box given by Min and Max")],
         default="AUTO", update=_changed)
     map_bounds_min: FloatVectorProperty(name="Min", subtype="XYZ", unit="LENGTH", size=3,
+                                        description="Lower corner of the custom map box: "
+                                        "streaks outside the box take the nearest map value",
                                         default=(-10.0, -10.0, 0.0), update=_changed)
     map_bounds_max: FloatVectorProperty(name="Max", subtype="XYZ", unit="LENGTH", size=3,
+                                        description="Upper corner of the custom map box: "
+                                        "streaks outside the box take the nearest map value",
                                         default=(10.0, 10.0, 10.0), update=_changed)
-    map_padding: _f("Padding", "Margin added around the automatic map region", 1.0,
+    map_padding: _f("Padding", "Margin added around the automatic map region, so drops "
+                    "just outside the camera's near region still read the map", 1.0,
                     unit="LENGTH", min=0.0, max=1000.0)
     lattice_spacing: _f(
         "Lattice Spacing", "Distance between map points. Smaller follows walls and eaves more "
@@ -86,7 +97,8 @@ class RainSettings(bpy.types.PropertyGroup):
     direction_count: IntProperty(
         name="Directions", description="Sky rays per map point. More rays, less noise near walls",
         default=384, min=0, max=65536, soft_min=16, soft_max=4096, update=_changed)
-    seed: IntProperty(name="Seed", description="Seed of the direction set and of the rain field",
+    seed: IntProperty(name="Seed", description="Seed of the direction set and of the rain field: "
+                   "another seed gives other drops and other map noise",
                       default=0, min=0, update=_changed)
     max_lattice_points: IntProperty(
         name="Max Map Points", description="A bake with more lattice points than this is refused",
@@ -96,7 +108,8 @@ class RainSettings(bpy.types.PropertyGroup):
         30.0, min=0.0, max=10000.0)
     # Streaks
     method: EnumProperty(
-        name="Method", description="How streaks are lit",
+        name="Method", description="How the rain is lit: by the sky each drop sees, with "
+        "haze (the paper's method), or the conventional constant light without haze",
         items=[("PHYSICAL", "Ambient Light", "Each streak as bright as the sky it sees, with haze"),
                ("CONVENTIONAL", "Conventional", "Constant white light, r = 0.5, no haze (paper Fig. 5b)")],
         default="PHYSICAL", update=_changed)
@@ -109,15 +122,19 @@ class RainSettings(bpy.types.PropertyGroup):
                          "light that comes from the sky", 0.5, min=0.0, max=1.0, subtype="FACTOR")
     drop_k: _f("Drop k (1/sr)", "k in I_R = k E_R: drop radiance per lux of sky illuminance",
                0.13, min=0.0, max=10.0, precision=3)
-    drop_min_diameter: _f("Min Drop (mm)", "Smallest drop drawn as a streak", 0.5,
+    drop_min_diameter: _f("Min Drop (mm)", "Smallest drop drawn as a streak, in mm: "
+                          "smaller drops only add to the haze", 0.5,
                           min=0.01, max=10.0, precision=2)
-    drop_max_diameter: _f("Max Drop (mm)", "Largest drop", 6.0, min=0.01, max=10.0, precision=2)
+    drop_max_diameter: _f("Max Drop (mm)", "Largest drop, in mm: it also sets how far "
+                          "from the camera streaks are drawn", 6.0, min=0.01, max=10.0, precision=2)
     drop_budget: IntProperty(
         name="Drop Budget", description="Most streaks per frame; above it opacity is scaled so "
         "the rain looks as dense", default=100_000, min=0, max=10_000_000, update=_changed)
-    use_haze: BoolProperty(name="Haze", description="Add rain haze in the compositor",
+    use_haze: BoolProperty(name="Haze", description="Add rain haze in the compositor: "
+                           "distant things fade into the sky light",
                            default=True, update=_changed)
-    use_streaks: BoolProperty(name="Streaks", description="Draw near raindrop streaks",
+    use_streaks: BoolProperty(name="Streaks", description="Draw the raindrop streaks near "
+                              "the camera, each as bright as the sky it sees",
                               default=True, update=_changed)
     # State kept so that removal restores what the user had (not shown in the UI)
     previous_world: PointerProperty(type=bpy.types.World, options={"HIDDEN"})
