@@ -1,0 +1,515 @@
+"""The per-frame raindrop streak layer: its collection, view layer, mesh, material and handler.
+
+The physics is in physics/drops.py (the rain field and the streaks) and physics/rainshadow.py
+(no rain under roofs); this module only reads the scene and writes Blender data:
+
+- One mesh object in the add-on's collection (geometry.RAIN_COLLECTION, flagged OWNED_KEY),
+  rendered only in the view layer "Ambient Rain Streaks". In that layer every other top-level
+  collection is a holdout, and the objects linked directly to the scene collection (whose
+  layer collection cannot be a holdout) are also linked into an add-on collection that is,
+  so the scene occludes the streaks exactly. The user's view layers exclude both collections.
+  The compositor (blender/compositor.py) alpha-overs the layer onto the hazed picture.
+- The mesh has a fixed capacity of quads (doubling when it must grow); a frame writes only the
+  ``position`` attribute and two FACE attributes (rain_alpha, rain_emission), unused quads
+  collapsed to a point. The material mixes Transparent and Emission by rain_alpha.
+- A @persistent frame_change_post handler updates it for the evaluated camera of the frame
+  (post, not pre: before the frame's evaluation the camera is still where it was on the last
+  frame; what the handler changes is evaluated in the same frame update, in the viewport and
+  in render(animation=True) alike). The integer frame is used, so motion-blur subframes see
+  the same streaks (the streak already is the drop's motion over the shutter).
+- The rain-shadow map is baked once (build_streaks, or when missing or stale) and saved in the
+  scene as an ID property.
+"""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+
+from ..physics import drops as drops_mod
+from ..physics.camera import CameraModel
+from ..physics.errors import RainError
+from ..physics.rainshadow import (NO_BLOCKER, RainShadow, column_centres, column_rays,
+                                  fall_direction, grid_for_bounds)
+from ..physics.sky import open_sky_illuminance
+from . import camera as cam_mod
+from .geometry import OWNED_KEY, RAIN_COLLECTION, Occluder, geometry_digest, scene_triangles
+
+try:  # the project's one photometric scale (lux -> Blender units)
+    from ..physics.photometry import LUMINOUS_EFFICACY
+except ImportError:  # pragma: no cover - kept equal to physics/photometry.py
+    LUMINOUS_EFFICACY = 110.0
+
+VIEW_LAYER = "Ambient Rain Streaks"
+HOLDOUT_COLLECTION = "Ambient Rain Holdout"
+OBJECT_NAME = "Ambient Rain Streaks"
+MATERIAL_NAME = "Ambient Rain Streaks"
+ALPHA_ATTR, EMISSION_ATTR = "rain_alpha", "rain_emission"
+OBJECT_KEY = "ambient_rain_streaks_object"     # scene -> the streak object
+SHADOW_KEY = "ambient_rain_rainshadow"         # scene -> the rain-shadow map
+STATE_KEY = "ambient_rain_streaks_state"       # scene -> what build_streaks changed
+#: Cycles transparent bounces needed where streaks overlap (raised, never lowered).
+TRANSPARENT_BOUNCES = 64
+MIN_CAPACITY = 1024
+
+#: Timings (s) of the last update, for the benchmark.
+LAST_TIMINGS: dict = {}
+
+
+# --- Reading the scene -----------------------------------------------------------------------
+
+def _camera_model(scene, depsgraph=None):
+    """CameraModel of the scene camera evaluated in ``depsgraph`` (default: the context's)."""
+    cam = scene.camera
+    if cam is None:
+        raise RainError("the scene has no camera: add one and make it the scene camera")
+    if cam.type != "CAMERA" or cam.data.type != "PERSP":
+        raise RainError(f"camera '{cam.name}' must be a perspective camera for rain streaks")
+    dg = depsgraph or bpy.context.evaluated_depsgraph_get()
+    ev = cam.evaluated_get(dg)
+    c = np.array([tuple(v) for v in ev.data.view_frame(scene=scene)])
+    zc = -c[:, 2]
+    sx, sy = c[:, 0] / zc, c[:, 1] / zc
+    return CameraModel(
+        matrix=np.array(ev.matrix_world, np.float64),
+        frame=(float(sx.min()), float(sx.max()), float(sy.min()), float(sy.max())),
+        resolution=cam_mod.render_resolution(scene), clip_start=float(ev.data.clip_start),
+        clip_end=float(ev.data.clip_end))
+
+
+def frame_time(scene, frame) -> float:
+    """Seconds of a frame: frame / (fps / fps_base)."""
+    r = scene.render
+    return float(frame) * float(r.fps_base) / float(r.fps)
+
+
+def exposure(scene) -> float:
+    """Shutter time T (s) = motion_blur_shutter (frames) / fps; 0 is allowed."""
+    r = scene.render
+    return max(0.0, float(r.motion_blur_shutter)) * float(r.fps_base) / float(r.fps)
+
+
+# --- The rain-shadow map ---------------------------------------------------------------------
+
+def load_shadow(scene) -> RainShadow | None:
+    d = scene.get(SHADOW_KEY)
+    return None if d is None else RainShadow.from_dict(d)
+
+
+def bake_shadow(scene, p, bounds, depsgraph=None) -> RainShadow:
+    """Cast one ray down each fall column of a grid over the columns of ``bounds`` and store
+    the highest hit per column in the scene."""
+    from mathutils import Vector
+
+    direction = fall_direction(drops_mod.mean_fall_velocity(p))
+    origin, h, shape = grid_for_bounds(bounds[0], bounds[1], direction)
+    V, T = scene_triangles(scene, depsgraph)
+    occ = Occluder(V, T)
+    heights = np.full(shape, NO_BLOCKER)
+    if occ.bvh is not None:
+        q = column_centres(origin, h, shape)
+        z_top = occ.hi[2] + 1.0
+        starts = column_rays(q, direction, z_top)
+        # Only columns that pass through the geometry's box can hit it.
+        end = column_rays(q, direction, occ.lo[2] - 1.0)
+        lo_xy, hi_xy = occ.lo[:2] - 1e-6, occ.hi[:2] + 1e-6
+        cand = np.nonzero(np.all(np.maximum(starts[:, :2], end[:, :2]) >= lo_xy, axis=1)
+                          & np.all(np.minimum(starts[:, :2], end[:, :2]) <= hi_xy, axis=1))[0]
+        dist = (z_top - occ.lo[2] + 1.0) / -direction[2]
+        d = Vector(direction)
+        rc = occ.bvh.ray_cast
+        flat = heights.ravel()
+        S = (starts[cand] - occ.origin).tolist()
+        oz = float(occ.origin[2])
+        for i, s in zip(cand.tolist(), S):
+            loc = rc(Vector(s), d, dist)[0]
+            if loc is not None:
+                flat[i] = loc.z + oz
+        heights = flat.reshape(shape)
+    sh = RainShadow(origin=origin, spacing=h, heights=heights, direction=direction,
+                    info={"geometry_digest": geometry_digest(V, T),
+                          "bounds_min": [float(v) for v in bounds[0]],
+                          "bounds_max": [float(v) for v in bounds[1]]})
+    scene[SHADOW_KEY] = sh.to_dict()
+    return sh
+
+
+def _near_box(cam, p):
+    far = float(min(cam.clip_end, cam.visible_distance(p.drop_max_diameter / 1000.0)))
+    c = cam.corners(cam.clip_start, far)
+    return c.min(axis=0) - 1.0, c.max(axis=0) + 1.0
+
+
+def shadow_for(scene, p, cam=None, depsgraph=None) -> RainShadow:
+    """The stored rain-shadow map, re-baked when the fall direction changed or the camera's
+    near region leaves it (the grid is world-aligned, so a re-bake changes no column)."""
+    sh = load_shadow(scene)
+    direction = fall_direction(drops_mod.mean_fall_velocity(p))
+    if sh is not None and np.allclose(sh.direction, direction, atol=1e-9):
+        if cam is None or sh.covers(*_near_box(cam, p)):
+            return sh
+    if cam is None:
+        cam = _camera_model(scene, depsgraph)
+    lo, hi = _near_box(cam, p)
+    if sh is not None and np.allclose(sh.direction, direction, atol=1e-9):
+        lo = np.minimum(lo, sh.info.get("bounds_min", lo))
+        hi = np.maximum(hi, sh.info.get("bounds_max", hi))
+    return bake_shadow(scene, p, (lo, hi), depsgraph)
+
+
+def shadow_status(scene) -> str:
+    """'missing', 'fresh' or 'stale' (fall direction or geometry changed since the bake)."""
+    from .. import api
+    sh = load_shadow(scene)
+    if sh is None:
+        return "missing"
+    p = api.params_from_scene(scene)
+    if not np.allclose(sh.direction, fall_direction(drops_mod.mean_fall_velocity(p)), atol=1e-9):
+        return "stale"
+    V, T = scene_triangles(scene)
+    return "fresh" if sh.info.get("geometry_digest") == geometry_digest(V, T) else "stale"
+
+
+# --- The drops of a frame --------------------------------------------------------------------
+
+def _sky_sampler(p):
+    """Open-sky E(z) (lux) interpolated over heights (the closed form is costly per drop)."""
+    def sky_E(z):
+        z = np.asarray(z, np.float64)
+        if len(z) == 0:
+            return z
+        zs = np.linspace(z.min(), z.max() + 1e-6, 33)
+        return np.interp(z, zs, open_sky_illuminance(zs, p))
+    return sky_E
+
+
+def _layer(scene, frame, depsgraph=None, cam=None) -> dict:
+    from .. import api
+    import time
+    t0 = time.perf_counter()
+    p = api.params_from_scene(scene)
+    cam = cam or _camera_model(scene, depsgraph)
+    sh = shadow_for(scene, p, cam, depsgraph)
+    amap = api.ambient_map(scene) if p.method == "PHYSICAL" else None
+    t1 = time.perf_counter()
+    L = drops_mod.streak_layer(p, cam, frame_time(scene, frame), exposure(scene), shadow=sh,
+                               sample_E=amap.sample if amap is not None else None,
+                               sky_E=_sky_sampler(p))
+    L["camera"] = cam
+    LAST_TIMINGS.update(inputs=t1 - t0, layer=time.perf_counter() - t1)
+    return L
+
+
+def streaks_for_frame(scene, frame) -> dict:
+    """The drops of ``frame`` as numpy arrays: positions (N, 3) m at the frame's time (the middle
+    of the shutter), velocities (N, 3) m/s, diameters (N,) m, E_R (N,) lux, opacity (N,),
+    emission (N,) cd/m^2 (k E_R), widths (N,) m, ids (N,) uint64, and count_total,
+    budget_scale, exposure, light_source ('map', 'open sky' or 'constant').
+
+    The scene's current frame is left as it is (it is stepped to ``frame`` and back with the
+    add-on's handlers quiet when the camera is animated)."""
+    frame = int(frame)
+    if frame == scene.frame_current or not _camera_animated(scene):
+        return _strip(_layer(scene, frame))
+    with cam_mod.frames_sampled(scene):
+        scene.frame_set(frame)
+        cam = _camera_model(scene)
+    return _strip(_layer(scene, frame, cam=cam))
+
+
+def _strip(L: dict) -> dict:
+    L.pop("camera", None)
+    L.pop("u_keep", None)
+    return L
+
+
+def _camera_animated(scene) -> bool:
+    return scene.camera is not None and cam_mod._is_animated(scene.camera)
+
+
+# --- Blender data ----------------------------------------------------------------------------
+
+def _material():
+    mat = bpy.data.materials.get(MATERIAL_NAME)
+    if mat is not None and mat.get(OWNED_KEY):
+        return mat
+    mat = bpy.data.materials.new(MATERIAL_NAME)
+    mat[OWNED_KEY] = True
+    if hasattr(mat, "surface_render_method"):
+        mat.surface_render_method = "BLENDED"
+    nt = mat.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    tr = nt.nodes.new("ShaderNodeBsdfTransparent")
+    em = nt.nodes.new("ShaderNodeEmission")
+    a = nt.nodes.new("ShaderNodeAttribute")
+    e = nt.nodes.new("ShaderNodeAttribute")
+    a.attribute_type = e.attribute_type = "GEOMETRY"
+    a.attribute_name, e.attribute_name = ALPHA_ATTR, EMISSION_ATTR
+    tr.inputs["Color"].default_value = (1, 1, 1, 1)
+    em.inputs["Color"].default_value = (1, 1, 1, 1)
+    for n, x, y in ((a, -600, 200), (e, -600, -200), (tr, -300, 100), (em, -300, -100),
+                    (mix, 0, 0), (out, 250, 0)):
+        n.location = (x, y)
+    L = nt.links
+    L.new(a.outputs["Fac"], mix.inputs["Fac"])
+    L.new(e.outputs["Fac"], em.inputs["Strength"])
+    L.new(tr.outputs["BSDF"], mix.inputs[1])
+    L.new(em.outputs["Emission"], mix.inputs[2])
+    L.new(mix.outputs["Shader"], out.inputs["Surface"])
+    return mat
+
+
+def _collection(scene, name: str):
+    coll = bpy.data.collections.get(name)
+    if coll is None:
+        coll = bpy.data.collections.new(name)
+        coll[OWNED_KEY] = True
+    if coll.name not in scene.collection.children:
+        scene.collection.children.link(coll)
+    return coll
+
+
+def _set_capacity(me, n_quads: int) -> None:
+    """Rebuild the mesh as n_quads separate quads (4 vertices each) at the origin."""
+    me.clear_geometry()
+    me.vertices.add(4 * n_quads)
+    me.loops.add(4 * n_quads)
+    me.polygons.add(n_quads)
+    me.loops.foreach_set("vertex_index", np.arange(4 * n_quads, dtype=np.int32))
+    me.polygons.foreach_set("loop_start", np.arange(0, 4 * n_quads, 4, dtype=np.int32))
+    me.update(calc_edges=True)
+    for name in (ALPHA_ATTR, EMISSION_ATTR):
+        if me.attributes.get(name) is None:
+            me.attributes.new(name, "FLOAT", "FACE")
+    me[OWNED_KEY] = True
+
+
+def _object(scene, create: bool = False):
+    ob = scene.get(OBJECT_KEY)
+    if ob is not None and isinstance(ob, bpy.types.Object) and ob.name in bpy.data.objects:
+        return ob
+    if not create:
+        return None
+    me = bpy.data.meshes.new(OBJECT_NAME)
+    _set_capacity(me, MIN_CAPACITY)
+    me.materials.append(_material())
+    ob = bpy.data.objects.new(OBJECT_NAME, me)
+    ob[OWNED_KEY] = True
+    # Streaks are seen by the camera only: no shadows, no light on anything else.
+    for flag in ("visible_shadow", "visible_diffuse", "visible_glossy", "visible_transmission",
+                 "visible_volume_scatter"):
+        if hasattr(ob, flag):
+            setattr(ob, flag, False)
+    _collection(scene, RAIN_COLLECTION).objects.link(ob)
+    scene[OBJECT_KEY] = ob
+    return ob
+
+
+def write_mesh(ob, L: dict) -> None:
+    """Upload one frame's streaks: positions and the two face attributes (the mesh grows by
+    doubling when needed; unused quads collapse onto the object's origin)."""
+    import time
+    t0 = time.perf_counter()
+    me = ob.data
+    cam = L["camera"]
+    origin = np.round(cam.position / 64.0) * 64.0  # float32 precision far from the origin
+    Q = drops_mod.streak_quads(cam, L["positions"], L["velocities"], L["diameters"],
+                               L["widths"], L["exposure"], origin)
+    n = len(Q)
+    cap = len(me.polygons)
+    if n > cap:
+        new = max(MIN_CAPACITY, cap)
+        while new < n:
+            new *= 2
+        _set_capacity(me, new)
+        cap = new
+    t1 = time.perf_counter()
+    pos = np.zeros((cap, 4, 3), np.float32)
+    pos[:n] = Q
+    alpha = np.zeros(cap, np.float32)
+    alpha[:n] = L["opacity"]
+    emis = np.zeros(cap, np.float32)
+    emis[:n] = L["emission"] / LUMINOUS_EFFICACY
+    me.attributes["position"].data.foreach_set("vector", pos.ravel())
+    me.attributes[ALPHA_ATTR].data.foreach_set("value", alpha)
+    me.attributes[EMISSION_ATTR].data.foreach_set("value", emis)
+    me.update_tag()
+    if tuple(ob.location) != tuple(origin):
+        ob.location = tuple(float(v) for v in origin)
+    LAST_TIMINGS.update(quads=t1 - t0, upload=time.perf_counter() - t1, count=n)
+
+
+def update(scene, depsgraph=None) -> bool:
+    """Write the current frame's streaks into the scene's streak mesh (if it was built)."""
+    ob = _object(scene)
+    if ob is None:
+        return False
+    if not scene.rain.use_streaks:
+        L = {"camera": _camera_model(scene, depsgraph), "positions": np.zeros((0, 3)),
+             "velocities": np.zeros((0, 3)), "diameters": np.zeros(0), "widths": np.zeros(0),
+             "exposure": 0.0, "opacity": np.zeros(0), "emission": np.zeros(0)}
+    else:
+        L = _layer(scene, scene.frame_current, depsgraph)
+    write_mesh(ob, L)
+    return True
+
+
+# --- View layers -----------------------------------------------------------------------------
+
+def _layer_collection(root, name: str):
+    for lc in root.children:
+        if lc.name == name:
+            return lc
+        found = _layer_collection(lc, name)
+        if found is not None:
+            return found
+    return None
+
+
+def _setup_view_layers(scene) -> None:
+    """Streak layer: everything but the rain a holdout. Other layers: no rain collections."""
+    hold = _collection(scene, HOLDOUT_COLLECTION)
+    rain = _collection(scene, RAIN_COLLECTION)
+    own = {rain.name, hold.name}
+    for ob in scene.collection.objects:
+        if not ob.get(OWNED_KEY) and ob.name not in hold.objects:
+            hold.objects.link(ob)
+    vl = scene.view_layers.get(VIEW_LAYER)
+    if vl is None:
+        vl = scene.view_layers.new(VIEW_LAYER)
+    vl.use = True
+    for lc in vl.layer_collection.children:
+        lc.exclude = False
+        lc.holdout = lc.name != rain.name
+    for other in scene.view_layers:
+        if other.name == VIEW_LAYER:
+            continue
+        for name in own:
+            lc = _layer_collection(other.layer_collection, name)
+            if lc is not None:
+                lc.exclude = True
+
+
+def _set_bounces(scene, state: dict) -> None:
+    cy = getattr(scene, "cycles", None)
+    if cy is None or not hasattr(cy, "transparent_max_bounces"):
+        return
+    if "transparent_max_bounces" not in state:
+        state["transparent_max_bounces"] = int(cy.transparent_max_bounces)
+    if cy.transparent_max_bounces < TRANSPARENT_BOUNCES:
+        cy.transparent_max_bounces = TRANSPARENT_BOUNCES
+
+
+# --- Build and remove ------------------------------------------------------------------------
+
+def build_streaks(scene):
+    """Create (or refresh) the streak layer: collection, object, material, view layer with the
+    scene as holdout, compositor slot, rain-shadow map; then draw the current frame.
+    Returns the streak object. Raises RainError (before changing anything) on bad settings or
+    a missing or non-perspective camera."""
+    from .. import api
+    p = api.params_from_scene(scene)
+    cam = _camera_model(scene)
+    from .bake import near_region_bounds
+    lo, hi = near_region_bounds(scene, p)
+    lo = np.minimum(lo, _near_box(cam, p)[0])
+    hi = np.maximum(hi, _near_box(cam, p)[1])
+    bake_shadow(scene, p, (lo, hi))
+    state = dict(scene.get(STATE_KEY, {}))
+    ob = _object(scene, create=True)
+    _setup_view_layers(scene)
+    _set_bounces(scene, state)
+    scene[STATE_KEY] = state
+    _compositor(scene, VIEW_LAYER)
+    update(scene)
+    return ob
+
+
+def _compositor(scene, layer) -> None:
+    try:
+        from . import compositor
+    except ImportError:
+        return
+    fn = getattr(compositor, "set_streak_layer", None)
+    if fn is not None:
+        fn(scene, layer)
+
+
+def remove_streaks(scene) -> None:
+    """Remove everything build_streaks made and restore what it changed."""
+    _compositor(scene, None)
+    ob = _object(scene)
+    if ob is not None:
+        me = ob.data
+        bpy.data.objects.remove(ob)
+        if me is not None and me.users == 0:
+            bpy.data.meshes.remove(me)
+    for key in (OBJECT_KEY, SHADOW_KEY):
+        if key in scene:
+            del scene[key]
+    vl = scene.view_layers.get(VIEW_LAYER)
+    if vl is not None and len(scene.view_layers) > 1:
+        scene.view_layers.remove(vl)
+    for name in (HOLDOUT_COLLECTION, RAIN_COLLECTION):
+        coll = bpy.data.collections.get(name)
+        if coll is None or not coll.get(OWNED_KEY):
+            continue
+        if name == HOLDOUT_COLLECTION:
+            for o in list(coll.objects):
+                coll.objects.unlink(o)
+        if len(coll.objects) == 0 and len(coll.children) == 0:
+            bpy.data.collections.remove(coll)
+    mat = bpy.data.materials.get(MATERIAL_NAME)
+    if mat is not None and mat.get(OWNED_KEY) and mat.users == 0:
+        bpy.data.materials.remove(mat)
+    state = scene.get(STATE_KEY)
+    if state is not None:
+        cy = getattr(scene, "cycles", None)
+        if cy is not None and "transparent_max_bounces" in state:
+            cy.transparent_max_bounces = int(state["transparent_max_bounces"])
+        del scene[STATE_KEY]
+
+
+# --- Handlers --------------------------------------------------------------------------------
+
+@bpy.app.handlers.persistent
+def _on_frame_change(scene, depsgraph=None) -> None:
+    if cam_mod.SAMPLING_FRAMES:
+        return
+    try:
+        update(scene, depsgraph)
+    except RainError as e:
+        print(f"Ambient Rain: streaks not updated: {e}")
+
+
+def _hook(scene) -> None:
+    """Settings or map changed: redraw the current frame's streaks."""
+    if cam_mod.SAMPLING_FRAMES:
+        return
+    try:
+        update(scene)
+    except RainError as e:
+        print(f"Ambient Rain: streaks not updated: {e}")
+
+
+def _drop_hook(lst) -> None:
+    key = (__name__.rsplit(".", 1)[-1], _hook.__qualname__)
+    lst[:] = [h for h in lst if (getattr(h, "__module__", "").rsplit(".", 1)[-1],
+                                 getattr(h, "__qualname__", "")) != key]
+
+
+def register() -> None:
+    from . import handlers, settings
+    for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
+        _drop_hook(lst)
+        lst.append(_hook)
+    handlers.add_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
+
+
+def unregister() -> None:
+    from . import handlers, settings
+    for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
+        _drop_hook(lst)
+    handlers.remove_handler(bpy.app.handlers.frame_change_post, _on_frame_change)

@@ -1,0 +1,465 @@
+"""The streak layer in Blender (issue 4): rain shadow, E_R from the map, the mesh written per
+frame, holdout occlusion in a Cycles render, the conventional mode, determinism across
+processes, save/reload and add-on reload."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import bpy
+import numpy as np
+import pytest
+
+from rain_addon import api
+from rain_addon.blender import bake, streaks
+from rain_addon.blender.geometry import OWNED_KEY, RAIN_COLLECTION
+from rain_addon.physics import drops as dr
+from rain_addon.physics.ambient_map import AmbientMap
+from rain_addon.physics.errors import RainError
+from rain_addon.physics.photometry import LUMINOUS_EFFICACY
+from rain_addon.physics.rainshadow import fall_direction
+from rain_addon.physics.sky import open_sky_illuminance
+
+from .scenes import box, camera, mesh_object, plane
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def street(scene, res=(1280, 720), lens=24.0, rate=50.0):
+    """Ground, a camera at (0, -8, 1.6) looking along +y, heavy rain."""
+    plane(scene, "ground", (-60, -60), (60, 60), 0.0)
+    cam = camera(scene, location=(0, -8, 1.6), lens=lens)
+    scene.render.resolution_x, scene.render.resolution_y = res
+    scene.render.resolution_percentage = 100
+    scene.rain.rain_rate = rate
+    return cam
+
+
+def mesh_quads(ob) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    me = ob.data
+    n = len(me.polygons)
+    pos = np.empty(n * 12, np.float32)
+    me.attributes["position"].data.foreach_get("vector", pos)
+    a = np.empty(n, np.float32)
+    e = np.empty(n, np.float32)
+    me.attributes[streaks.ALPHA_ATTR].data.foreach_get("value", a)
+    me.attributes[streaks.EMISSION_ATTR].data.foreach_get("value", e)
+    return pos.reshape(n, 4, 3) + np.array(ob.location, np.float32), a, e
+
+
+def ray_hits(occ, points, direction) -> np.ndarray:
+    """Whether the ray from each point against the fall direction (upstream) hits geometry."""
+    from mathutils import Vector
+    up = Vector(-np.asarray(direction))
+    out = []
+    for p in np.asarray(points) - occ.origin:
+        out.append(occ.bvh.ray_cast(Vector(p + 1e-6 * np.asarray(up)), up)[0] is not None)
+    return np.array(out, bool)
+
+
+# --- Build / remove ----------------------------------------------------------------------------
+
+def test_build_and_remove_restore_the_scene(scene):
+    street(scene)
+    scene.render.engine = "CYCLES"
+    user = bpy.data.collections.new("Props")
+    scene.collection.children.link(user)
+    b = box(scene, "crate", (1, -2, 0), (2, -1, 1))
+    scene.collection.objects.unlink(b)
+    user.objects.link(b)
+    bounces0 = scene.cycles.transparent_max_bounces
+    layers0 = [vl.name for vl in scene.view_layers]
+    ob = api.build_streaks(scene)
+    assert ob.get(OWNED_KEY) and RAIN_COLLECTION in [c.name for c in ob.users_collection]
+    vl = scene.view_layers[streaks.VIEW_LAYER]
+    lcs = {lc.name: lc for lc in vl.layer_collection.children}
+    assert lcs["Props"].holdout and not lcs[RAIN_COLLECTION].holdout
+    assert lcs[streaks.HOLDOUT_COLLECTION].holdout
+    # Objects of the scene collection are in the holdout collection too.
+    hold = bpy.data.collections[streaks.HOLDOUT_COLLECTION]
+    assert {"ground", "Camera"} <= {o.name for o in hold.objects}
+    user_lc = {lc.name: lc for lc in scene.view_layers[layers0[0]].layer_collection.children}
+    assert user_lc[RAIN_COLLECTION].exclude and user_lc[streaks.HOLDOUT_COLLECTION].exclude
+    assert scene.cycles.transparent_max_bounces == max(bounces0, streaks.TRANSPARENT_BOUNCES)
+    assert streaks.SHADOW_KEY in scene
+    assert len(ob.data.polygons) >= streaks.MIN_CAPACITY
+    # Idempotent: a second build keeps one object, one layer.
+    api.build_streaks(scene)
+    assert [o.name for o in bpy.data.objects if o.get(OWNED_KEY)] == [ob.name]
+    assert [v.name for v in scene.view_layers].count(streaks.VIEW_LAYER) == 1
+    api.remove_streaks(scene)
+    assert [vl.name for vl in scene.view_layers] == layers0
+    assert scene.cycles.transparent_max_bounces == bounces0
+    assert not any(o.get(OWNED_KEY) for o in bpy.data.objects)
+    assert RAIN_COLLECTION not in bpy.data.collections
+    assert streaks.HOLDOUT_COLLECTION not in bpy.data.collections
+    assert [c.name for c in bpy.data.objects["ground"].users_collection] == ["Scene Collection"]
+    assert streaks.SHADOW_KEY not in scene and streaks.OBJECT_KEY not in scene
+
+
+def test_bad_input_changes_nothing(scene):
+    plane(scene, "ground", (-5, -5), (5, 5), 0.0)
+    with pytest.raises(RainError, match="camera"):
+        api.build_streaks(scene)
+    assert streaks.VIEW_LAYER not in scene.view_layers
+    assert RAIN_COLLECTION not in bpy.data.collections
+    street(scene)
+    scene.rain.drop_min_diameter = 7.0   # above drop_max_diameter (6)
+    with pytest.raises(RainError, match="drop_min_diameter"):
+        api.build_streaks(scene)
+    assert streaks.VIEW_LAYER not in scene.view_layers
+
+
+# --- Which drops exist -------------------------------------------------------------------------
+
+def test_no_drops_under_a_roof(scene):
+    street(scene, rate=100.0)
+    scene.rain.drop_min_diameter = 1.0
+    free = api.streaks_for_frame(scene, 1)
+    box(scene, "roof", (-3, -7, 2.8), (3, -3, 3.0))
+    api.build_streaks(scene)                      # bakes the rain-shadow map
+    d = api.streaks_for_frame(scene, 1)
+    P = d["positions"]
+    under = (np.abs(P[:, 0]) < 3) & (P[:, 1] > -7) & (P[:, 1] < -3) & (P[:, 2] < 3.0)
+    assert under.sum() == 0
+    # Exactly the drops below the roof are gone (a 5 cm column grid: a cell at the edges).
+    Pf = free["positions"]
+    below = (np.abs(Pf[:, 0]) < 3) & (Pf[:, 1] > -7) & (Pf[:, 1] < -3) & (Pf[:, 2] < 3.0)
+    edge = ((np.abs(np.abs(Pf[:, 0]) - 3) < 0.05) | (np.abs(Pf[:, 1] + 7) < 0.05)
+            | (np.abs(Pf[:, 1] + 3) < 0.05))
+    gone = ~np.isin(free["ids"], d["ids"])
+    assert below.sum() > 300
+    np.testing.assert_array_equal(gone[~edge], below[~edge])
+    assert len(d["ids"]) > 300
+
+
+def test_no_drops_inside_a_closed_box_or_under_eaves_with_wind(scene):
+    street(scene, rate=100.0)
+    scene.rain.drop_min_diameter = 1.0
+    scene.rain.wind = (4.0, 1.0)
+    box(scene, "house", (-2, -6, 0), (2, -3, 2.5))           # closed: walls, floor and roof
+    plane(scene, "eave", (-3, -7), (3, -6), 2.5)        # overhang on the camera side
+    api.build_streaks(scene)
+    d = api.streaks_for_frame(scene, 7)
+    P = d["positions"]
+    inside = (np.abs(P[:, 0]) < 2) & (P[:, 1] > -6) & (P[:, 1] < -3) & (P[:, 2] < 2.5)
+    assert inside.sum() == 0
+    # Every drop's upstream ray misses the geometry; every removed drop's ray hits it
+    # (along the baked mean fall direction; columns within one grid cell of an edge excepted).
+    from rain_addon.blender.geometry import Occluder, scene_triangles
+    occ = Occluder(*scene_triangles(scene))
+    p = api.params_from_scene(scene)
+    direction = fall_direction(dr.mean_fall_velocity(p))
+    assert direction[0] > 0.3                                  # really slanted
+    sh = streaks.load_shadow(scene)
+    for pts, expect in ((P, False), (None, True)):
+        if pts is None:
+            bare = dr.field_drops(p, streaks._camera_model(scene), streaks.frame_time(scene, 7),
+                                  streaks.exposure(scene))
+            pts = bare["positions"][~np.isin(bare["ids"], d["ids"])]
+            assert len(pts) > 200
+        hits = ray_hits(occ, pts, direction)
+        # A mismatch may only happen where the 3x3 neighbourhood of columns is mixed.
+        states = [sh.is_open(pts + np.array([dx, dy, 0.0]) * sh.spacing)
+                  for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+        mixed = np.any(states, axis=0) & ~np.all(states, axis=0)
+        bad = (hits != expect) & ~mixed
+        assert bad.sum() == 0, (expect, bad.sum(), len(pts), pts[bad][:3])
+
+
+# --- Light -------------------------------------------------------------------------------------
+
+def linear_map(lo, hi, spacing=1.0):
+    shape = tuple(int(v) for v in np.ceil((np.array(hi) - lo) / spacing) + 1)
+    amap = AmbientMap(origin=np.array(lo, float), spacing=np.full(3, spacing),
+                      E=np.zeros(shape), valid=np.ones(shape, bool))
+    g = amap.points()
+    amap.E[:] = (3000 + 50 * g[:, 0] - 20 * g[:, 1] + 400 * g[:, 2]).reshape(shape)
+    return amap
+
+
+def test_per_drop_E_R_is_the_map_interpolation(scene):
+    street(scene)
+    api.build_streaks(scene)
+    amap = linear_map((-30, -20, -5), (30, 40, 10))
+    bake.store_map(scene, amap)
+    d = api.streaks_for_frame(scene, 3)
+    P = d["positions"]
+    assert d["light_source"] == "map" and len(P) > 500
+    np.testing.assert_allclose(d["E_R"], api.ambient_map(scene).sample(P), rtol=1e-12)
+    np.testing.assert_allclose(d["E_R"], 3000 + 50 * P[:, 0] - 20 * P[:, 1] + 400 * P[:, 2],
+                               rtol=1e-6)       # the map is stored as float32
+    # The mesh carries k E_R / 110 per streak.
+    scene.frame_set(3)
+    _, a, e = mesh_quads(streaks._object(scene))
+    n = len(d["ids"])
+    np.testing.assert_allclose(e[:n], 0.13 * d["E_R"] / LUMINOUS_EFFICACY, rtol=1e-6)
+    np.testing.assert_allclose(a[:n], d["opacity"], rtol=1e-6)
+    assert np.all(a[n:] == 0) and np.all(e[n:] == 0)
+    # The paper's single value at the centre of the near region.
+    scene.rain.streak_light = "CENTER"
+    c = api.streaks_for_frame(scene, 3)
+    o = c["positions"].mean(axis=0)
+    np.testing.assert_allclose(c["E_R"], api.ambient_map(scene).sample(o[None])[0], rtol=1e-12)
+
+
+def test_a_baked_map_and_the_open_sky_fallback(scene):
+    street(scene, res=(640, 360))
+    box(scene, "roof", (-3, -7, 3.0), (3, -3, 3.2))
+    api.build_streaks(scene)
+    d = api.streaks_for_frame(scene, 1)
+    assert d["light_source"] == "open sky"
+    p = api.params_from_scene(scene)
+    np.testing.assert_allclose(d["E_R"], open_sky_illuminance(d["positions"][:, 2], p),
+                               rtol=1e-4)
+    api.bake_ambient_map(scene, bounds=((-4, -8, 0), (4, 4, 4)), spacing=1.0, directions=32)
+    m = api.streaks_for_frame(scene, 1)
+    assert m["light_source"] == "map"
+    np.testing.assert_allclose(m["E_R"], api.ambient_map(scene).sample(m["positions"]))
+    # Under the roof's edge drops see less sky than in the open.
+    assert m["E_R"].min() < 0.9 * m["E_R"].max()
+
+
+def test_conventional_mode_is_constant_white_light(scene):
+    street(scene, res=(64, 48), lens=300.0, rate=100.0)
+    scene.render.engine = "CYCLES"
+    scene.rain.method = "CONVENTIONAL"
+    scene.rain.drop_reflectance = 0.066
+    scene.rain.sky_illuminance = 6000.0
+    bake.store_map(scene, linear_map((-30, -20, -5), (30, 40, 10)))
+    api.build_streaks(scene)
+    d = api.streaks_for_frame(scene, 1)
+    assert len(d["ids"]) > 10
+    assert np.all(d["E_R"] == 6000.0) and d["light_source"] == "constant"
+    speed = np.linalg.norm(d["velocities"], axis=1)
+    np.testing.assert_allclose(d["opacity"], np.minimum(1, 0.5 * dr.time_coverage(
+        d["diameters"], speed, streaks.exposure(scene)) * d["diameters"] / d["widths"]))
+    # Rendered: every pixel of the layer is e * alpha with e = k E / 110 (premultiplied).
+    A = render_layer(scene, "/tmp/rain_test_conv.exr")
+    e = 0.13 * 6000.0 / LUMINOUS_EFFICACY
+    assert A[..., 3].max() > 0.005
+    np.testing.assert_allclose(A[..., :3], e * A[..., 3:4] * np.ones(3), atol=2e-5)
+
+
+# --- Frames, renders ---------------------------------------------------------------------------
+
+def render_layer(scene, path, samples=4):
+    """Render only the streak view layer, uncomposited, to a float EXR; (h, w, 4) pixels."""
+    r = scene.render
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = samples
+    scene.cycles.device = "CPU"
+    scene.cycles.use_denoising = False          # the denoiser would mix in its own guesses
+    scene.render.film_transparent = True
+    r.use_compositing = False
+    for vl in scene.view_layers:
+        vl.use = vl.name == streaks.VIEW_LAYER
+    r.image_settings.file_format = "OPEN_EXR"
+    r.image_settings.color_depth = "32"
+    r.filepath = path
+    bpy.ops.render.render(write_still=True)
+    im = bpy.data.images.load(path)
+    w, h = im.size
+    a = np.empty(w * h * 4, np.float32)
+    im.pixels.foreach_get(a)
+    bpy.data.images.remove(im)
+    return a.reshape(h, w, 4)
+
+
+def test_handler_writes_the_frame_with_an_animated_camera(scene):
+    cam = street(scene, res=(640, 360))
+    scene.render.fps = 25
+    cam.location = (0, -8, 1.6)
+    cam.keyframe_insert("location", frame=1)
+    cam.location = (2, -4, 1.8)
+    cam.keyframe_insert("location", frame=21)
+    scene.frame_set(1)
+    api.build_streaks(scene)
+    ob = streaks._object(scene)
+    a = api.streaks_for_frame(scene, 11)
+    assert scene.frame_current == 1                 # the frame is left as it was
+    scene.frame_set(11)
+    Q, alpha, _ = mesh_quads(ob)
+    cm = streaks._camera_model(scene)
+    np.testing.assert_allclose(cm.position, (1.0, -6.0, 1.7), atol=1e-6)
+    ref = dr.streak_quads(cm, a["positions"], a["velocities"], a["diameters"], a["widths"],
+                          a["exposure"])
+    n = len(a["ids"])
+    assert n > 100
+    np.testing.assert_allclose(Q[:n], ref, atol=2e-5)
+    assert np.all(Q[n:] == Q[n:, :1])               # unused quads collapsed to a point
+    # Next frame: the same drops moved by v / fps.
+    b = api.streaks_for_frame(scene, 12)
+    _, ia, ib = np.intersect1d(a["ids"], b["ids"], return_indices=True)
+    assert len(ia) > 20                              # the camera moves 0.2 m per frame
+    np.testing.assert_allclose(b["positions"][ib] - a["positions"][ia],
+                               a["velocities"][ia] / 25.0, atol=1e-9)
+
+
+def test_rendered_streaks_hidden_behind_a_wall(scene):
+    street(scene, res=(64, 48), lens=300.0, rate=100.0)
+    scene.rain.drop_min_diameter = 1.0
+    scene.camera.data.clip_start = 0.2
+    api.build_streaks(scene)
+    open_ = render_layer(scene, "/tmp/rain_test_open.exr")
+    # A wall in two pieces 0.2375 m in front of the camera over the left half of the image:
+    # the lower piece in the scene collection, the upper one in a user collection.
+    y = -8 + 0.2375
+    mesh_object(scene, "wall_lo", [(-5, y, -5), (0, y, -5), (0, y, 1.6), (-5, y, 1.6)],
+                [(0, 1, 2, 3)])
+    hi = mesh_object(scene, "wall_hi", [(-5, y, 1.6), (0, y, 1.6), (0, y, 9), (-5, y, 9)],
+                     [(0, 1, 2, 3)])
+    walls = bpy.data.collections.new("Walls")
+    scene.collection.children.link(walls)
+    scene.collection.objects.unlink(hi)
+    walls.objects.link(hi)
+    api.build_streaks(scene)
+    d = api.streaks_for_frame(scene, scene.frame_current)
+    cm = streaks._camera_model(scene)
+    px, depth = cm.project(d["positions"])
+    assert not np.any((depth < 0.2375) & (px[:, 0] < 34)), "no drop in front of the wall"
+    hidden = render_layer(scene, "/tmp/rain_test_wall.exr")
+    left, right = slice(0, 30), slice(34, 64)
+    assert open_[:, left, 3].sum() > 0.5                      # there is rain behind the wall
+    assert np.all(hidden[:, left, 3] == 0.0)                  # holdout: alpha 0...
+    np.testing.assert_allclose(hidden[:, left, :3], 0.0, atol=1e-7)   # ... and no light
+    np.testing.assert_allclose(hidden[:, right], open_[:, right], atol=1e-6)
+    assert open_[:, right, 3].sum() > 0.5
+
+
+def test_budget_caps_the_mesh(scene):
+    street(scene, res=(1280, 720))
+    scene.rain.drop_budget = 200
+    api.build_streaks(scene)
+    d = api.streaks_for_frame(scene, 1)
+    assert len(d["ids"]) == 200 and d["count_total"] > 400
+    assert d["budget_scale"] == pytest.approx(d["count_total"] / 200)
+    scene.frame_set(1)
+    Q, a, _ = mesh_quads(streaks._object(scene))
+    area = np.linalg.norm(np.cross(Q[:, 1] - Q[:, 0], Q[:, 3] - Q[:, 0]), axis=1)
+    assert (area > 0).sum() == 200
+    scene.rain.use_streaks = False                 # the update hook empties the layer
+    _, a, _ = mesh_quads(streaks._object(scene))
+    assert np.all(a == 0)
+
+
+def test_save_and_reload_keeps_the_layer(scene, tmp_path):
+    street(scene, res=(640, 360))
+    box(scene, "roof", (-3, -7, 2.8), (3, -3, 3.0))
+    api.build_streaks(scene)
+    path = str(tmp_path / "rain.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    sc = bpy.context.scene
+    assert streaks.load_shadow(sc) is not None
+    sc.frame_set(5)
+    Q, a, _ = mesh_quads(streaks._object(sc))
+    d = api.streaks_for_frame(sc, 5)
+    n = len(d["ids"])
+    assert n > 100
+    np.testing.assert_allclose(a[:n], d["opacity"], rtol=1e-6)
+    sc.frame_set(6)
+    Q6, _, _ = mesh_quads(streaks._object(sc))
+    assert not np.array_equal(Q6[:n], Q[:n])
+
+
+def _handlers():
+    return [h for h in bpy.app.handlers.frame_change_post
+            if getattr(h, "__qualname__", "") == "_on_frame_change"]
+
+
+def test_reloading_the_addon_keeps_one_handler(scene, addon):
+    street(scene, res=(640, 360))
+    api.build_streaks(scene)
+    assert len(_handlers()) == 1
+    for _ in range(2):
+        addon.unregister()
+        assert len(_handlers()) == 0
+        addon.register()
+        assert len(_handlers()) == 1
+    streaks.register()                            # a second register() of the module
+    assert len(_handlers()) == 1
+    ob = streaks._object(bpy.context.scene)
+    scene.frame_set(2)
+    Q2 = mesh_quads(ob)[0]
+    scene.frame_set(3)
+    assert not np.array_equal(Q2, mesh_quads(ob)[0])       # the handler still runs
+
+
+# --- Determinism across processes --------------------------------------------------------------
+
+SCRIPT = textwrap.dedent("""
+    import os, sys, tempfile
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp())
+    sys.path.insert(0, {root!r})
+    import bpy, numpy as np
+    import rain_addon
+    rain_addon.register()
+    from rain_addon import api
+    from rain_addon.blender import streaks
+    bpy.ops.wm.open_mainfile(filepath={blend!r})
+    sc = bpy.context.scene
+    out = {{}}
+
+    def dump(scene, depsgraph=None):
+        ob = streaks._object(scene)
+        me = ob.data
+        a = np.empty(len(me.polygons) * 12, np.float32)
+        me.attributes["position"].data.foreach_get("vector", a)
+        out["mesh_%d" % scene.frame_current] = a
+    bpy.app.handlers.render_post.append(dump)
+    sc.frame_start, sc.frame_end = {start}, 4
+    sc.render.filepath = {prefix!r}
+    bpy.ops.render.render(animation=True)
+    for f in (3, 4):
+        d = api.streaks_for_frame(sc, f)
+        for k in ("positions", "velocities", "diameters", "E_R", "opacity", "ids"):
+            out["%s_%d" % (k, f)] = d[k]
+    np.savez({npz!r}, **out)
+""")
+
+
+def test_frames_3_4_alone_equal_1_to_4_in_other_processes(scene, tmp_path):
+    street(scene, res=(64, 48), lens=300.0, rate=100.0)
+    cam = scene.camera
+    cam.keyframe_insert("location", frame=1)
+    cam.location = (0.05, -7.9, 1.62)
+    cam.keyframe_insert("location", frame=4)
+    scene.frame_set(1)
+    box(scene, "roof", (-0.05, -7.5, 1.7), (0.05, -6.0, 1.8))
+    api.build_streaks(scene)
+    r = scene.render
+    r.engine = "CYCLES"
+    scene.cycles.samples = 2
+    scene.cycles.device = "CPU"
+    scene.cycles.use_denoising = False
+    r.use_compositing = False
+    for vl in scene.view_layers:
+        vl.use = vl.name == streaks.VIEW_LAYER
+    r.image_settings.file_format = "OPEN_EXR"
+    r.image_settings.color_depth = "32"
+    blend = str(tmp_path / "det.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    res = {}
+    for start in (3, 1):
+        prefix = str(tmp_path / f"run{start}_")
+        npz = str(tmp_path / f"run{start}.npz")
+        code = SCRIPT.format(root=ROOT, blend=blend, start=start, prefix=prefix, npz=npz)
+        env = dict(os.environ)
+        subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=300,
+                       capture_output=True)
+        res[start] = (np.load(npz), prefix)
+    a, b = res[3][0], res[1][0]
+    for k in a.files:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert len(a["ids_4"]) > 10 and not np.array_equal(a["mesh_3"], a["mesh_4"])
+    pix = []
+    for start in (3, 1):
+        im = bpy.data.images.load(res[start][1] + "0004.exr")
+        px = np.empty(64 * 48 * 4, np.float32)
+        im.pixels.foreach_get(px)
+        pix.append(px)
+    assert pix[0][3::4].max() > 0.01
+    np.testing.assert_array_equal(pix[0], pix[1])
