@@ -245,3 +245,34 @@ class RAIN_OT_remove(bpy.types.Operator):
 
 CLASSES = CLASSES + (RAIN_OT_setup, RAIN_OT_remove)
 register, unregister = bpy.utils.register_classes_factory(CLASSES)
+
+
+# --- Streak layer (issue 4: blender/streaks.py) -----------------------------------------------
+
+class RAIN_OT_build_streaks(_ApiOperator):
+    """Add (or refresh) the raindrop streak layer: its view layer with the scene as holdout,
+    the rain-shadow map (re-baked: run again after moving roofs or walls) and the frame handler"""
+
+    bl_idname = "rain.build_streaks"
+    bl_label = "Build Streaks"
+    _call = staticmethod(api.build_streaks)
+
+    @classmethod
+    def poll(cls, context) -> bool:
+        scene = context.scene
+        if scene is None or scene.camera is None:
+            cls.poll_message_set("The scene needs a camera: streaks are drawn near it")
+            return False
+        return True
+
+
+class RAIN_OT_remove_streaks(_ApiOperator):
+    """Remove the streak layer and restore the view layers and render settings it changed"""
+
+    bl_idname = "rain.remove_streaks"
+    bl_label = "Remove Streaks"
+    _call = staticmethod(api.remove_streaks)
+
+
+CLASSES = CLASSES + (RAIN_OT_build_streaks, RAIN_OT_remove_streaks)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -417,6 +417,12 @@ SCRIPT = textwrap.dedent("""
         d = api.streaks_for_frame(sc, f)
         for k in ("positions", "velocities", "diameters", "E_R", "opacity", "ids"):
             out["%s_%d" % (k, f)] = d[k]
+    # What the render drew at frame 4 is the layer of frame 4 seen from the camera at frame 4.
+    sc.frame_set(4)
+    from rain_addon.physics.drops import streak_quads
+    ob = streaks._object(sc)
+    out["ref_4"] = streak_quads(streaks._camera_model(sc), d["positions"], d["velocities"],
+                                d["diameters"], d["widths"], d["exposure"], tuple(ob.location))
     np.savez({npz!r}, **out)
 """)
 
@@ -454,7 +460,9 @@ def test_frames_3_4_alone_equal_1_to_4_in_other_processes(scene, tmp_path):
     a, b = res[3][0], res[1][0]
     for k in a.files:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-    assert len(a["ids_4"]) > 10 and not np.array_equal(a["mesh_3"], a["mesh_4"])
+    n = len(a["ids_4"])
+    assert n > 10 and not np.array_equal(a["mesh_3"], a["mesh_4"])
+    np.testing.assert_allclose(a["mesh_4"].reshape(-1, 4, 3)[:n], a["ref_4"], atol=1e-5)
     pix = []
     for start in (3, 1):
         im = bpy.data.images.load(res[start][1] + "0004.exr")
@@ -463,3 +471,13 @@ def test_frames_3_4_alone_equal_1_to_4_in_other_processes(scene, tmp_path):
         pix.append(px)
     assert pix[0][3::4].max() > 0.01
     np.testing.assert_array_equal(pix[0], pix[1])
+
+
+def test_operators(scene):
+    street(scene, res=(640, 360))
+    assert bpy.ops.rain.build_streaks() == {"FINISHED"}
+    assert streaks._object(scene) is not None
+    assert bpy.ops.rain.remove_streaks() == {"FINISHED"}
+    assert streaks._object(scene) is None
+    scene.camera = None
+    assert not bpy.ops.rain.build_streaks.poll()
