@@ -223,16 +223,15 @@ def load_scene(args):
         _say(f"built the built-in '{args.builtin}' scene")
     elif not bpy.data.filepath:
         raise BatchError("no scene: give a .blend file (or --builtin boxes|street)")
+    scene = bpy.context.scene
     if args.scene:
-        sc = bpy.data.scenes.get(args.scene)
-        if sc is None:
+        scene = bpy.data.scenes.get(args.scene)
+        if scene is None:
             names = ", ".join(s.name for s in bpy.data.scenes)
             raise BatchError(f"no scene named '{args.scene}' (scenes: {names})")
-        bpy.context.window_manager.windows[0].scene = sc if bpy.context.window_manager.windows \
-            else None
-        if bpy.context.scene != sc:
-            raise BatchError(f"cannot make '{args.scene}' the active scene")
-    scene = bpy.context.scene
+        # Background Blender has no window to switch; everything below takes the scene itself.
+        for win in bpy.context.window_manager.windows:
+            win.scene = scene
     if scene.camera is None:
         raise BatchError(f"scene '{scene.name}' has no camera: add one and make it the scene "
                          "camera")
@@ -245,23 +244,24 @@ def apply_settings(scene, args) -> None:
     from .blender import presets_ui
     from .physics import presets as pr
     from .physics.params import RainParams
+    from .physics.errors import RainError
     settings = presets_ui.current_settings(scene)
-    names = []
+    names, keys = [], set()
     for ref in args.preset:
         p = presets_ui.get_preset(ref)
         settings.update(p.settings)
+        keys.update(p.settings)
         names.append(p.id)
     over = {k: v for k, v in (("rain_rate", args.rain_rate),
                               ("sky_illuminance", args.sky_illuminance),
                               ("method", args.method)) if v is not None}
     settings.update(pr.validate_settings(over, "command line"))
-    from .physics.errors import RainError
+    keys.update(over)
     try:
         RainParams(**settings)
     except RainError as e:
         raise BatchError(f"settings {' + '.join(names + ['command line'])}: {e}") from None
-    changed = {k: v for k, v in settings.items() if k in over or any(
-        k in presets_ui.get_preset(r).settings for r in args.preset)}
+    changed = {k: settings[k] for k in settings if k in keys}
     if changed:
         presets_ui.apply_preset(scene, pr.Preset(name="command line", kind="full",
                                                  settings=changed))
@@ -370,6 +370,16 @@ def run(args) -> list[str]:
                          "(pip install bpy==5.0.1)") from None
     ensure_registered()
     scene = load_scene(args)
+    import bpy
+    if scene == bpy.context.scene:
+        return _run_scene(scene, args)
+    # --scene names another scene: make it the context scene, since the evaluated depsgraph
+    # (geometry for the bake and the streaks) is the context's
+    with bpy.context.temp_override(scene=scene, view_layer=scene.view_layers[0]):
+        return _run_scene(scene, args)
+
+
+def _run_scene(scene, args) -> list[str]:
     apply_settings(scene, args)
     apply_render_settings(scene, args)
     frames = args.frames or list(range(scene.frame_start, scene.frame_end + 1))

@@ -133,6 +133,66 @@ def test_setup_again_on_a_prepared_file_renders_the_same(prepared, tmp_path):
     np.testing.assert_array_equal(read_exr(tmp_path / "a_2.exr"), read_exr(tmp_path / "b_2.exr"))
 
 
+def test_plain_blender_frame_render_matches_the_batch(prepared, tmp_path):
+    """A worker may also render the prepared file with Blender's own frame rendering (what
+    `blender -b prepared.blend -f 2` does) with the extension enabled: the same pixels."""
+    r = run_cli([prepared, "--no-setup", "--no-bake", "--samples", "4", "--resolution", "48x32",
+                 "--frames", "2", "--output", tmp_path / "batch_####.exr"], tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    script = textwrap.dedent(f"""
+        import bpy, rain_addon
+        rain_addon.register()
+        bpy.ops.wm.open_mainfile(filepath={str(prepared)!r})
+        sc = bpy.context.scene
+        sc.cycles.samples = 4
+        sc.render.resolution_x, sc.render.resolution_y = 48, 32
+        sc.render.resolution_percentage = 100
+        sc.render.image_settings.file_format = "OPEN_EXR"
+        sc.render.image_settings.color_depth = "32"
+        sc.render.filepath = {str(tmp_path / "anim_####")!r}
+        sc.frame_start = sc.frame_end = 2
+        bpy.ops.render.render(animation=True)
+    """)
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"))
+    r = subprocess.run([sys.executable, "-c", script], env=env, cwd=ROOT, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    np.testing.assert_array_equal(read_exr(tmp_path / "batch_0002.exr"),
+                                  read_exr(tmp_path / "anim_0002.exr"))
+
+
+def test_scene_option_picks_the_scene(tmp_path):
+    script = textwrap.dedent(f"""
+        import bpy, rain_addon
+        from rain_addon import batch
+        rain_addon.register()
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        main = bpy.context.scene
+        batch.build_boxes_scene(main)
+        other = bpy.data.scenes.new("Street")
+        batch.build_boxes_scene(other)
+        other.rain.rain_rate = 40.0
+        bpy.data.scenes.new("Empty")
+        bpy.ops.wm.save_as_mainfile(filepath={str(tmp_path / 'two.blend')!r})
+    """)
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"))
+    subprocess.run([sys.executable, "-c", script], check=True, env=env, cwd=ROOT,
+                   capture_output=True)
+    r = run_cli([tmp_path / "two.blend", "--scene", "Empty", "--no-render"], tmp_path)
+    assert r.returncode == 1 and "scene 'Empty' has no camera" in r.stderr
+    r = run_cli([tmp_path / "two.blend", "--scene", "Street", "--no-setup", "--bake",
+                 "--save", tmp_path / "baked.blend", "--no-render"], tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    import bpy
+
+    from rain_addon import api
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "baked.blend"))
+    street = bpy.data.scenes["Street"]
+    assert api.ambient_map(street) is not None and api.ambient_map(bpy.data.scenes["Scene"]) \
+        is None
+    assert street.rain.rain_rate == 40.0
+
+
 def _no_camera_blend(tmp_path):
     script = textwrap.dedent(f"""
         import bpy
@@ -245,11 +305,19 @@ def test_inside_blender_as_installed_extension(prepared, tmp_path):
     assert not got["USERDIR"].startswith(got["PKGDIR"].rsplit(os.sep, 1)[0] + os.sep)
     assert got["PKGDIR"].endswith(os.path.join("ambient_rain", "presets"))
 
-    # a failure inside Blender exits non-zero too
-    bad = script.replace('"--frames", "2"', '"--frames", "2", "--preset", "drizzle"')
+    # a failure inside Blender exits non-zero too; here with the expression that finds the
+    # extension in whichever repository it was installed
+    bad = script.replace('"--frames", "2"', '"--frames", "2", "--preset", "drizzle"').replace(
+        "import bl_ext.user_default.ambient_rain.rain_addon.batch as b; b.main()", ANY_REPO)
     r = subprocess.run([sys.executable, "-c", bad], capture_output=True, text=True, env=env,
                        cwd=str(tmp_path), timeout=300)
     assert r.returncode == 1 and "no preset named 'drizzle'" in r.stderr
+
+
+#: The README's repository-agnostic --python-expr.
+ANY_REPO = ("import bpy, importlib; importlib.import_module(next(a for a in "
+            "bpy.context.preferences.addons.keys() if a.endswith('.ambient_rain'))"
+            " + '.rain_addon.batch').main()")
 
 
 def _scripts():
