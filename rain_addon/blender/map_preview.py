@@ -55,7 +55,14 @@ def open_fraction(scene, P: np.ndarray, E: np.ndarray) -> np.ndarray:
 
 
 def preview_points(amap, max_markers: int = MAX_MARKERS):
-    """Lattice points (valid ones only) and their E, thinned to at most max_markers."""
+    """Lattice points (valid ones only) and their E, thinned to at most max_markers.
+
+    Returns (points, E, step): every step-th point along each axis of a uniform lattice; for an
+    adaptive map (vertices vE/vvalid of an octree) every step-th vertex."""
+    if hasattr(amap, "vE"):
+        step = max(1, -(-len(amap.vE) // max_markers))
+        ok = np.asarray(amap.vvalid, bool)[::step]
+        return amap.points()[::step][ok], np.asarray(amap.vE)[::step][ok], step
     shape = np.array(amap.shape)
     step = 1
     while np.prod(-(-shape // step)) > max_markers:
@@ -111,7 +118,10 @@ def build_preview(scene=None, max_markers: int = MAX_MARKERS):
     if amap is None:
         raise RainError("no ambient-light map is baked: bake one first")
     P, E, step = preview_points(amap, max_markers)
-    r = 0.12 * float(np.min(amap.spacing)) * step
+    if hasattr(amap, "spacing"):
+        r = 0.12 * float(np.min(amap.spacing)) * step
+    else:   # adaptive: a fraction of the median leaf size
+        r = 0.12 * float(np.median(np.min(amap.leaf_sizes(), axis=1)))
     V, F = _octahedra(P, r)
     col = np.repeat(colormap(open_fraction(scene, P, E)), 6, axis=0)
     remove_preview(scene, keep_material=True)

@@ -239,6 +239,18 @@ def test_large_maps_are_thinned():
     np.testing.assert_array_equal(P[1], [0, 0, 3])
 
 
+def test_adaptive_map_vertices_are_previewed():
+    P = np.arange(30.0).reshape(10, 3)
+    amap = types.SimpleNamespace(vE=np.arange(10.0), vvalid=np.arange(10) % 3 != 0,
+                                 points=lambda: P)
+    pts, E, step = map_preview.preview_points(amap, max_markers=4)
+    assert step == 3            # vertices 0, 3, 6, 9; all four invalid (multiples of 3)
+    assert len(pts) == 0
+    pts, E, step = map_preview.preview_points(amap, max_markers=5)
+    assert step == 2 and list(E) == [2.0, 4.0, 8.0]
+    np.testing.assert_array_equal(pts, P[[2, 4, 8]])
+
+
 # --- Presets in Blender --------------------------------------------------------------------
 
 def test_apply_preset_sets_values_in_one_go(scene):
