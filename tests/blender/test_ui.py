@@ -30,26 +30,35 @@ class Recorder:
     def __setattr__(self, name, value):   # use_property_split, active, scale_y, ...
         pass
 
+    def _check(self, kw):
+        icons = bpy.types.UILayout.bl_rna.functions["prop"].parameters["icon"].enum_items
+        if "icon" in kw:
+            assert kw["icon"] in icons, kw["icon"]
+
     def _sub(self, *a, **k):
         return Recorder(self.log)
 
     row = column = box = split = _sub
 
     def prop(self, data, name, **kw):
+        self._check(kw)
         assert hasattr(data, name), name
         self.log.setdefault("props", []).append(name)
 
     def operator(self, idname, **kw):
+        self._check(kw)
         mod, op = idname.split(".")
         assert hasattr(getattr(bpy.ops, mod), op), idname
         self.log.setdefault("ops", []).append(idname)
         return types.SimpleNamespace()
 
     def menu(self, name, **kw):
+        self._check(kw)
         assert hasattr(bpy.types, name), name
         self.log.setdefault("menus", []).append(name)
 
     def label(self, text="", **kw):
+        self._check(kw)
         self.log.setdefault("labels", []).append(text)
 
     def separator(self, **kw):
