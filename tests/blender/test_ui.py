@@ -155,7 +155,7 @@ def test_buttons_that_cannot_run_say_why(scene):
     assert not bpy.ops.rain.setup.poll()
     assert not bpy.ops.rain.map_preview.poll()  # no map
     assert not bpy.ops.rain.check_map.poll()
-    assert bpy.ops.rain.remove.poll()
+    assert not bpy.ops.rain.remove.poll()       # nothing set up
     box_scene(scene)
     assert bpy.ops.rain.bake_map.poll() and bpy.ops.rain.setup.poll()
 
@@ -357,6 +357,10 @@ def test_setup_then_remove_leaves_the_scene_as_it_was(scene):
     before = _snapshot(scene)
     assert bpy.ops.rain.setup() == {"FINISHED"}
     assert api.map_status(scene)["state"] == "fresh"
+    from rain_addon.blender.ops import rain_parts
+    assert rain_parts(scene) == ["sky world", "map", "haze", "streaks"]
+    labels = draw_all(bpy.context)["Ambient Rain"]["labels"]
+    assert "Set up: sky world, map, haze, streaks" in labels and "Map fresh" in labels
     assert scene.world != world
     assert _snapshot(scene) != before
     bpy.ops.rain.map_preview()
@@ -364,6 +368,7 @@ def test_setup_then_remove_leaves_the_scene_as_it_was(scene):
     assert _snapshot(scene) == before
     assert scene.world == world and scene.compositing_node_group == tree
     assert api.ambient_map(scene) is None and map_preview.preview_object(scene) is None
+    assert rain_parts(scene) == [] and not bpy.ops.rain.remove.poll()
     api.remove_rain(scene)            # removing twice is harmless
     assert _snapshot(scene) == before
 
