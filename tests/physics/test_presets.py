@@ -2,6 +2,7 @@
 
 import math
 import os
+import subprocess
 import sys
 
 import pytest
@@ -49,7 +50,11 @@ SKY_VALUES = {
 
 
 def test_presets_never_import_bpy():
-    assert "bpy" not in sys.modules
+    code = ("import sys; import rain_addon.physics.presets as p; "
+            "p.discover([sys.argv[1]]); print('bpy' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code, PRESETS], cwd=ROOT, capture_output=True,
+                       text=True, check=True)
+    assert r.stdout.strip() == "False"
 
 
 def test_every_shipped_preset_loads_and_is_listed():
