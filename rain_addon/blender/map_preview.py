@@ -189,6 +189,7 @@ def geometry_change(scene) -> str | None:
 
 def clear_geometry_change(scene) -> None:
     _GEOMETRY_CHANGED.pop(scene.name_full, None)
+    _OBJECT_COUNTS[scene.name_full] = _geometry_object_count(scene)
 
 
 def check_geometry(scene) -> dict:
@@ -201,12 +202,29 @@ def check_geometry(scene) -> dict:
     return st
 
 
+#: scene name -> number of the user's geometry objects when the watcher last looked (runtime),
+#: so that a deleted object, which sends no update of its own, is noticed too.
+_OBJECT_COUNTS: dict[str, int] = {}
+
+
+def _geometry_object_count(scene) -> int:
+    return sum(1 for ob in scene.objects if ob.type in _GEOMETRY_TYPES and not _is_own(ob))
+
+
 @persistent
 def _on_depsgraph_update(scene, depsgraph) -> None:
     if cam_mod.SAMPLING_FRAMES or scene.name_full in _GEOMETRY_CHANGED:
         return
     from .bake import MAP_KEY
     if MAP_KEY not in scene:
+        return
+    n = _geometry_object_count(scene)
+    before = _OBJECT_COUNTS.setdefault(scene.name_full, n)
+    if n != before:
+        _OBJECT_COUNTS[scene.name_full] = n
+        _GEOMETRY_CHANGED[scene.name_full] = (f"{abs(n - before)} object(s) "
+                                              f"{'added' if n > before else 'removed'} since "
+                                              "the bake")
         return
     for u in depsgraph.updates:
         ob = u.id
@@ -221,6 +239,7 @@ def _on_depsgraph_update(scene, depsgraph) -> None:
 @persistent
 def _on_load(*_args) -> None:
     _GEOMETRY_CHANGED.clear()
+    _OBJECT_COUNTS.clear()
 
 
 def _on_map(scene) -> None:

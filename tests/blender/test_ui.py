@@ -193,6 +193,13 @@ def test_bake_state_fresh_stale_and_why(scene):
     assert ui.map_state(sc)["state"] == "stale"
     bake(sc)                                         # a new bake clears it
     assert ui.map_state(sc)["state"] == "fresh"
+    bpy.data.objects.remove(bpy.data.objects["Roof"])  # a deletion sends no object update
+    bpy.context.view_layer.update()
+    assert ui.map_state(sc)["reasons"] == ["1 object(s) removed since the bake"]
+    bake(sc)
+    box(sc, "Kiosk", (5, 0, 0), (6, 1, 2))
+    bpy.context.view_layer.update()
+    assert ui.map_state(sc)["reasons"] == ["1 object(s) added since the bake"]
 
 
 # --- Map preview ---------------------------------------------------------------------------
