@@ -23,6 +23,8 @@ The physics is in physics/drops.py (the rain field and the streaks) and physics/
 
 from __future__ import annotations
 
+import time
+
 import bpy
 import numpy as np
 
@@ -54,6 +56,9 @@ MIN_CAPACITY = 1024
 
 #: Timings (s) of the last update, for the benchmark.
 LAST_TIMINGS: dict = {}
+#: What the mesh of each scene was last written for: frame_set() and renders run the frame
+#: handlers once per depsgraph (one per view layer), and one write per frame is enough.
+_WRITTEN: dict = {}
 
 
 # --- Reading the scene -----------------------------------------------------------------------
@@ -185,7 +190,6 @@ def _sky_sampler(p):
 
 def _layer(scene, frame, depsgraph=None, cam=None) -> dict:
     from .. import api
-    import time
     t0 = time.perf_counter()
     p = api.params_from_scene(scene)
     cam = cam or _camera_model(scene, depsgraph)
@@ -194,7 +198,7 @@ def _layer(scene, frame, depsgraph=None, cam=None) -> dict:
     t1 = time.perf_counter()
     L = drops_mod.streak_layer(p, cam, frame_time(scene, frame), exposure(scene), shadow=sh,
                                sample_E=amap.sample if amap is not None else None,
-                               sky_E=_sky_sampler(p))
+                               sky_E=_sky_sampler(p), timings=LAST_TIMINGS)
     L["camera"] = cam
     LAST_TIMINGS.update(inputs=t1 - t0, layer=time.perf_counter() - t1)
     return L
@@ -310,7 +314,6 @@ def _object(scene, create: bool = False):
 def write_mesh(ob, L: dict) -> None:
     """Upload one frame's streaks: positions and the two face attributes (the mesh grows by
     doubling when needed; unused quads collapse onto the object's origin)."""
-    import time
     t0 = time.perf_counter()
     me = ob.data
     cam = L["camera"]
@@ -341,18 +344,33 @@ def write_mesh(ob, L: dict) -> None:
     LAST_TIMINGS.update(quads=t1 - t0, upload=time.perf_counter() - t1, count=n)
 
 
-def update(scene, depsgraph=None) -> bool:
-    """Write the current frame's streaks into the scene's streak mesh (if it was built)."""
+def _key(scene, ob, cam) -> tuple:
+    return (scene.as_pointer(), ob.as_pointer(), ob.data.as_pointer(), scene.frame_current,
+            np.asarray(cam.matrix).tobytes(), cam.frame, cam.resolution, cam.clip_start,
+            cam.clip_end, scene.render.fps, scene.render.fps_base,
+            scene.render.motion_blur_shutter)
+
+
+def update(scene, depsgraph=None, force: bool = True) -> bool:
+    """Write the current frame's streaks into the scene's streak mesh (if it was built).
+    With force=False nothing is done when the mesh already holds this frame for this camera
+    (the frame handler runs once per view layer's depsgraph)."""
     ob = _object(scene)
     if ob is None:
         return False
+    cam = _camera_model(scene, depsgraph)
+    key = _key(scene, ob, cam)
+    if not force and _WRITTEN.get(scene.as_pointer()) == key:
+        return False
+    _WRITTEN.pop(scene.as_pointer(), None)
     if not scene.rain.use_streaks:
-        L = {"camera": _camera_model(scene, depsgraph), "positions": np.zeros((0, 3)),
+        L = {"camera": cam, "positions": np.zeros((0, 3)),
              "velocities": np.zeros((0, 3)), "diameters": np.zeros(0), "widths": np.zeros(0),
              "exposure": 0.0, "opacity": np.zeros(0), "emission": np.zeros(0)}
     else:
-        L = _layer(scene, scene.frame_current, depsgraph)
+        L = _layer(scene, scene.frame_current, depsgraph, cam=cam)
     write_mesh(ob, L)
+    _WRITTEN[scene.as_pointer()] = key
     return True
 
 
@@ -479,9 +497,15 @@ def _on_frame_change(scene, depsgraph=None) -> None:
     if cam_mod.SAMPLING_FRAMES:
         return
     try:
-        update(scene, depsgraph)
+        update(scene, depsgraph, force=False)
     except RainError as e:
         print(f"Ambient Rain: streaks not updated: {e}")
+
+
+@bpy.app.handlers.persistent
+def _on_load_or_render(*_args) -> None:
+    """A loaded file or a starting render: write the next frame whatever was written before."""
+    _WRITTEN.clear()
 
 
 def _hook(scene) -> None:
@@ -506,6 +530,8 @@ def register() -> None:
         _drop_hook(lst)
         lst.append(_hook)
     handlers.add_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
+    for lst in (bpy.app.handlers.load_post, bpy.app.handlers.render_init):
+        handlers.add_handler(lst, _on_load_or_render)
 
 
 def unregister() -> None:
@@ -513,3 +539,6 @@ def unregister() -> None:
     for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
         _drop_hook(lst)
     handlers.remove_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
+    for lst in (bpy.app.handlers.load_post, bpy.app.handlers.render_init):
+        handlers.remove_handler(lst, _on_load_or_render)
+    _WRITTEN.clear()

@@ -23,6 +23,7 @@ Marshall-Palmer law truncated to the bin.
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 
@@ -257,11 +258,16 @@ def _cell_drops(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray, t:
     return P, ids, cb[row]
 
 
-def _diameters(bins: FieldBins, ids: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Each drop's diameter (m): Marshall-Palmer truncated to its bin, from its own hash."""
+def _diameters(bins: FieldBins, ids: np.ndarray, b: np.ndarray):
+    """Each drop's diameter (m), Marshall-Palmer truncated to its bin, and its budget uniform,
+    from the two 32-bit halves of one hash of its id."""
     hd = splitmix64(ids ^ np.uint64(0x5851F42D4C957F2D))
-    return sample_diameter(unit_float(hd, 32, 0), bins.lam, bins.edges[b],
-                           bins.edges[b + 1]) / 1000.0
+    ea = np.exp(-bins.lam * bins.edges[:-1])
+    eb = np.exp(-bins.lam * bins.edges[1:])
+    a = ea[b]
+    D = np.log(a - unit_float(hd, 32, 0) * (a - eb[b]))
+    D *= -1.0 / (1000.0 * bins.lam)       # = sample_diameter(u, lam, d0, d1) / 1000
+    return D, unit_float(hd, 32, 32)
 
 
 def drops_of_cells(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray,
@@ -269,7 +275,7 @@ def drops_of_cells(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray,
     """Every drop of the given cells (N, 3) of bins ``cell_bins`` at time t: positions (m),
     diameters (m), ids (uint64), bins. The static field is shifted by v_b t."""
     P, ids, b = _cell_drops(p, bins, cells, cell_bins, t)
-    return dict(positions=P, diameters=_diameters(bins, ids, b), ids=ids,
+    return dict(positions=P, diameters=_diameters(bins, ids, b)[0], ids=ids,
                 bins=b.astype(np.int32))
 
 
@@ -301,7 +307,8 @@ def _empty() -> dict:
 # --- The drops of one instant ----------------------------------------------------------------
 
 def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=None,
-                bins: FieldBins | None = None) -> dict:
+                bins: FieldBins | None = None, timings: dict | None = None,
+                budget: int | None = None) -> dict:
     """All drops of the field at time t (s) whose streak can be resolved by the camera.
 
     A drop is kept when its centre is in front of the camera between clip_start and
@@ -309,9 +316,16 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
     (so a streak entering from outside the frame is drawn), and (with ``shadow``, a
     RainShadow) above the highest blocker on its fall column.
 
+    With ``budget``, at most that many drops are kept: those with the smallest budget
+    uniforms (see apply_budget, which does the same afterwards).
+
     Returns positions (N, 3) m, velocities (N, 3) m/s, diameters (N,) m, ids (N,) uint64,
-    bins (N,) int, u_keep (N,) uniforms for the drop budget, and the time.
+    bins (N,) int, depth (N,) m, u_keep (N,) uniforms for the drop budget, the time,
+    count_total (drops before the budget) and budget_scale (count_total / kept, or 1).
+    ``timings``, if given, receives the seconds of 'cells', 'generate' and 'cull'.
     """
+    clock = time.perf_counter
+    t0 = clock()
     bins = field_bins(p) if bins is None else bins
     near = float(cam.clip_start)
     speeds = np.linalg.norm(bins.velocity, axis=1)
@@ -327,32 +341,50 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
                             cam_t, RinvT)
         cl.append(cells)
         bl.append(np.full(len(cells), b))
+    t1 = t2 = clock()
+    total, scale = 0, 1.0
     if not cl or sum(len(c) for c in cl) == 0:
         out = _empty()
+        u_keep = np.zeros(0)
     else:
         P, ids, b = _cell_drops(p, bins, np.concatenate(cl), np.concatenate(bl), t)
+        t2 = clock()
         c = _apply(P, cam_t, RinvT)
         depth = -c[:, 2]
-        far_b = np.array([_far_limit(cam, e / 1000.0) for e in bins.edges[1:]])
-        idx = np.nonzero((depth >= near) & (depth <= far_b[b]))[0]
-        P, ids, b, c, depth = P[idx], ids[idx], b[idx], c[idx], depth[idx]
-        D = _diameters(bins, ids, b)
-        ok = depth <= _far_limit(cam, D)
+        D, u = _diameters(bins, ids, b)
         x0, x1, y0, y1 = cam.frame
+        far = np.minimum(D * (1.0 / cam.pixel_angle), cam.clip_end)   # visible_distance(D)
+        ok = (depth >= near) & (depth <= far)
         # Image rectangle grown by the streak's half length on screen (slope units).
-        inv = 1.0 / depth
-        m = (0.5 * exposure) * speeds[b] * inv + D * inv + cam.pixel_angle
-        sx, sy = c[:, 0] * inv, c[:, 1] * inv
+        inv = 1.0 / np.where(ok, depth, 1.0)
+        m = ((0.5 * exposure) * speeds[b] + D) * inv + cam.pixel_angle
+        sx = c[:, 0] * inv
+        sy = c[:, 1] * inv
         ok &= (sx >= x0 - m) & (sx <= x1 + m) & (sy >= y0 - m) & (sy <= y1 + m)
         idx = np.nonzero(ok)[0]
+        P = P[idx]
+        if shadow is not None and len(idx):
+            keep = shadow.is_open(P)
+            if not keep.all():
+                idx, P = idx[keep], P[keep]
+        total = len(idx)
+        if budget is not None and total > budget:
+            # The budget's subset: the drops with the smallest own uniforms (coherent).
+            ui = u[idx]
+            sel = np.argpartition(ui, budget - 1)[:budget] if budget > 0 else np.zeros(0, int)
+            sel.sort()
+            idx, P = idx[sel], P[sel]
+            scale = total / budget if budget > 0 else 1.0
         b = b[idx]
-        out = dict(positions=P[idx], velocities=bins.velocity[b], diameters=D[idx],
-                   ids=ids[idx], bins=b.astype(np.int32), depth=depth[idx])
-    if shadow is not None and len(out["ids"]):
-        keep = shadow.is_open(out["positions"])
-        out = {k: a[keep] for k, a in out.items()}
-    out["u_keep"] = unit_float(splitmix64(out["ids"] ^ np.uint64(0xD1B54A32D192ED03)))
+        out = dict(positions=P, velocities=bins.velocity[b], diameters=D[idx], ids=ids[idx],
+                   bins=b.astype(np.int32), depth=depth[idx])
+        u_keep = u[idx]
+    out["u_keep"] = u_keep
     out["time"] = float(t)
+    out["count_total"] = total
+    out["budget_scale"] = scale
+    if timings is not None:
+        timings.update(cells=t1 - t0, generate=t2 - t1, cull=clock() - t2)
     return out
 
 
@@ -446,7 +478,8 @@ def streak_quads(cam: CameraModel, positions, velocities, diameters, widths,
 
 
 def streak_layer(p, cam: CameraModel, t: float, exposure: float, shadow=None,
-                 sample_E=None, sky_E=None, bins: FieldBins | None = None) -> dict:
+                 sample_E=None, sky_E=None, bins: FieldBins | None = None,
+                 timings: dict | None = None) -> dict:
     """The drops of one instant with everything a renderer needs.
 
     ``sample_E(points) -> lux`` gives E_R (the ambient-light map); ``sky_E(z) -> lux`` is the
@@ -457,9 +490,10 @@ def streak_layer(p, cam: CameraModel, t: float, exposure: float, shadow=None,
     Adds to field_drops' dict: E_R (lux), widths (m), opacity (alpha), emission (k E_R in
     cd/m^2), count_total (before the budget), budget_scale, exposure, light_source.
     """
-    drops = field_drops(p, cam, t, exposure, shadow, bins)
-    total = len(drops["ids"])
-    drops, scale = apply_budget(drops, int(p.drop_budget))
+    drops = field_drops(p, cam, t, exposure, shadow, bins, timings, budget=int(p.drop_budget))
+    t0 = time.perf_counter()
+    total, scale = drops["count_total"], drops["budget_scale"]
+    t1 = time.perf_counter()
     P, D = drops["positions"], drops["diameters"]
     speed = np.sqrt(np.einsum("ij,ij->i", drops["velocities"], drops["velocities"]))
     if p.method == "CONVENTIONAL":
@@ -485,4 +519,6 @@ def streak_layer(p, cam: CameraModel, t: float, exposure: float, shadow=None,
         E_R=E, widths=W, opacity=streak_opacity(D, speed, W, exposure, r, scale),
         emission=float(p.drop_k) * E, count_total=total, budget_scale=scale,
         exposure=float(exposure), light_source=source)
+    if timings is not None:
+        timings.update(budget=t1 - t0, light=time.perf_counter() - t1)
     return drops

@@ -1,0 +1,133 @@
+"""Streak-layer benchmark (issue 4): one frame of 100k streaks generated and uploaded, and
+memory over a 250-frame animation.
+
+    .venv/bin/python bench/bench_streaks.py [--frames 250] [--repeats 15] [--res 3840 2160]
+
+Scene: a ground plane and a few roofs (rain shadow), a 50 mm camera at 3840x2160, 100 mm/h
+(more than 100k resolvable drops, so the default drop budget of 100,000 caps the layer), a
+synthetic 61x61x11 ambient-light map (per-drop E_R). Prints the median and best of the
+per-frame work split into: reading inputs (settings, stored maps), cell query, generation
+(hashing the drops of those cells), culling (frustum, per-drop visible distance, rain shadow,
+drop budget), light (E_R from the map, width, opacity), quad build, upload (the position and
+two face attributes), and frame_set() as a whole (all add-on handlers). Target: cells through
+upload <= 30 ms. Then steps through --frames
+frames and prints the process RSS (VmRSS from /proc/self/status) at the start and end and its
+peak in between: the layer should not grow. Nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="rain_bench_"))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+
+import rain_addon  # noqa: E402
+from rain_addon import api  # noqa: E402
+from rain_addon.blender import bake, streaks  # noqa: E402
+from rain_addon.physics.ambient_map import AmbientMap  # noqa: E402
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def _mesh(name, verts, faces):
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(verts, [], faces)
+    ob = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def build_scene(res) -> bpy.types.Scene:
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sc = bpy.context.scene
+    _mesh("ground", [(-80, -80, 0), (80, -80, 0), (80, 80, 0), (-80, 80, 0)], [(0, 1, 2, 3)])
+    for i, (x, y) in enumerate(((-4, 2), (3, 6), (-2, 12))):
+        z = 3.0 + i
+        _mesh(f"roof{i}", [(x - 1.5, y - 1.5, z), (x + 1.5, y - 1.5, z), (x + 1.5, y + 1.5, z),
+                           (x - 1.5, y + 1.5, z)], [(0, 1, 2, 3)])
+    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    cam.data.lens = 50.0
+    cam.location = (0.0, -8.0, 1.6)
+    cam.rotation_euler = (np.pi / 2, 0.0, 0.0)
+    sc.collection.objects.link(cam)
+    sc.camera = cam
+    # Animated, so the memory loop also moves the camera.
+    cam.keyframe_insert("location", frame=1)
+    cam.location = (3.0, 4.0, 1.8)
+    cam.keyframe_insert("location", frame=250)
+    sc.frame_start, sc.frame_end = 1, 250
+    sc.render.resolution_x, sc.render.resolution_y = res
+    sc.render.resolution_percentage = 100
+    sc.rain.rain_rate = 100.0
+    sc.rain.drop_budget = 100_000
+    shape = (61, 61, 11)
+    amap = AmbientMap(origin=np.array([-30.0, -20.0, -1.0]), spacing=np.ones(3),
+                      E=np.zeros(shape), valid=np.ones(shape, bool))
+    g = amap.points()
+    amap.E[:] = (4000 + 30 * g[:, 0] + 200 * g[:, 2]).reshape(shape)
+    bake.store_map(sc, amap)
+    return sc
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=250)
+    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--res", type=int, nargs=2, default=(3840, 2160))
+    a = ap.parse_args(argv)
+    rain_addon.register()
+    sc = build_scene(tuple(a.res))
+    t0 = time.perf_counter()
+    api.build_streaks(sc)
+    print(f"build_streaks (rain-shadow bake, mesh, layer): {time.perf_counter() - t0:.2f} s")
+    keys = ("inputs", "cells", "generate", "cull", "light", "quads", "upload")
+    rows, total = [], []
+    for i in range(a.repeats):
+        t0 = time.perf_counter()
+        sc.frame_set(10 + i)
+        total.append(time.perf_counter() - t0)
+        rows.append([streaks.LAST_TIMINGS[k] for k in keys])
+    T = np.array(rows) * 1e3
+    L = streaks.LAST_TIMINGS
+    d = api.streaks_for_frame(sc, sc.frame_current)
+    print(f"streaks in the frame: {L['count']:,} (of {d['count_total']:,} resolvable; "
+          f"budget scale {d['budget_scale']:.3f}); mesh capacity "
+          f"{len(streaks._object(sc).data.polygons):,} quads; light from {d['light_source']}")
+    print(f"{'step':<10}{'median ms':>10}{'best ms':>10}")
+    for k, col in zip(keys, T.T):
+        print(f"{k:<10}{np.median(col):>10.2f}{col.min():>10.2f}")
+    work = T[:, 1:].sum(axis=1)
+    print(f"{'streaks':<10}{np.median(work):>10.2f}{work.min():>10.2f}   "
+          "(cells..upload; target <= 30 ms)")
+    ft = np.array(total) * 1e3
+    print(f"{'frame_set':<10}{np.median(ft):>10.2f}{ft.min():>10.2f}   (all handlers)")
+
+    r0 = rss_mb()
+    peak = r0
+    t0 = time.perf_counter()
+    for f in range(1, a.frames + 1):
+        sc.frame_set(f)
+        if f % 25 == 0:
+            peak = max(peak, rss_mb())
+    el = time.perf_counter() - t0
+    print(f"animation: {a.frames} frames in {el:.1f} s ({el / a.frames * 1e3:.1f} ms/frame); "
+          f"RSS start {r0:.1f} MB, end {rss_mb():.1f} MB, peak {peak:.1f} MB")
+    rain_addon.unregister()
+
+
+if __name__ == "__main__":
+    main(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else None)
