@@ -78,7 +78,7 @@ class _Quads:
             m = top_mat if (key == "+z" and top_mat is not None) else mat
             self.rects([p], a, b, la, lb, m)
 
-    def facade(self, origin, normal, width, height, mat, detail=1.0, cell=(2.4, 3.2),
+    def facade(self, origin, normal, width, height, mat, detail=1.0, cell=(2.2, 3.2),
                window=(1.3, 1.7), sill=0.9, depth=0.25) -> None:
         """A wall of recessed windows: ``origin`` is its bottom-left corner seen from outside,
         ``normal`` its outward unit normal (horizontal). Each window cell is 9 quads: 4 wall
@@ -159,12 +159,18 @@ def _row(q: _Quads, rng, side: int, y_from: float, y_to: float, face_x: float, d
 # --- Street layout (metres) -------------------------------------------------------------------
 STREET_HALF = 5.0            # carriageway |x| < 5
 FACADE_X = 8.0               # building fronts at |x| = 8; pavements between
-ARCADE_Y = (8.0, 60.0)       # arcade along the right side
+ARCADE_Y = (-30.0, 60.0)     # arcade along the right side; the camera walks beside it
 ARCADE_H = 4.0               # arcade ceiling height
 SHELTER = ((-8.0, 12.0), (-5.6, 16.0), 2.5)   # bus shelter roof (x, y) lo/hi and height
 PASSAGE_Y = (40.0, 44.0)     # covered passage through the left row
 PASSAGE_H = 4.0
-FAR_Y = 200.0                # front of the far building
+ARCADE_EDGE_X = STREET_HALF + 0.5   # street face of the arcade columns / upper floors
+FAR_Y = 250.0                # front of the far building
+FAR_HALF_WIDTH = 20.0
+FAR_HEIGHT = 48.0
+CAMERA_START = (3.6, -4.0, 1.6)
+CAMERA_END = (3.6, -1.0, 1.6)
+CAMERA_YAW = -12.0           # degrees, toward the arcade (negative: to the right)
 
 
 def _street_quads(detail: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -180,7 +186,7 @@ def _street_quads(detail: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     _row(q, rng, +1, -60.0, ARCADE_Y[0], FACADE_X, 16.0, (9.0, 22.0), detail)
     a0, a1 = ARCADE_Y
     top = 16.0
-    xf, xb = STREET_HALF + 0.5, FACADE_X + 12.0     # upper floors overhang the pavement
+    xf, xb = ARCADE_EDGE_X, FACADE_X + 12.0     # upper floors overhang the pavement
     q.box((xf, a0, ARCADE_H), (xb, a1, top), WARM, skip=("-x", "-z"), top_mat=ROOF)
     q.facade((xf, a1, ARCADE_H), (-1, 0, 0), a1 - a0, top - ARCADE_H, WARM, detail)
     q.rects([(xf, a0, ARCADE_H)], (0, 1, 0), (1, 0, 0), a1 - a0, FACADE_X - xf, WARM)  # ceiling
@@ -208,7 +214,8 @@ def _street_quads(detail: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     shelter.box((sx0 + 0.05, sy1 - 0.05, 0.12), (sx1 - 0.2, sy1, sh), CLEAR)
 
     # The far building at the end of the street, to vanish in the haze.
-    building(far, (-24.0, FAR_Y, 0.0), (24.0, FAR_Y + 20.0, 54.4), "-y", CONCRETE, detail)
+    building(far, (-FAR_HALF_WIDTH, FAR_Y, 0.0), (FAR_HALF_WIDTH, FAR_Y + 20.0, FAR_HEIGHT),
+             "-y", CONCRETE, detail)
     return {"Street Pavements": pav.arrays(), "Street Buildings": q.arrays(),
             "Street Shelter": shelter.arrays(), "Street Far Building": far.arrays()}
 
@@ -333,23 +340,27 @@ def _scene(scene):
 #: Named probe points of the demo street (world metres).
 STREET_PROBES = {
     "open_street": (0.0, 24.0, 1.5),          # middle of the carriageway, 16-20 m buildings
-    "open_far": (0.0, 165.0, 1.5),            # the open ground before the far building
+    "open_far": (0.0, 190.0, 1.5),            # the open ground before the far building
+    "near_street": (1.0, 1.0, 1.6),           # the carriageway in the camera's near region
+    "arcade_edge": (5.2, 1.0, 1.6),           # just outside the arcade columns (eaves)
     "under_arcade": (7.0, 30.0, 1.5),         # under the arcade ceiling, behind the columns
     "under_roof": (-7.3, 14.0, 1.3),          # under the bus-shelter roof
     "in_passage": (-17.0, 42.0, 1.5),         # middle of the closed covered passage
-    "camera": (-1.0, -4.0, 1.6),              # the camera at frame 1
+    "camera": CAMERA_START,                   # the camera at frame 1
 }
 
 
 def build_street_scene(scene=None, detail: float = 1.0) -> dict:
     """Build the demo street in ``scene`` (expected empty): ground, two rows of buildings with
     recessed windows (~20k triangles at detail=1), an arcade along the right pavement, a bus
-    shelter and a covered passage on the left, a 54 m building 200 m down the street, and a
-    35 mm camera at eye height (1.6 m) walking 3 m down the street over frames 1-24."""
+    shelter and a covered passage on the left, a 48 m building 250 m down the street, and a
+    35 mm camera at eye height (1.6 m) walking 3 m along the arcade over frames 1-24, turned
+    12 degrees toward it, so that its near region (where streaks are drawn) holds both the
+    open carriageway and the eaves of the arcade."""
     scene = _scene(scene)
     coll = _collection(scene)
     parts = {"Street Ground": _ground(1200.0), **_street_quads(detail)}
-    cam = _camera(scene, coll, start=(-1.0, -4.0, 1.6), end=(-1.0, -1.0, 1.6))
+    cam = _camera(scene, coll, start=CAMERA_START, end=CAMERA_END, yaw_deg=CAMERA_YAW)
     _render_defaults(scene)
     bounds = ((-FACADE_X, -6.0, 0.0), (FACADE_X, 40.0, 12.0))
     return _finish(scene, coll, parts, cam, STREET_PROBES, bounds)

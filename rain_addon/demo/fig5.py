@@ -1,0 +1,408 @@
+"""The paper's Fig. 5 on the built-in street: four renders, contact sheet, animation, summary.
+
+(a) the overcast street without rain (the background), (b) the conventional method (constant
+white light on every streak, r = 0.5, no haze), (c) the proposed method in heavy rain, (d) the
+proposed method at the paper's 4 mm/h. Everything goes through rain_addon.api and Scene.rain;
+this module only sets the scene up, renders with Cycles on the CPU, and measures.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from . import sheet, street
+
+
+@dataclass(frozen=True)
+class Quality:
+    resolution: tuple[int, int]
+    samples: int
+    denoise: bool
+    anim_frames: int
+    timing_renders: bool
+
+
+FULL = Quality(resolution=(640, 360), samples=24, denoise=True, anim_frames=6,
+               timing_renders=True)
+QUICK = Quality(resolution=(64, 36), samples=2, denoise=False, anim_frames=2,
+                timing_renders=True)
+
+#: Rain rate (mm/h) of the heavy rain of (b) and (c), and the paper's moderate rain of (d).
+HEAVY_RAIN = 50.0
+MODERATE_RAIN = 4.0
+#: Unobstructed overcast sky (lux): the AIJ "normal overcast day".
+SKY_LUX = 15000.0
+
+#: (key, caption, Scene.rain settings)
+CASES = (
+    ("a", "(a) Overcast sky, no rain",
+     {"rain_rate": 0.0, "method": "PHYSICAL", "use_haze": False, "use_streaks": False}),
+    ("b", f"(b) Conventional: constant white light, r=0.5, no haze, {HEAVY_RAIN:g} mm/h",
+     {"rain_rate": HEAVY_RAIN, "method": "CONVENTIONAL", "use_haze": True, "use_streaks": True}),
+    ("c", f"(c) Proposed, heavy rain {HEAVY_RAIN:g} mm/h",
+     {"rain_rate": HEAVY_RAIN, "method": "PHYSICAL", "use_haze": True, "use_streaks": True}),
+    ("d", f"(d) Proposed, moderate rain {MODERATE_RAIN:g} mm/h",
+     {"rain_rate": MODERATE_RAIN, "method": "PHYSICAL", "use_haze": True, "use_streaks": True}),
+)
+
+
+def _log(msg: str) -> None:
+    print(f"Ambient Rain demo: {msg}", file=sys.stderr, flush=True)
+
+
+# --- Set-up ---------------------------------------------------------------------------------
+
+def ensure_addon():
+    """Register the add-on in this process (isolated user folders if none are set)."""
+    if "BLENDER_USER_RESOURCES" not in os.environ:
+        import tempfile
+        os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="rain_demo_user_")
+    import bpy
+    from .. import __name__ as pkg
+    if not hasattr(bpy.types.Scene, "rain"):
+        import importlib
+        importlib.import_module(pkg).register()
+    return bpy
+
+
+def _render_settings(scene, q: Quality) -> None:
+    r = scene.render
+    r.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = q.samples
+    scene.cycles.use_adaptive_sampling = False
+    scene.cycles.seed = 0
+    scene.cycles.use_denoising = q.denoise
+    if q.denoise:
+        scene.cycles.denoiser = "OPENIMAGEDENOISE"
+    scene.cycles.max_bounces = 4
+    r.resolution_x, r.resolution_y = q.resolution
+    r.resolution_percentage = 100
+    r.threads_mode = "AUTO"
+    r.use_motion_blur = True
+    s = r.image_settings
+    s.media_type = "IMAGE"
+    s.file_format = "PNG"
+    s.color_mode = "RGB"
+    s.color_depth = "8"
+
+
+def _apply(scene, settings: dict) -> None:
+    for k, v in settings.items():
+        setattr(scene.rain, k, v)
+
+
+# --- Rendering and measuring -----------------------------------------------------------------
+
+def _render(scene, path: str) -> float:
+    import bpy
+    scene.render.filepath = path
+    t = time.perf_counter()
+    bpy.ops.render.render(write_still=True)
+    return time.perf_counter() - t
+
+
+def load_png(path: str) -> np.ndarray:
+    """(h, w, 3) display values 0..1, row 0 at the top (Blender's pixels of an 8-bit PNG are the
+    stored values, no colour conversion)."""
+    import bpy
+    im = bpy.data.images.load(path, check_existing=False)
+    try:
+        w, h = im.size
+        a = np.empty(w * h * 4, np.float32)
+        im.pixels.foreach_get(a)
+    finally:
+        bpy.data.images.remove(im)
+    return a.reshape(h, w, 4)[::-1, :, :3].copy()
+
+
+def luminance(img: np.ndarray) -> np.ndarray:
+    """Rec. 709 luminance of display values decoded from sRGB (a relative, linear measure)."""
+    c = np.asarray(img, np.float64)
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return lin @ np.array([0.2126, 0.7152, 0.0722])
+
+
+def far_building_box(scene, cam, shrink: float = 0.15) -> tuple[int, int, int, int]:
+    """Pixel box (x0, x1, y0, y1; row 0 at the top) inside the far building's facade at the
+    current frame, shrunk by ``shrink`` of its size on each side."""
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+    w, h = scene.render.resolution_x, scene.render.resolution_y
+    x0w, x1w, z1w = street.FAR_HALF_WIDTH * -1, street.FAR_HALF_WIDTH, street.FAR_HEIGHT
+    pts = [world_to_camera_view(scene, cam, Vector((x, street.FAR_Y, z)))
+           for x in (x0w, x1w) for z in (0.0, z1w)]
+    xs = [p.x * w for p in pts]
+    ys = [(1.0 - p.y) * h for p in pts]
+    bx0, bx1, by0, by1 = min(xs), max(xs), min(ys), max(ys)
+    dx, dy = (bx1 - bx0) * shrink, (by1 - by0) * shrink
+    return (max(0, int(bx0 + dx)), min(w, int(math.ceil(bx1 - dx))),
+            max(0, int(by0 + dy)), min(h, int(math.ceil(by1 - dy))))
+
+
+def image_stats(img: np.ndarray, box) -> dict:
+    """Mean luminance, and the far building's RMS contrast (std/mean of its facade's
+    luminance: windows against walls), from an image."""
+    Y = luminance(img)
+    x0, x1, y0, y1 = box
+    fac = Y[y0:y1, x0:x1]
+    out = {"mean_luminance": float(Y.mean())}
+    if fac.size:
+        out["far_mean"] = float(fac.mean())
+        out["far_rms_contrast"] = float(fac.std() / max(fac.mean(), 1e-9))
+    return out
+
+
+def _drop_stats(scene, frame: int) -> dict:
+    """Drops of a frame, from api.streaks_for_frame: count, time, E_R in the open / near walls."""
+    from .. import api
+    t = time.perf_counter()
+    drops = api.streaks_for_frame(scene, frame)
+    dt = time.perf_counter() - t
+    P = np.asarray(_field(drops, "positions"), np.float64).reshape(-1, 3)
+    E = np.asarray(_field(drops, "E_R"), np.float64).reshape(-1)
+    out = {"frame": frame, "drops": len(P), "time_s": dt}
+    if len(P) and len(E) == len(P):
+        under = _under_cover(P)
+        out["drops_under_cover"] = int(under.sum())
+        arcade = (P[:, 0] > street.ARCADE_EDGE_X - 1.0) & ~under
+        open_ = P[:, 0] < street.ARCADE_EDGE_X - 2.5
+        if arcade.any():
+            out["E_R_near_arcade_lux"] = float(np.median(E[arcade]))
+        if open_.any():
+            out["E_R_open_lux"] = float(np.median(E[open_]))
+    return out
+
+
+def _field(drops, name):
+    if isinstance(drops, dict):
+        return drops.get(name, ())
+    return getattr(drops, name, ())
+
+
+def _under_cover(P: np.ndarray) -> np.ndarray:
+    """Points below the arcade ceiling or the shelter roof (where no rain can fall)."""
+    a0, a1 = street.ARCADE_Y
+    arc = ((P[:, 0] > street.ARCADE_EDGE_X) & (P[:, 1] > a0) & (P[:, 1] < a1)
+           & (P[:, 2] < street.ARCADE_H))
+    (sx0, sy0), (sx1, sy1), sh = street.SHELTER
+    sh_ = ((P[:, 0] > sx0) & (P[:, 0] < sx1) & (P[:, 1] > sy0) & (P[:, 1] < sy1)
+           & (P[:, 2] < sh))
+    return arc | sh_
+
+
+class _FrameTimer:
+    """render_pre/render_post wall times per frame of an animation render."""
+
+    def __init__(self):
+        import bpy
+        self.times, self._t = {}, None
+        self._h = bpy.app.handlers
+        self._h.render_pre.append(self._pre)
+        self._h.render_post.append(self._post)
+
+    def _pre(self, scene, *_):
+        self._t = (scene.frame_current, time.perf_counter())
+
+    def _post(self, scene, *_):
+        if self._t is not None:
+            self.times[self._t[0]] = time.perf_counter() - self._t[1]
+
+    def close(self):
+        for lst, fn in ((self._h.render_pre, self._pre), (self._h.render_post, self._post)):
+            if fn in lst:
+                lst.remove(fn)
+
+
+# --- The demo ----------------------------------------------------------------------------------
+
+def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> dict:
+    """Build the street, render Fig. 5 (a)-(d), the contact sheet and an animation of (c) into
+    out_dir, and write summary.json / summary.txt. Returns the summary dict."""
+    bpy = ensure_addon()
+    from .. import api
+    q = quality or (QUICK if quick else FULL)
+    out_dir = os.path.abspath(out_dir)
+    os.makedirs(os.path.join(out_dir, "animation_c"), exist_ok=True)
+    t_all = time.perf_counter()
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    t = time.perf_counter()
+    info = street.build_street_scene(scene)
+    t_build = time.perf_counter() - t
+    _render_settings(scene, q)
+    scene.rain.sky_illuminance = SKY_LUX
+    api.setup_sky_world(scene)
+    cam = info["camera"]
+    scene.frame_set(1)
+    box = far_building_box(scene, cam)
+    _log(f"street: {info['triangles']} triangles, built in {t_build:.2f} s; "
+         f"{q.resolution[0]}x{q.resolution[1]} px, {q.samples} samples")
+
+    summary = {"quality": asdict(q), "sky_illuminance_lux": SKY_LUX,
+               "triangles": info["triangles"], "build_s": t_build, "cases": {},
+               "far_building_box": box}
+    images, captions = [], []
+    haze_built = streaks_built = False
+    for key, caption, settings in CASES:
+        _apply(scene, settings)
+        case = {"caption": caption, "settings": dict(settings)}
+        if settings["rain_rate"] > 0 and settings["method"] == "PHYSICAL":
+            case["bake"] = _bake(scene)
+        if settings["use_haze"] and not haze_built:
+            api.build_haze(scene)
+            haze_built = True
+        if settings["use_streaks"] and not streaks_built:
+            api.build_streaks(scene)
+            streaks_built = True
+        scene.frame_set(1)
+        if settings["use_streaks"]:
+            case["drops_frame1"] = _drop_stats(scene, 1)
+        path = os.path.join(out_dir, f"fig5_{key}.png")
+        case["render_s"] = _render(scene, path)
+        img = load_png(path)
+        case.update(image_stats(img, box))
+        case["probes_lux"] = _probe_lux(scene, info["probes"])
+        images.append(img)
+        captions.append(caption)
+        summary["cases"][key] = case
+        _log(f"{caption}: {case['render_s']:.1f} s, mean luminance "
+             f"{case['mean_luminance']:.4f}, far-building contrast "
+             f"{case.get('far_rms_contrast', float('nan')):.3f}")
+
+    sheet_path = os.path.join(out_dir, "fig5_contact_sheet.png")
+    sheet.write_png(sheet_path, sheet.contact_sheet(images, captions, columns=2,
+                                                    scale=1 if q.resolution[0] < 200 else 2))
+
+    # (c) again: per-frame costs and the animation.
+    _apply(scene, CASES[2][2])
+    summary["cases"]["c"]["bake_reused"] = True
+    summary["bake"] = _bake(scene)
+    if q.timing_renders:
+        summary["frame_costs"] = _frame_costs(scene, out_dir)
+    summary["animation"] = _animation(scene, out_dir, q)
+    summary["total_s"] = time.perf_counter() - t_all
+    summary["files"] = sorted(os.path.relpath(os.path.join(d, f), out_dir)
+                              for d, _, fs in os.walk(out_dir) for f in fs
+                              if f.endswith(".png"))
+    _write_summary(out_dir, summary)
+    return summary
+
+
+def _bake(scene) -> dict:
+    from .. import api
+    t = time.perf_counter()
+    amap = api.bake_ambient_map(scene)
+    dt = time.perf_counter() - t
+    out = {"time_s": dt, "lattice": [int(n) for n in amap.shape],
+           "spacing_m": [float(v) for v in amap.spacing]}
+    for k, v in amap.info.items():
+        if isinstance(v, (int, float, str, bool)) or v is None:
+            out[k] = v
+        elif k.startswith("bounds"):
+            out[k] = [float(x) for x in v]
+    return out
+
+
+def _probe_lux(scene, probes: dict) -> dict:
+    """Sky illuminance (lux) at the street's probe points: the stored map where they are
+    inside it, and the direct ray cast."""
+    from .. import api
+    names = list(probes)
+    P = np.array([probes[n] for n in names], np.float64)
+    out = {"direct": dict(zip(names, map(float, api.sky_illuminance(P, scene))))}
+    amap = api.ambient_map(scene)
+    if amap is not None:
+        out["map"] = dict(zip(names, map(float, amap.sample(P))))
+    return out
+
+
+def _frame_costs(scene, out_dir: str) -> dict:
+    """Frame 1 of (c) rendered three ways: background only, + haze, + streaks; plus the drop
+    generation time. The haze and streak costs are the differences."""
+    scratch = os.path.join(out_dir, "timing")
+    os.makedirs(scratch, exist_ok=True)
+    scene.frame_set(1)
+    times = {}
+    for name, haze, streaks in (("background", False, False), ("haze", True, False),
+                                ("all", True, True)):
+        scene.rain.use_haze, scene.rain.use_streaks = haze, streaks
+        scene.frame_set(1)
+        times[name] = _render(scene, os.path.join(scratch, f"{name}.png"))
+    scene.rain.use_haze = scene.rain.use_streaks = True
+    gen = _drop_stats(scene, 1)
+    return {"background_s": times["background"],
+            "haze_s": times["haze"] - times["background"],
+            "streaks_s": times["all"] - times["haze"],
+            "streak_generation_s": gen["time_s"], "render_all_s": times["all"]}
+
+
+def _animation(scene, out_dir: str, q: Quality) -> dict:
+    import bpy
+    f0 = scene.frame_start
+    f1 = f0 + q.anim_frames - 1
+    keep = (scene.frame_start, scene.frame_end, scene.render.filepath)
+    drops = [_drop_stats(scene, f) for f in range(f0, f1 + 1)]
+    scene.frame_start, scene.frame_end = f0, f1
+    scene.render.filepath = os.path.join(out_dir, "animation_c", "c_####")
+    timer = _FrameTimer()
+    t = time.perf_counter()
+    try:
+        bpy.ops.render.render(animation=True)
+    finally:
+        timer.close()
+        scene.frame_start, scene.frame_end, scene.render.filepath = keep
+    total = time.perf_counter() - t
+    return {"frames": [f0, f1], "total_s": total,
+            "frame_s": {str(k): v for k, v in sorted(timer.times.items())},
+            "drops": drops}
+
+
+def _write_summary(out_dir: str, s: dict) -> None:
+    with open(os.path.join(out_dir, "summary.json"), "w") as f:
+        json.dump(s, f, indent=2, default=float)
+    text = format_summary(s)
+    with open(os.path.join(out_dir, "summary.txt"), "w") as f:
+        f.write(text)
+    print(text, flush=True)
+
+
+def format_summary(s: dict) -> str:
+    L = []
+    q = s["quality"]
+    L.append(f"Ambient Rain - Fig. 5 demo ({q['resolution'][0]}x{q['resolution'][1]} px, "
+             f"{q['samples']} samples, Cycles CPU)")
+    L.append(f"street: {s['triangles']} triangles; sky {s['sky_illuminance_lux']:g} lux; "
+             f"total {s['total_s']:.1f} s")
+    b = s.get("bake", {})
+    L.append(f"bake ({HEAVY_RAIN:g} mm/h): {b.get('time_s', float('nan')):.2f} s, lattice "
+             f"{'x'.join(map(str, b.get('lattice', [])))} ({b.get('points')} points, "
+             f"{b.get('directions')} directions), error estimate "
+             f"{100 * b.get('error_rms', float('nan')):.2f}% of E RMS")
+    for key, c in s["cases"].items():
+        d = c.get("drops_frame1", {})
+        L.append(f"  {c['caption']}")
+        L.append(f"     render {c['render_s']:.1f} s, mean luminance {c['mean_luminance']:.4f}, "
+                 f"far-building RMS contrast {c.get('far_rms_contrast', float('nan')):.3f}"
+                 + (f", drops {d.get('drops')}" if d else ""))
+    fc = s.get("frame_costs")
+    if fc:
+        L.append(f"per frame: background {fc['background_s']:.2f} s, haze "
+                 f"{fc['haze_s']:+.2f} s, streaks {fc['streaks_s']:+.2f} s "
+                 f"(drop generation {fc['streak_generation_s'] * 1000:.1f} ms)")
+    a = s.get("animation")
+    if a:
+        n = [d["drops"] for d in a["drops"]]
+        ft = list(a["frame_s"].values())
+        L.append(f"animation of (c): frames {a['frames'][0]}-{a['frames'][1]}, "
+                 f"{np.mean(ft) if ft else float('nan'):.2f} s/frame, drops per frame "
+                 f"{min(n) if n else 0}-{max(n) if n else 0}")
+    return "\n".join(L) + "\n"
