@@ -222,21 +222,44 @@ def _put_back_map(scene, old: AmbientMap | None) -> None:
     handlers.map_changed(scene)
 
 
+def rain_parts(scene=None) -> list[str]:
+    """Which parts of the rain set-up the scene holds now: 'sky world', 'map', 'haze',
+    'streaks', 'map preview' (for the panel, Remove's poll and set-up's undo)."""
+    from .blender import compositor, map_preview, streaks, world
+    from .blender.bake import MAP_KEY
+    scene = _scene(scene)
+    parts = []
+    if scene.world is not None and scene.world.get(world.OWNED_KEY):
+        parts.append("sky world")
+    if MAP_KEY in scene:
+        parts.append("map")
+    if compositor.haze_node(scene) is not None:
+        parts.append("haze")
+    if streaks.OBJECT_KEY in scene or streaks.STATE_KEY in scene:
+        parts.append("streaks")
+    if map_preview.preview_object(scene) is not None:
+        parts.append("map preview")
+    return parts
+
+
 def setup_rain(scene=None, bake: bool = True) -> None:
     """Set up everything on the scene, in the method's order: the overcast-sky world, the
     ambient-light map bake (``bake=False`` keeps the map stored in the scene), the haze in the
     compositor (if Scene.rain.use_haze) and the streak layer (if use_streaks).
 
     All or nothing: when a step fails, the steps already done are undone (the user's world and
-    compositor restored, the previous map put back) and RainError is raised.
+    compositor restored, the previous map put back; a part that was set up before the call is
+    left set up) and RainError is raised.
     """
     scene = _scene(scene)
     p = params_from_scene(scene)
     old_map = ambient_map(scene)
+    had = set(rain_parts(scene))
     undo = []
     try:
         setup_sky_world(scene)
-        undo.append(restore_world)
+        if "sky world" not in had:
+            undo.append(restore_world)
         if bake:
             undo.append(lambda sc: _put_back_map(sc, old_map))
             bake_ambient_map(scene, bounds=map_bounds(scene))
@@ -244,10 +267,12 @@ def setup_rain(scene=None, bake: bool = True) -> None:
             raise RainError("the scene has no baked ambient-light map: bake it first (or set up "
                             "with baking)")
         if scene.rain.use_haze:
-            undo.append(remove_haze)
+            if "haze" not in had:
+                undo.append(remove_haze)
             build_haze(scene)
         if scene.rain.use_streaks:
-            undo.append(remove_streaks)
+            if "streaks" not in had:
+                undo.append(remove_streaks)
             build_streaks(scene)
     except Exception as e:
         for step in reversed(undo):

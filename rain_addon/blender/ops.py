@@ -189,24 +189,6 @@ CLASSES = CLASSES + (RAIN_OT_build_haze, RAIN_OT_remove_haze, RAIN_OT_setup_sky_
 register, unregister = bpy.utils.register_classes_factory(CLASSES)
 
 
-def rain_parts(scene) -> list[str]:
-    """Which parts of the rain set-up the scene holds now (for the panel and Remove's poll)."""
-    from . import compositor, map_preview, streaks, world
-    from .bake import MAP_KEY
-    parts = []
-    if scene.world is not None and scene.world.get(world.OWNED_KEY):
-        parts.append("sky world")
-    if MAP_KEY in scene:
-        parts.append("map")
-    if compositor.haze_node(scene) is not None:
-        parts.append("haze")
-    if streaks.OBJECT_KEY in scene or streaks.STATE_KEY in scene:
-        parts.append("streaks")
-    if map_preview.preview_object(scene) is not None:
-        parts.append("map preview")
-    return parts
-
-
 class RAIN_OT_setup(bpy.types.Operator):
     """Set up rain on this scene: overcast-sky world, ambient-map bake, haze in the compositor
     and the streak layer (all or nothing: a failure undoes the steps already done)"""
@@ -251,7 +233,7 @@ class RAIN_OT_remove(bpy.types.Operator):
     def poll(cls, context) -> bool:
         if context.scene is None:
             return False
-        if not rain_parts(context.scene):
+        if not api.rain_parts(context.scene):
             cls.poll_message_set("Nothing to remove: rain is not set up on this scene")
             return False
         return True

@@ -113,8 +113,7 @@ class RAIN_PT_main(_RainPanel, bpy.types.Panel):
         row.scale_y = 1.4
         row.operator("rain.setup", icon="OUTLINER_OB_FORCE_FIELD")
         row.operator("rain.remove", icon="X")
-        from .ops import rain_parts
-        parts = rain_parts(context.scene)
+        parts = api.rain_parts(context.scene)
         layout.label(text="Set up: " + ", ".join(parts) if parts else "Rain is not set up",
                      icon="CHECKMARK" if parts else "INFO")
         st = map_state(context.scene)

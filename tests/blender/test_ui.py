@@ -364,8 +364,7 @@ def test_setup_then_remove_leaves_the_scene_as_it_was(scene):
     before = _snapshot(scene)
     assert bpy.ops.rain.setup() == {"FINISHED"}
     assert api.map_status(scene)["state"] == "fresh"
-    from rain_addon.blender.ops import rain_parts
-    assert rain_parts(scene) == ["sky world", "map", "haze", "streaks"]
+    assert api.rain_parts(scene) == ["sky world", "map", "haze", "streaks"]
     labels = draw_all(bpy.context)["Ambient Rain"]["labels"]
     assert "Set up: sky world, map, haze, streaks" in labels and "Map fresh" in labels
     assert scene.world != world
@@ -375,7 +374,7 @@ def test_setup_then_remove_leaves_the_scene_as_it_was(scene):
     assert _snapshot(scene) == before
     assert scene.world == world and scene.compositing_node_group == tree
     assert api.ambient_map(scene) is None and map_preview.preview_object(scene) is None
-    assert rain_parts(scene) == [] and not bpy.ops.rain.remove.poll()
+    assert api.rain_parts(scene) == [] and not bpy.ops.rain.remove.poll()
     api.remove_rain(scene)            # removing twice is harmless
     assert _snapshot(scene) == before
 
@@ -400,6 +399,25 @@ def test_setup_is_all_or_nothing(scene, monkeypatch, failing):
     assert kept.info["baked_at"] == old.info["baked_at"]
     np.testing.assert_array_equal(kept.E, old.E)
     assert MAP_KEY in scene
+
+
+def test_failed_setup_keeps_what_was_set_up_before(scene, monkeypatch):
+    world, tree = _user_scene(scene)
+    api.setup_rain(scene)
+    before = _snapshot(scene)
+    parts = api.rain_parts(scene)
+    sky = scene.world
+
+    def boom(*a, **k):
+        raise RuntimeError("boom")
+    monkeypatch.setattr(api, "build_streaks", boom)
+    with pytest.raises(RainError, match="boom"):
+        api.setup_rain(scene)
+    assert api.rain_parts(scene) == parts and scene.world == sky
+    assert _snapshot(scene) == before
+    monkeypatch.undo()
+    api.remove_rain(scene)
+    assert scene.world == world and scene.compositing_node_group == tree
 
 
 def test_setup_without_bake_needs_a_map(scene):
