@@ -130,7 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--resolution", type=_arg_type(parse_resolution), metavar="WxH",
                    help="output size in pixels, e.g. 1280x720 (percentage set to 100)")
     g.add_argument("--output", metavar="PATH", help="output path; # marks the frame number "
-                   "(f_####.png); the extension .png/.exr/.jpg/.tif picks the format")
+                   "(f_####.png), // starts a path relative to the .blend; the extension "
+                   ".png/.exr/.jpg/.tif picks the format")
     return p
 
 
@@ -286,7 +287,9 @@ def apply_render_settings(scene, args) -> None:
         r.resolution_x, r.resolution_y = args.resolution
         r.resolution_percentage = 100
     if args.output:
-        out = os.path.abspath(os.path.expanduser(args.output))
+        out = args.output          # "//..." stays relative to the .blend, as in Blender
+        if not out.startswith("//"):
+            out = os.path.abspath(os.path.expanduser(out))
         ext = os.path.splitext(out)[1].lower()
         if ext in FORMATS:
             fmt, depth = FORMATS[ext]

@@ -128,9 +128,10 @@ def test_setup_again_on_a_prepared_file_renders_the_same(prepared, tmp_path):
     """Farm workers may also run with the default --setup: set-up is idempotent."""
     common = ["--no-bake", "--samples", "4", "--resolution", "48x32", "--frames", "2"]
     a = run_cli([prepared, "--no-setup", *common, "--output", tmp_path / "a_#.exr"], tmp_path)
-    b = run_cli([prepared, *common, "--output", tmp_path / "b_#.exr"], tmp_path)
+    b = run_cli([prepared, *common, "--output", f"//{tmp_path.name}/b_#.exr"], tmp_path)
     assert a.returncode == 0 and b.returncode == 0, a.stderr[-2000:] + b.stderr[-2000:]
-    np.testing.assert_array_equal(read_exr(tmp_path / "a_2.exr"), read_exr(tmp_path / "b_2.exr"))
+    b_path = prepared.parent / tmp_path.name / "b_2.exr"     # "//" is next to the .blend
+    np.testing.assert_array_equal(read_exr(tmp_path / "a_2.exr"), read_exr(b_path))
 
 
 def test_plain_blender_frame_render_matches_the_batch(prepared, tmp_path):
