@@ -4,7 +4,8 @@
 # Blender (the pure tests) and `python -m rain_addon` can parse its options first.
 
 #: Modules under blender/ with register()/unregister(), in registration order.
-MODULES = ("settings", "handlers", "compositor", "world", "streaks", "ops", "presets_ui", "map_preview", "ui")
+MODULES = ("settings", "handlers", "compositor", "world", "streaks", "ops", "presets_ui",
+           "map_preview", "ui")
 
 
 def _modules():

@@ -59,6 +59,8 @@ LAST_TIMINGS: dict = {}
 #: What the mesh of each scene was last written for: frame_set() and renders run the frame
 #: handlers once per depsgraph (one per view layer), and one write per frame is enough.
 _WRITTEN: dict = {}
+#: Per streak mesh: reusable upload buffers (positions, alpha, emission, quads in use).
+_BUFFERS: dict = {}
 
 
 # --- Reading the scene -----------------------------------------------------------------------
@@ -318,9 +320,7 @@ def write_mesh(ob, L: dict) -> None:
     me = ob.data
     cam = L["camera"]
     origin = np.round(cam.position / 64.0) * 64.0  # float32 precision far from the origin
-    Q = drops_mod.streak_quads(cam, L["positions"], L["velocities"], L["diameters"],
-                               L["widths"], L["exposure"], origin)
-    n = len(Q)
+    n = len(L["positions"])
     cap = len(me.polygons)
     if n > cap:
         new = max(MIN_CAPACITY, cap)
@@ -328,13 +328,23 @@ def write_mesh(ob, L: dict) -> None:
             new *= 2
         _set_capacity(me, new)
         cap = new
+    buf = _BUFFERS.get(me.as_pointer())
+    if buf is None or len(buf[1]) != cap:
+        buf = [np.zeros((cap, 4, 3), np.float32), np.zeros(cap, np.float32),
+               np.zeros(cap, np.float32), cap]
+        _BUFFERS.clear()          # one streak mesh per scene; stale buffers are dropped
+        _BUFFERS[me.as_pointer()] = buf
+    pos, alpha, emis, used = buf
+    drops_mod.streak_quads(cam, L["positions"], L["velocities"], L["diameters"],
+                           L["widths"], L["exposure"], origin, out=pos)
     t1 = time.perf_counter()
-    pos = np.zeros((cap, 4, 3), np.float32)
-    pos[:n] = Q
-    alpha = np.zeros(cap, np.float32)
+    if used > n:                  # collapse the quads the last frame used and this one does not
+        pos[n:used] = 0.0
+        alpha[n:used] = 0.0
+        emis[n:used] = 0.0
+    buf[3] = n
     alpha[:n] = L["opacity"]
-    emis = np.zeros(cap, np.float32)
-    emis[:n] = L["emission"] / LUMINOUS_EFFICACY
+    np.multiply(L["emission"], 1.0 / LUMINOUS_EFFICACY, out=emis[:n], casting="unsafe")
     me.attributes["position"].data.foreach_set("vector", pos.ravel())
     me.attributes[ALPHA_ATTR].data.foreach_set("value", alpha)
     me.attributes[EMISSION_ATTR].data.foreach_set("value", emis)
@@ -506,6 +516,7 @@ def _on_frame_change(scene, depsgraph=None) -> None:
 def _on_load_or_render(*_args) -> None:
     """A loaded file or a starting render: write the next frame whatever was written before."""
     _WRITTEN.clear()
+    _BUFFERS.clear()
 
 
 def _hook(scene) -> None:
@@ -542,3 +553,4 @@ def unregister() -> None:
     for lst in (bpy.app.handlers.load_post, bpy.app.handlers.render_init):
         handlers.remove_handler(lst, _on_load_or_render)
     _WRITTEN.clear()
+    _BUFFERS.clear()

@@ -188,14 +188,19 @@ def _camera_frame(cam: CameraModel):
 
 def _apply(P: np.ndarray, t: np.ndarray, RT: np.ndarray) -> np.ndarray:
     """(P - t) @ RT without BLAS (a 3-wide matmul is cheaper as column operations)."""
-    out = np.empty_like(P)
-    x = P[:, 0] - t[0]
-    y = P[:, 1] - t[1]
-    z = P[:, 2] - t[2]
+    return _apply_rows(np.ascontiguousarray(np.asarray(P).T), t, RT).T
+
+
+def _apply_rows(X: np.ndarray, t: np.ndarray, RT: np.ndarray) -> np.ndarray:
+    """The same on points stored as rows (3, N): returns (3, N) camera coordinates."""
+    x = X[0] - t[0]
+    y = X[1] - t[1]
+    z = X[2] - t[2]
+    out = np.empty_like(X)
     for j in range(3):
-        np.multiply(x, RT[0, j], out=out[:, j])
-        out[:, j] += y * RT[1, j]
-        out[:, j] += z * RT[2, j]
+        np.multiply(x, RT[0, j], out=out[j])
+        out[j] += y * RT[1, j]
+        out[j] += z * RT[2, j]
     return out
 
 
@@ -242,20 +247,22 @@ def _expand(ch: np.ndarray, lam: np.ndarray):
 
 
 def _cell_drops(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray, t: float):
-    """Positions (N, 3) at time t, ids and bins of every drop of the given cells."""
+    """Positions (3, N) (one contiguous row per axis) at time t, ids and bins of every drop of
+    the given cells."""
     cb = np.asarray(cell_bins, np.int64)
     ch = cell_hash(p.seed, cb, cells)
     s_c = bins.cell[cb]
     row, ids = _expand(ch, bins.density[cb] * s_c ** 3)
-    base = cells * s_c[:, None] + bins.velocity[cb] * t
+    base = (cells * s_c[:, None] + bins.velocity[cb] * t).T.copy()
     # 3 x 21 bits of one hash place the drop in its cell (cell / 2^21: micrometres).
     hp = splitmix64(ids)
-    sr = s_c[row]
-    P = base[row]
-    P[:, 0] += unit_float(hp, 21, 1) * sr
-    P[:, 1] += unit_float(hp, 21, 22) * sr
-    P[:, 2] += unit_float(hp, 21, 43) * sr
-    return P, ids, cb[row]
+    sr = np.take(s_c, row)
+    X = np.empty((3, len(ids)))
+    for j, shift in enumerate((1, 22, 43)):
+        u = unit_float(hp, 21, shift)
+        u *= sr
+        np.add(np.take(base[j], row), u, out=X[j])
+    return X, ids, np.take(cb, row)
 
 
 def _diameters(bins: FieldBins, ids: np.ndarray, b: np.ndarray):
@@ -263,9 +270,11 @@ def _diameters(bins: FieldBins, ids: np.ndarray, b: np.ndarray):
     from the two 32-bit halves of one hash of its id."""
     hd = splitmix64(ids ^ np.uint64(0x5851F42D4C957F2D))
     ea = np.exp(-bins.lam * bins.edges[:-1])
-    eb = np.exp(-bins.lam * bins.edges[1:])
-    a = ea[b]
-    D = np.log(a - unit_float(hd, 32, 0) * (a - eb[b]))
+    diff = ea - np.exp(-bins.lam * bins.edges[1:])
+    D = unit_float(hd, 32, 0)
+    D *= -diff[b]
+    D += ea[b]
+    np.log(D, out=D)
     D *= -1.0 / (1000.0 * bins.lam)       # = sample_diameter(u, lam, d0, d1) / 1000
     return D, unit_float(hd, 32, 32)
 
@@ -274,8 +283,8 @@ def drops_of_cells(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray,
                    t: float) -> dict:
     """Every drop of the given cells (N, 3) of bins ``cell_bins`` at time t: positions (m),
     diameters (m), ids (uint64), bins. The static field is shifted by v_b t."""
-    P, ids, b = _cell_drops(p, bins, cells, cell_bins, t)
-    return dict(positions=P, diameters=_diameters(bins, ids, b)[0], ids=ids,
+    X, ids, b = _cell_drops(p, bins, cells, cell_bins, t)
+    return dict(positions=X.T.copy(), diameters=_diameters(bins, ids, b)[0], ids=ids,
                 bins=b.astype(np.int32))
 
 
@@ -347,22 +356,25 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
         out = _empty()
         u_keep = np.zeros(0)
     else:
-        P, ids, b = _cell_drops(p, bins, np.concatenate(cl), np.concatenate(bl), t)
+        X, ids, b = _cell_drops(p, bins, np.concatenate(cl), np.concatenate(bl), t)
         t2 = clock()
-        c = _apply(P, cam_t, RinvT)
-        depth = -c[:, 2]
+        c = _apply_rows(X, cam_t, RinvT)
+        depth = -c[2]
         D, u = _diameters(bins, ids, b)
         x0, x1, y0, y1 = cam.frame
-        far = np.minimum(D * (1.0 / cam.pixel_angle), cam.clip_end)   # visible_distance(D)
-        ok = (depth >= near) & (depth <= far)
-        # Image rectangle grown by the streak's half length on screen (slope units).
-        inv = 1.0 / np.where(ok, depth, 1.0)
-        m = ((0.5 * exposure) * speeds[b] + D) * inv + cam.pixel_angle
-        sx = c[:, 0] * inv
-        sy = c[:, 1] * inv
-        ok &= (sx >= x0 - m) & (sx <= x1 + m) & (sy >= y0 - m) & (sy <= y1 + m)
+        pa = cam.pixel_angle
+        # depth <= visible_distance(D) = D / pixel angle, and clip_end.
+        ok = (depth >= near) & (depth * pa <= D) & (depth <= cam.clip_end)
+        # Inside the image rectangle grown by the streak's half length (0.5 v T + D) and a
+        # pixel: |x - xc z| <= xh z + half + pa z, written without a division.
+        half = (0.5 * exposure * speeds)[b]
+        half += D
+        for col, lo_, hi_ in ((0, x0, x1), (1, y0, y1)):
+            w = (0.5 * (hi_ - lo_) + pa) * depth
+            w += half
+            ok &= np.abs(c[col] - (0.5 * (lo_ + hi_)) * depth) <= w
         idx = np.nonzero(ok)[0]
-        P = P[idx]
+        P = np.stack([np.take(X[0], idx), np.take(X[1], idx), np.take(X[2], idx)], axis=1)
         if shadow is not None and len(idx):
             keep = shadow.is_open(P)
             if not keep.all():
@@ -370,15 +382,19 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
         total = len(idx)
         if budget is not None and total > budget:
             # The budget's subset: the drops with the smallest own uniforms (coherent).
-            ui = u[idx]
-            sel = np.argpartition(ui, budget - 1)[:budget] if budget > 0 else np.zeros(0, int)
-            sel.sort()
-            idx, P = idx[sel], P[sel]
+            ui = np.take(u, idx)
+            if budget > 0:
+                sel = np.nonzero(ui <= np.partition(ui, budget - 1)[budget - 1])[0]
+                if len(sel) > budget:              # ties at the threshold (32-bit uniforms)
+                    sel = np.sort(np.argpartition(ui, budget - 1)[:budget])
+            else:
+                sel = np.zeros(0, np.int64)
+            idx, P = np.take(idx, sel), np.take(P, sel, axis=0)
             scale = total / budget if budget > 0 else 1.0
-        b = b[idx]
-        out = dict(positions=P, velocities=bins.velocity[b], diameters=D[idx], ids=ids[idx],
-                   bins=b.astype(np.int32), depth=depth[idx])
-        u_keep = u[idx]
+        b = np.take(b, idx)
+        out = dict(positions=P, velocities=bins.velocity[b], diameters=np.take(D, idx),
+                   ids=np.take(ids, idx), bins=b.astype(np.int32), depth=np.take(depth, idx))
+        u_keep = np.take(u, idx)
     out["u_keep"] = u_keep
     out["time"] = float(t)
     out["count_total"] = total
@@ -438,13 +454,14 @@ def streak_opacity(diameters, speeds, widths, exposure: float, reflectance: floa
 
 
 def streak_quads(cam: CameraModel, positions, velocities, diameters, widths,
-                 exposure: float, origin=(0.0, 0.0, 0.0)) -> np.ndarray:
+                 exposure: float, origin=(0.0, 0.0, 0.0), out=None) -> np.ndarray:
     """(N, 4, 3) float32 corners of camera-facing quads from the drop's place at shutter open
     (t - T/2) to shutter close (t + T/2), each end grown by D/2: length v T + D, width
     ``widths``. Coordinates relative to ``origin`` (the mesh object's location).
 
     The quad's side is fall x view (normalised), so it faces the camera around the streak's
-    axis; looking straight along the fall line the camera's x axis is used instead."""
+    axis; looking straight along the fall line the camera's x axis is used instead.
+    ``out``, a float32 (M >= N, 4, 3) array, receives the corners in its first N rows."""
     o = np.asarray(origin, np.float64)
     P = (np.asarray(positions, np.float64) - o).astype(np.float32)
     V = np.asarray(velocities, np.float32)
@@ -467,7 +484,7 @@ def streak_quads(cam: CameraModel, positions, velocities, diameters, widths,
         n[bad] = 1.0
     side *= (0.5 * np.asarray(widths, np.float32) / n)[:, None]
     fall *= (0.5 * float(exposure) * speed + 0.5 * D)[:, None]
-    Q = np.empty((len(P), 4, 3), np.float32)
+    Q = np.empty((len(P), 4, 3), np.float32) if out is None else out[:len(P)]
     a = P - fall
     b = P + fall
     np.subtract(a, side, out=Q[:, 0])

@@ -94,13 +94,23 @@ class RainShadow:
     def blocker_height(self, points) -> np.ndarray:
         """Height of the highest blocker on each point's column (nearest cell); NO_BLOCKER
         outside the grid."""
-        q = column_coords(points, self.direction)
-        ij = np.rint((q - self.origin) / self.spacing).astype(np.int64)
+        P = np.asarray(points, np.float64).reshape(-1, 3)
+        d = self.direction
         nx, ny = self.shape
-        inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
-        out = np.full(len(q), NO_BLOCKER)
-        out[inside] = self.heights[ij[inside, 0], ij[inside, 1]]
-        return out
+        inside = np.ones(len(P), bool)
+        flat = np.zeros(len(P), np.int64)
+        for axis, n in ((0, nx), (1, ny)):
+            # Nearest cell of the column coordinate q = p - (d_xy / d_z) (z - Z_REF).
+            q = P[:, 2] - Z_REF
+            q *= -d[axis] / d[2]
+            q += P[:, axis]
+            q -= self.origin[axis]
+            q *= 1.0 / self.spacing
+            i = np.rint(q).astype(np.int64)
+            inside &= (i >= 0) & (i < n)
+            np.clip(i, 0, n - 1, out=i)
+            flat = flat * n + i if axis else i
+        return np.where(inside, np.take(self.heights.ravel(), flat), NO_BLOCKER)
 
     def is_open(self, points) -> np.ndarray:
         """True where nothing is above the point on its fall column (rain can be there)."""
