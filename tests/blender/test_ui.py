@@ -365,6 +365,9 @@ def test_setup_then_remove_leaves_the_scene_as_it_was(scene):
     assert bpy.ops.rain.setup() == {"FINISHED"}
     assert api.map_status(scene)["state"] == "fresh"
     assert api.rain_parts(scene) == ["sky world", "map", "haze", "streaks"]
+    bpy.context.view_layer.update()          # the set-up's own edits are no geometry change
+    scene.frame_set(2)
+    bpy.context.view_layer.update()
     labels = draw_all(bpy.context)["Ambient Rain"]["labels"]
     assert "Set up: sky world, map, haze, streaks" in labels and "Map fresh" in labels
     assert scene.world != world
