@@ -117,15 +117,16 @@ def main(argv=None) -> None:
     print(f"{'frame_set':<10}{np.median(ft):>10.2f}{ft.min():>10.2f}   (all handlers)")
 
     r0 = rss_mb()
-    peak = r0
+    trace = []
     t0 = time.perf_counter()
     for f in range(1, a.frames + 1):
         sc.frame_set(f)
-        if f % 25 == 0:
-            peak = max(peak, rss_mb())
+        if f % 50 == 0 or f == 1:
+            trace.append(f"{f}:{rss_mb():.1f}")
     el = time.perf_counter() - t0
     print(f"animation: {a.frames} frames in {el:.1f} s ({el / a.frames * 1e3:.1f} ms/frame); "
-          f"RSS start {r0:.1f} MB, end {rss_mb():.1f} MB, peak {peak:.1f} MB")
+          f"RSS start {r0:.1f} MB, end {rss_mb():.1f} MB")
+    print("RSS MB by frame: " + "  ".join(trace))
     rain_addon.unregister()
 
 

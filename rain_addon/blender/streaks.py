@@ -519,6 +519,15 @@ def _on_load_or_render(*_args) -> None:
     _BUFFERS.clear()
 
 
+@bpy.app.handlers.persistent
+def _on_render_init(scene, depsgraph=None) -> None:
+    """Before a render: objects and collections added since build_streaks become holdouts of
+    the streak layer too (and stay out of the user's layers)."""
+    _on_load_or_render()
+    if _object(scene) is not None and scene.view_layers.get(VIEW_LAYER) is not None:
+        _setup_view_layers(scene)
+
+
 def _hook(scene) -> None:
     """Settings or map changed: redraw the current frame's streaks."""
     if cam_mod.SAMPLING_FRAMES:
@@ -541,8 +550,8 @@ def register() -> None:
         _drop_hook(lst)
         lst.append(_hook)
     handlers.add_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
-    for lst in (bpy.app.handlers.load_post, bpy.app.handlers.render_init):
-        handlers.add_handler(lst, _on_load_or_render)
+    handlers.add_handler(bpy.app.handlers.load_post, _on_load_or_render)
+    handlers.add_handler(bpy.app.handlers.render_init, _on_render_init)
 
 
 def unregister() -> None:
@@ -550,7 +559,7 @@ def unregister() -> None:
     for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
         _drop_hook(lst)
     handlers.remove_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
-    for lst in (bpy.app.handlers.load_post, bpy.app.handlers.render_init):
-        handlers.remove_handler(lst, _on_load_or_render)
+    handlers.remove_handler(bpy.app.handlers.load_post, _on_load_or_render)
+    handlers.remove_handler(bpy.app.handlers.render_init, _on_render_init)
     _WRITTEN.clear()
     _BUFFERS.clear()

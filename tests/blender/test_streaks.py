@@ -314,7 +314,7 @@ def test_rendered_streaks_hidden_behind_a_wall(scene):
     scene.collection.children.link(walls)
     scene.collection.objects.unlink(hi)
     walls.objects.link(hi)
-    api.build_streaks(scene)
+    # No new build_streaks: the render itself makes objects added since then holdouts.
     d = api.streaks_for_frame(scene, scene.frame_current)
     cm = streaks._camera_model(scene)
     px, depth = cm.project(d["positions"])
@@ -481,3 +481,41 @@ def test_operators(scene):
     assert streaks._object(scene) is None
     scene.camera = None
     assert not bpy.ops.rain.build_streaks.poll()
+
+
+def test_composited_over_the_hazed_background(scene):
+    """Final picture = streak layer (premultiplied) + (1 - alpha) x the hazed picture without
+    streaks: the compositor's alpha-over of the streak view layer."""
+    street(scene, res=(64, 48), lens=300.0, rate=100.0)
+    scene.rain.drop_min_diameter = 1.0
+    box(scene, "far", (-3, 20, 0), (3, 22, 5))
+    api.setup_sky_world(scene)
+    api.build_streaks(scene)
+    r = scene.render
+    assert r.film_transparent                       # needed for the layer's holdout alpha
+    scene.cycles.samples = 4
+    scene.cycles.use_denoising = False
+    r.engine = "CYCLES"
+    r.image_settings.file_format = "OPEN_EXR"
+    r.image_settings.color_depth = "32"
+
+    def render(path):
+        r.filepath = path
+        bpy.ops.render.render(write_still=True)
+        im = bpy.data.images.load(path)
+        a = np.empty(64 * 48 * 4, np.float32)
+        im.pixels.foreach_get(a)
+        bpy.data.images.remove(im)
+        return a.reshape(48, 64, 4)
+
+    full = render("/tmp/rain_test_full.exr")
+    S = render_layer(scene, "/tmp/rain_test_layer.exr")
+    r.use_compositing = True
+    for vl in scene.view_layers:
+        vl.use = True
+    api.remove_streaks(scene)
+    bg = render("/tmp/rain_test_bg.exr")
+    assert S[..., 3].max() > 0.05
+    pred = S[..., :3] + (1 - S[..., 3:4]) * bg[..., :3]
+    np.testing.assert_allclose(full[..., :3], pred, rtol=1e-5, atol=1e-6)
+    assert np.abs(full[..., :3] - bg[..., :3]).max() > 1e-3   # the streaks do show
