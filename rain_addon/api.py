@@ -130,8 +130,11 @@ def ambient_map(scene=None) -> AmbientMap | None:
 
 
 def clear_ambient_map(scene=None) -> None:
-    from .blender import bake
-    bake.clear_map(_scene(scene))
+    """Delete the stored map (the haze, preview and streaks are told, as after a bake)."""
+    from .blender import bake, handlers
+    scene = _scene(scene)
+    bake.clear_map(scene)
+    handlers.map_changed(scene)
 
 
 def map_status(scene=None, check_geometry: bool = True) -> dict:
