@@ -16,7 +16,9 @@ keyframes on the node's inputs, one per frame of the scene's range, written on e
 in an animation render (bpy 5.0.1) the compositor of frame N used the node values from before
 render_pre of frame N, so values set in render_pre, frame_change_pre or frame_change_post came
 one frame late, while F-curves are evaluated with the frame (tests/blender/test_compositor.py
-renders such an animation). A render_pre handler refreshes the values of a still camera.
+renders such an animation). When the camera is moved or its animation edited, a
+depsgraph_update_post handler schedules one debounced update (a timer, so dragging the camera
+casts rays once it stops); in background renders a render_pre handler refreshes a still camera.
 d_bg = 0.999 clip_end: Cycles writes 1e10 for the world,
 EEVEE about clip_end, so both come out as pure airlight with no inf or NaN. sigma = 0 gives
 x = 0, f = 0 exactly and the image unchanged; the 'CONVENTIONAL' method and use_haze = False set
@@ -323,8 +325,11 @@ def build_haze(scene):
     or a user tree without a Render Layers node."""
     values = haze_values(scene)
     node = haze_node(scene)
+    if node is not None and node.node_tree is not None \
+            and node.node_tree.get("ambient_rain_version") != GROUP_VERSION:
+        remove_haze(scene)  # a group from an older version: put the tree back, then rebuild
+        node = None
     if node is not None:
-        haze_group()  # rebuild the inside if an old version
         _set_values(node, values)
         return node
     tree = scene.compositing_node_group
@@ -506,16 +511,51 @@ def _hook(scene) -> None:
 
 @bpy.app.handlers.persistent
 def _on_render_pre(scene, depsgraph=None) -> None:
-    """A still camera moved since the last update: refresh the values (never the keyframes:
-    stepping frames during a render is not allowed)."""
+    """Background renders (`blender -b`, where handlers run on the main thread): refresh the
+    values of a still camera moved since the last update. Never the keyframes: stepping frames
+    during a render is not allowed. In the UI, render_pre runs on the render thread, where
+    evaluating meshes for a ray cast is unsafe; there _on_depsgraph keeps the values current."""
     from . import camera
     node = haze_node(scene)
-    if camera.SAMPLING_FRAMES or node is None or "track_frames" in node:
+    if not bpy.app.background or camera.SAMPLING_FRAMES or node is None \
+            or "track_frames" in node:
         return
     try:
         update_haze(scene, track=False)
     except RainError as e:
         print(f"Ambient Rain: haze not updated: {e}")
+
+
+#: Scenes whose camera changed, waiting for the debounced update.
+_PENDING: set = set()
+#: Seconds after the last camera edit before the airlight (and camera track) is recomputed.
+DEBOUNCE_S = 0.4
+
+
+def _run_pending() -> None:
+    """Timer: update the haze of every scene whose camera changed (then stop)."""
+    for name in list(_PENDING):
+        _PENDING.discard(name)
+        scene = bpy.data.scenes.get(name)
+        if scene is not None:
+            _hook(scene)
+    return None
+
+
+@bpy.app.handlers.persistent
+def _on_depsgraph(scene, depsgraph=None) -> None:
+    """The camera (object or data) moved or changed: schedule one update once edits settle."""
+    from . import camera
+    cam = scene.camera
+    if depsgraph is None or cam is None or camera.SAMPLING_FRAMES or haze_node(scene) is None:
+        return
+    targets = {cam, cam.data}
+    if not any(u.id.original in targets for u in depsgraph.updates):
+        return
+    _PENDING.add(scene.name)
+    if bpy.app.timers.is_registered(_run_pending):
+        bpy.app.timers.unregister(_run_pending)
+    bpy.app.timers.register(_run_pending, first_interval=DEBOUNCE_S)
 
 
 def _drop_hook(lst) -> None:
@@ -531,6 +571,7 @@ def register() -> None:
         _drop_hook(lst)
         lst.append(_hook)
     handlers.add_handler(bpy.app.handlers.render_pre, _on_render_pre)
+    handlers.add_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph)
 
 
 def unregister() -> None:
@@ -538,3 +579,7 @@ def unregister() -> None:
     for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
         _drop_hook(lst)
     handlers.remove_handler(bpy.app.handlers.render_pre, _on_render_pre)
+    handlers.remove_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph)
+    if bpy.app.timers.is_registered(_run_pending):
+        bpy.app.timers.unregister(_run_pending)
+    _PENDING.clear()

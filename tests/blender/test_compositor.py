@@ -506,3 +506,20 @@ def test_operators(scene):
     assert comp.haze_node(scene) is not None
     assert bpy.ops.rain.remove_haze() == {"FINISHED"}
     assert scene.compositing_node_group is None
+
+
+def test_moving_the_camera_schedules_one_update(scene):
+    _street(scene)
+    node = api.build_haze(scene)
+    e0 = node["E_hv"]
+    scene.camera.location.z = 25.0
+    bpy.context.view_layer.update()  # the depsgraph sees the move
+    assert scene.name in comp._PENDING
+    assert bpy.app.timers.is_registered(comp._run_pending)
+    bpy.app.timers.unregister(comp._run_pending)
+    comp._run_pending()  # what the timer runs once edits settle
+    node = comp.haze_node(scene)
+    p = api.params_from_scene(scene)
+    assert node["E_hv"] == pytest.approx(open_sky_illuminance(25.0, p)[0], rel=1e-6)
+    assert node["E_hv"] != pytest.approx(e0, rel=1e-3)
+    assert not comp._PENDING
