@@ -342,12 +342,14 @@ def build_haze(scene):
         tree = bpy.data.node_groups.new(TREE_NAME, "CompositorNodeTree")
         tree.interface.new_socket(name="Image", in_out="OUTPUT", socket_type="NodeSocketColor")
         rl = tree.nodes.new("CompositorNodeRLayers")
+        rl.scene = scene  # a new node shows the context scene, which may be another one
         rl.location = (-400, 0)
         go = tree.nodes.new("NodeGroupOutput")
         go.location = (400, 0)
         tree.links.new(rl.outputs["Image"], go.inputs[0])
         tree["ambient_rain_owned"] = True
-    rl = _main_rlayers(tree, scene)
+    else:
+        rl = _main_rlayers(tree, scene)
     node = tree.nodes.new("CompositorNodeGroup")
     node.node_tree = group
     node.name = node.label = GROUP_NAME
@@ -407,7 +409,8 @@ def remove_haze(scene) -> None:
 
 def set_streak_layer(scene, view_layer_name: str | None):
     """Composite the streak view layer over the hazed image (premultiplied alpha-over), or remove
-    it with None. Builds the haze first if needed. Returns the alpha-over node (or None).
+    it with None. Builds the haze first if needed; removing the layer keeps the haze (remove_haze
+    removes both). Returns the alpha-over node (or None).
 
     The streak layer needs a transparent film (its holdout alpha). If the film was opaque, it is
     made transparent and the main layer's background is put back before the haze from Cycles'

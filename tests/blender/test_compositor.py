@@ -523,3 +523,39 @@ def test_moving_the_camera_schedules_one_update(scene):
     assert node["E_hv"] == pytest.approx(open_sky_illuminance(25.0, p)[0], rel=1e-6)
     assert node["E_hv"] != pytest.approx(e0, rel=1e-3)
     assert not comp._PENDING
+
+
+
+def test_streak_layer_alone_builds_the_haze_and_removing_it_keeps_the_haze(scene):
+    _street(scene)
+    vl = _streak_layer(scene)
+    comp.set_streak_layer(scene, vl.name)
+    assert comp.haze_node(scene) is not None and scene.render.film_transparent
+    comp.set_streak_layer(scene, None)
+    assert comp.haze_node(scene) is not None
+    assert not scene.render.film_transparent
+    assert not scene.view_layers[0].use_pass_environment
+    api.remove_haze(scene)
+    assert scene.compositing_node_group is None and not scene.view_layers[0].use_pass_z
+    assert comp.GROUP_NAME not in bpy.data.node_groups
+    assert comp.TREE_NAME not in bpy.data.node_groups
+
+
+def test_two_scenes_get_their_own_haze(scene):
+    _street(scene)
+    n1 = api.build_haze(scene)
+    other = bpy.data.scenes.new("Other")
+    cam = bpy.data.objects.new("Cam2", bpy.data.cameras.new("Cam2"))
+    other.collection.objects.link(cam)
+    other.camera = cam
+    cam.location = (0.0, 0.0, 50.0)
+    other.rain.rain_rate = 50.0
+    n2 = api.build_haze(other)
+    assert other.compositing_node_group != scene.compositing_node_group
+    assert _rl(other.compositing_node_group).scene == other
+    assert n1.node_tree == n2.node_tree  # one shared group, per-scene values
+    assert _values(n2)[0] == pytest.approx(extinction_per_m(api.params_from_scene(other)), rel=1e-6)
+    assert _values(n1)[0] == pytest.approx(extinction_per_m(api.params_from_scene(scene)), rel=1e-6)
+    api.remove_haze(other)
+    assert other.compositing_node_group is None
+    assert comp.haze_node(scene) == n1 and comp.GROUP_NAME in bpy.data.node_groups
