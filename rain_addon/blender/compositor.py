@@ -19,10 +19,11 @@ one frame late, while F-curves are evaluated with the frame (tests/blender/test_
 renders such an animation). When the camera is moved or its animation edited, a
 depsgraph_update_post handler schedules one debounced update (a timer, so dragging the camera
 casts rays once it stops); in background renders a render_pre handler refreshes a still camera.
-d_bg = 0.999 clip_end: Cycles writes 1e10 for the world,
-EEVEE about clip_end, so both come out as pure airlight with no inf or NaN. sigma = 0 gives
-x = 0, f = 0 exactly and the image unchanged; the 'CONVENTIONAL' method and use_haze = False set
-sigma = 0.
+
+d_bg = 0.999 clip_end: Cycles writes 1e10 for the world, EEVEE about clip_end, so both come out
+as pure airlight with no inf or NaN. sigma = 0 gives x = 0, f = 0 exactly and the image
+unchanged; the 'CONVENTIONAL' method and use_haze = False set sigma = 0. Depth is in scene units,
+so Sigma is sigma (1/m) times unit_settings.scale_length.
 
 E_hv (the horizontal sky illuminance at the camera) is read from the stored ambient-light map
 when the camera is inside the map's box, else cast directly (api.sky_illuminance).
