@@ -267,12 +267,26 @@ def _material():
     return mat
 
 
-def _collection(scene, name: str):
-    coll = bpy.data.collections.get(name)
+ROLE_KEY = "ambient_rain_role"
+_COLLECTION_NAMES = {"rain": RAIN_COLLECTION, "holdout": HOLDOUT_COLLECTION}
+
+
+def _find_collection(scene, role: str):
+    """This scene's own collection of a role ('rain' or 'holdout'), or None. Each scene has
+    its own (a shared one would put one scene's streaks and objects into another scene)."""
+    for coll in scene.collection.children:
+        if coll.get(ROLE_KEY) == role and coll.get(OWNED_KEY):
+            return coll
+    return None
+
+
+def _collection(scene, role: str):
+    coll = _find_collection(scene, role)
     if coll is None:
-        coll = bpy.data.collections.new(name)
+        # The first gets RAIN_COLLECTION's exact name; Blender numbers the ones of other scenes.
+        coll = bpy.data.collections.new(_COLLECTION_NAMES[role])
         coll[OWNED_KEY] = True
-    if coll.name not in scene.collection.children:
+        coll[ROLE_KEY] = role
         scene.collection.children.link(coll)
     return coll
 
@@ -308,7 +322,7 @@ def _object(scene, create: bool = False):
                  "visible_volume_scatter"):
         if hasattr(ob, flag):
             setattr(ob, flag, False)
-    _collection(scene, RAIN_COLLECTION).objects.link(ob)
+    _collection(scene, "rain").objects.link(ob)
     scene[OBJECT_KEY] = ob
     return ob
 
@@ -398,11 +412,15 @@ def _layer_collection(root, name: str):
 
 def _setup_view_layers(scene) -> None:
     """Streak layer: everything but the rain a holdout. Other layers: no rain collections."""
-    hold = _collection(scene, HOLDOUT_COLLECTION)
-    rain = _collection(scene, RAIN_COLLECTION)
+    hold = _collection(scene, "holdout")
+    rain = _collection(scene, "rain")
     own = {rain.name, hold.name}
+    top = {o.name for o in scene.collection.objects if not o.get(OWNED_KEY)}
+    for ob in list(hold.objects):
+        if ob.name not in top:            # moved away or unlinked from the scene since
+            hold.objects.unlink(ob)
     for ob in scene.collection.objects:
-        if not ob.get(OWNED_KEY) and ob.name not in hold.objects:
+        if ob.name in top and ob.name not in hold.objects:
             hold.objects.link(ob)
     vl = scene.view_layers.get(VIEW_LAYER)
     if vl is None:
@@ -420,14 +438,25 @@ def _setup_view_layers(scene) -> None:
                 lc.exclude = True
 
 
-def _set_bounces(scene, state: dict) -> None:
+def _set_render_flags(scene, state: dict) -> None:
+    """Cycles transparent bounces for overlapping streaks, and a locked interface while
+    rendering (the frame handler writes a mesh; Blender's advice for handlers that change
+    data during renders from the UI). The old values go into ``state`` for removal."""
     cy = getattr(scene, "cycles", None)
-    if cy is None or not hasattr(cy, "transparent_max_bounces"):
-        return
-    if "transparent_max_bounces" not in state:
-        state["transparent_max_bounces"] = int(cy.transparent_max_bounces)
-    if cy.transparent_max_bounces < TRANSPARENT_BOUNCES:
-        cy.transparent_max_bounces = TRANSPARENT_BOUNCES
+    if cy is not None and hasattr(cy, "transparent_max_bounces"):
+        state.setdefault("transparent_max_bounces", int(cy.transparent_max_bounces))
+        if cy.transparent_max_bounces < TRANSPARENT_BOUNCES:
+            cy.transparent_max_bounces = TRANSPARENT_BOUNCES
+    state.setdefault("use_lock_interface", bool(scene.render.use_lock_interface))
+    scene.render.use_lock_interface = True
+
+
+def _restore_render_flags(scene, state) -> None:
+    cy = getattr(scene, "cycles", None)
+    if cy is not None and "transparent_max_bounces" in state:
+        cy.transparent_max_bounces = int(state["transparent_max_bounces"])
+    if "use_lock_interface" in state:
+        scene.render.use_lock_interface = bool(state["use_lock_interface"])
 
 
 # --- Build and remove ------------------------------------------------------------------------
@@ -448,7 +477,7 @@ def build_streaks(scene):
     state = dict(scene.get(STATE_KEY, {}))
     ob = _object(scene, create=True)
     _setup_view_layers(scene)
-    _set_bounces(scene, state)
+    _set_render_flags(scene, state)
     scene[STATE_KEY] = state
     _compositor(scene, VIEW_LAYER)
     update(scene)
@@ -480,23 +509,23 @@ def remove_streaks(scene) -> None:
     vl = scene.view_layers.get(VIEW_LAYER)
     if vl is not None and len(scene.view_layers) > 1:
         scene.view_layers.remove(vl)
-    for name in (HOLDOUT_COLLECTION, RAIN_COLLECTION):
-        coll = bpy.data.collections.get(name)
-        if coll is None or not coll.get(OWNED_KEY):
+    for role in ("holdout", "rain"):
+        coll = _find_collection(scene, role)
+        if coll is None:
             continue
-        if name == HOLDOUT_COLLECTION:
+        if role == "holdout":
             for o in list(coll.objects):
                 coll.objects.unlink(o)
         if len(coll.objects) == 0 and len(coll.children) == 0:
             bpy.data.collections.remove(coll)
+        else:
+            scene.collection.children.unlink(coll)
     mat = bpy.data.materials.get(MATERIAL_NAME)
     if mat is not None and mat.get(OWNED_KEY) and mat.users == 0:
         bpy.data.materials.remove(mat)
     state = scene.get(STATE_KEY)
     if state is not None:
-        cy = getattr(scene, "cycles", None)
-        if cy is not None and "transparent_max_bounces" in state:
-            cy.transparent_max_bounces = int(state["transparent_max_bounces"])
+        _restore_render_flags(scene, state)
         del scene[STATE_KEY]
 
 
@@ -538,17 +567,35 @@ def _hook(scene) -> None:
         print(f"Ambient Rain: streaks not updated: {e}")
 
 
-def _drop_hook(lst) -> None:
-    key = (__name__.rsplit(".", 1)[-1], _hook.__qualname__)
+def _map_hook(scene) -> None:
+    """A new ambient map was baked (often because the geometry changed): re-bake a stale
+    rain-shadow map over its old region, then redraw."""
+    if cam_mod.SAMPLING_FRAMES or _object(scene) is None:
+        return
+    try:
+        sh = load_shadow(scene)
+        if sh is not None and shadow_status(scene) == "stale":
+            from .. import api
+            p = api.params_from_scene(scene)
+            bake_shadow(scene, p, (np.asarray(sh.info["bounds_min"]),
+                                   np.asarray(sh.info["bounds_max"])))
+        update(scene)
+    except RainError as e:
+        print(f"Ambient Rain: streaks not updated: {e}")
+
+
+def _drop_hook(lst, hook) -> None:
+    """Remove hook, and a stale copy from an earlier load of the add-on, from a hook list."""
+    key = (__name__.rsplit(".", 1)[-1], hook.__qualname__)
     lst[:] = [h for h in lst if (getattr(h, "__module__", "").rsplit(".", 1)[-1],
                                  getattr(h, "__qualname__", "")) != key]
 
 
 def register() -> None:
     from . import handlers, settings
-    for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
-        _drop_hook(lst)
-        lst.append(_hook)
+    for lst, hook in ((settings.UPDATE_HOOKS, _hook), (handlers.MAP_HOOKS, _map_hook)):
+        _drop_hook(lst, hook)
+        lst.append(hook)
     handlers.add_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
     handlers.add_handler(bpy.app.handlers.load_post, _on_load_or_render)
     handlers.add_handler(bpy.app.handlers.render_init, _on_render_init)
@@ -556,8 +603,8 @@ def register() -> None:
 
 def unregister() -> None:
     from . import handlers, settings
-    for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
-        _drop_hook(lst)
+    for lst, hook in ((settings.UPDATE_HOOKS, _hook), (handlers.MAP_HOOKS, _map_hook)):
+        _drop_hook(lst, hook)
     handlers.remove_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
     handlers.remove_handler(bpy.app.handlers.load_post, _on_load_or_render)
     handlers.remove_handler(bpy.app.handlers.render_init, _on_render_init)

@@ -69,6 +69,7 @@ def test_build_and_remove_restore_the_scene(scene):
     scene.collection.objects.unlink(b)
     user.objects.link(b)
     bounces0 = scene.cycles.transparent_max_bounces
+    scene.render.use_lock_interface = False
     layers0 = [vl.name for vl in scene.view_layers]
     ob = api.build_streaks(scene)
     assert ob.get(OWNED_KEY) and RAIN_COLLECTION in [c.name for c in ob.users_collection]
@@ -82,6 +83,7 @@ def test_build_and_remove_restore_the_scene(scene):
     user_lc = {lc.name: lc for lc in scene.view_layers[layers0[0]].layer_collection.children}
     assert user_lc[RAIN_COLLECTION].exclude and user_lc[streaks.HOLDOUT_COLLECTION].exclude
     assert scene.cycles.transparent_max_bounces == max(bounces0, streaks.TRANSPARENT_BOUNCES)
+    assert scene.render.use_lock_interface
     assert streaks.SHADOW_KEY in scene
     assert len(ob.data.polygons) >= streaks.MIN_CAPACITY
     # Idempotent: a second build keeps one object, one layer.
@@ -91,6 +93,7 @@ def test_build_and_remove_restore_the_scene(scene):
     api.remove_streaks(scene)
     assert [vl.name for vl in scene.view_layers] == layers0
     assert scene.cycles.transparent_max_bounces == bounces0
+    assert not scene.render.use_lock_interface
     assert not any(o.get(OWNED_KEY) for o in bpy.data.objects)
     assert RAIN_COLLECTION not in bpy.data.collections
     assert streaks.HOLDOUT_COLLECTION not in bpy.data.collections
@@ -366,21 +369,28 @@ def test_save_and_reload_keeps_the_layer(scene, tmp_path):
 
 
 def _handlers():
-    return [h for h in bpy.app.handlers.frame_change_post
-            if getattr(h, "__qualname__", "") == "_on_frame_change"]
+    """The add-on's streak handlers and hooks, wherever they are registered."""
+    from rain_addon.blender import handlers, settings
+    lists = (bpy.app.handlers.frame_change_post, bpy.app.handlers.load_post,
+             bpy.app.handlers.render_init, settings.UPDATE_HOOKS, handlers.MAP_HOOKS)
+    names = ("_on_frame_change", "_on_load_or_render", "_on_render_init", "_hook", "_map_hook")
+    return [h for lst in lists for h in lst if getattr(h, "__qualname__", "") in names
+            and getattr(h, "__module__", "").endswith("streaks")]
 
 
 def test_reloading_the_addon_keeps_one_handler(scene, addon):
     street(scene, res=(640, 360))
     api.build_streaks(scene)
-    assert len(_handlers()) == 1
+    assert len(_handlers()) == 5
     for _ in range(2):
         addon.unregister()
         assert len(_handlers()) == 0
         addon.register()
-        assert len(_handlers()) == 1
+        assert len(_handlers()) == 5
     streaks.register()                            # a second register() of the module
-    assert len(_handlers()) == 1
+    assert len(_handlers()) == 5
+    assert len([h for h in bpy.app.handlers.frame_change_post
+                if getattr(h, "__qualname__", "") == "_on_frame_change"]) == 1
     ob = streaks._object(bpy.context.scene)
     scene.frame_set(2)
     Q2 = mesh_quads(ob)[0]
@@ -519,3 +529,40 @@ def test_composited_over_the_hazed_background(scene):
     pred = S[..., :3] + (1 - S[..., 3:4]) * bg[..., :3]
     np.testing.assert_allclose(full[..., :3], pred, rtol=1e-5, atol=1e-6)
     assert np.abs(full[..., :3] - bg[..., :3]).max() > 1e-3   # the streaks do show
+
+
+def test_two_scenes_keep_their_own_layers(scene):
+    street(scene, res=(640, 360))
+    api.build_streaks(scene)
+    other = bpy.data.scenes.new("Other")
+    bpy.context.window_manager  # noqa: B018 - no window needed in background
+    plane(other, "ground2", (-60, -60), (60, 60), 0.0)
+    cam = bpy.data.objects.new("Cam2", bpy.data.cameras.new("Cam2"))
+    cam.location, cam.rotation_euler = (5, -8, 1.6), (np.pi / 2, 0, 0)
+    other.collection.objects.link(cam)
+    other.camera = cam
+    other.render.resolution_x, other.render.resolution_y = 640, 360
+    other.rain.rain_rate = 50.0
+    ob2 = api.build_streaks(other)
+    ob1 = streaks._object(scene)
+    assert ob1 != ob2
+    assert set(other.objects.keys()) == {"ground2", "Cam2", ob2.name}
+    assert ob1.name in scene.objects and ob2.name not in scene.objects
+    assert "ground" not in other.objects
+    api.remove_streaks(other)
+    assert streaks._object(scene) == ob1 and ob1.name in scene.objects
+    assert set(other.objects.keys()) == {"ground2", "Cam2"}
+
+
+def test_a_new_map_bake_refreshes_a_stale_rain_shadow(scene):
+    street(scene, res=(640, 360), rate=100.0)
+    api.build_streaks(scene)
+    before = api.streaks_for_frame(scene, 1)
+    box(scene, "roof", (-3, -7, 2.8), (3, -3, 3.0))
+    assert streaks.shadow_status(scene) == "stale"
+    api.bake_ambient_map(scene, bounds=((-4, -8, 0), (4, 0, 4)), spacing=2.0, directions=8)
+    assert streaks.shadow_status(scene) == "fresh"
+    after = api.streaks_for_frame(scene, 1)
+    P = after["positions"]
+    assert not np.any((np.abs(P[:, 0]) < 3) & (P[:, 1] > -7) & (P[:, 1] < -3) & (P[:, 2] < 3))
+    assert len(after["ids"]) < len(before["ids"])
