@@ -163,6 +163,10 @@ def field_bins(p) -> FieldBins:
         cell = np.where(dens > 0, np.cbrt(CELL_TARGET / np.maximum(dens, 1e-300)), np.inf)
     # One speed per bin: the mid speed of the bin's speed range (error <= BIN_DV / 2).
     vb = 0.5 * (fall_speed(edges[:-1]) + fall_speed(edges[1:]))
+    # Rounded so that a last-bit difference of exp/cbrt between CPUs cannot move the lattice
+    # or the drops (the field must be the same on every machine of a render farm).
+    cell = np.round(cell, 6)
+    vb = np.round(vb, 9)
     vel = np.stack([np.full_like(vb, p.wind[0]), np.full_like(vb, p.wind[1]), -vb], axis=1)
     return FieldBins(edges=edges, density=dens, cell=cell, velocity=vel, lam=lam)
 
@@ -326,7 +330,8 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
     RainShadow) above the highest blocker on its fall column.
 
     With ``budget``, at most that many drops are kept: those with the smallest budget
-    uniforms (see apply_budget, which does the same afterwards).
+    uniforms (the same drops stay chosen from frame to frame); the layer's opacity is then
+    scaled by budget_scale = count_total / kept, so its mean contribution is unchanged.
 
     Returns positions (N, 3) m, velocities (N, 3) m/s, diameters (N,) m, ids (N,) uint64,
     bins (N,) int, depth (N,) m, u_keep (N,) uniforms for the drop budget, the time,
@@ -402,21 +407,6 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
     if timings is not None:
         timings.update(cells=t1 - t0, generate=t2 - t1, cull=clock() - t2)
     return out
-
-
-def apply_budget(drops: dict, budget: int) -> tuple[dict, float]:
-    """Keep at most ``budget`` drops, chosen by each drop's own hash (the same drops stay chosen
-    from frame to frame), and return the opacity scale N / kept that keeps the mean
-    contribution of the layer unchanged (1 when nothing is dropped)."""
-    n = len(drops["ids"])
-    if n <= budget:
-        return drops, 1.0
-    if budget <= 0:
-        return {k: (a[:0] if isinstance(a, np.ndarray) else a) for k, a in drops.items()}, 1.0
-    keep = np.argpartition(drops["u_keep"], budget - 1)[:budget]
-    keep.sort()
-    out = {k: (a[keep] if isinstance(a, np.ndarray) else a) for k, a in drops.items()}
-    return out, n / budget
 
 
 # --- What each streak looks like -------------------------------------------------------------

@@ -127,7 +127,7 @@ class RainShadow:
         return {"origin": np.asarray(self.origin, np.float64),
                 "spacing": float(self.spacing),
                 "shape": np.asarray(self.shape, np.int32),
-                "heights": np.ascontiguousarray(self.heights, np.float64).ravel(),
+                "heights": np.ascontiguousarray(self.heights, np.float32).ravel(),
                 "direction": np.asarray(self.direction, np.float64),
                 "info": dict(self.info)}
 

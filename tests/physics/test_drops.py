@@ -92,6 +92,23 @@ def test_field_density_matches_marshall_palmer():
     assert len(np.unique(d["ids"])) == n                      # ids are unique
 
 
+def test_drop_diameters_are_the_inverse_cdf_of_their_hash():
+    p = RainParams(rain_rate=4.0)
+    bins = dr.field_bins(p)
+    ids = dr.splitmix64(np.arange(20000, dtype=np.uint64))
+    b = np.arange(20000) % len(bins.density)
+    D, u_keep = dr._diameters(bins, ids, b)
+    u = dr.unit_float(dr.splitmix64(ids ^ np.uint64(0x5851F42D4C957F2D)), 32, 0)
+    ref = dr.sample_diameter(u, bins.lam, bins.edges[b], bins.edges[b + 1]) / 1000
+    np.testing.assert_allclose(D, ref, rtol=1e-12)
+    assert np.all((D * 1000 >= bins.edges[b] - 1e-12) & (D * 1000 <= bins.edges[b + 1] + 1e-12))
+    # Inverse CDF: the fraction below the bin's median diameter is one half.
+    lam, d0, d1 = bins.lam, bins.edges[0], bins.edges[1]
+    med = -np.log(0.5 * (np.exp(-lam * d0) + np.exp(-lam * d1))) / lam
+    assert float(dr.sample_diameter(0.5, lam, d0, d1)) == pytest.approx(med)
+    assert abs(np.mean(u_keep) - 0.5) < 4 * np.sqrt(1 / 12 / len(u_keep))
+
+
 def test_field_is_uniform_in_space():
     p = RainParams(rain_rate=10.0)
     d = dr.box_drops(p, (0, 0, 0), (4, 4, 4), t=0.7)
