@@ -151,7 +151,22 @@ class FieldBins:
     lam: float             # Marshall-Palmer Lambda, 1/mm
 
 
+_BINS_CACHE: dict = {}
+
+
 def field_bins(p) -> FieldBins:
+    """The bins of the settings' rain field (cached: the same settings give the same bins)."""
+    key = (float(p.rain_rate), float(p.drop_min_diameter), float(p.drop_max_diameter),
+           tuple(float(w) for w in p.wind))
+    fb = _BINS_CACHE.get(key)
+    if fb is None:
+        if len(_BINS_CACHE) > 32:
+            _BINS_CACHE.clear()
+        fb = _BINS_CACHE[key] = _field_bins(p)
+    return fb
+
+
+def _field_bins(p) -> FieldBins:
     edges = size_bins(p.drop_min_diameter, p.drop_max_diameter)
     if p.rain_rate <= 0:
         dens = np.zeros(len(edges) - 1)
@@ -212,27 +227,37 @@ def _far_limit(cam: CameraModel, d_m) -> np.ndarray:
     return np.minimum(cam.visible_distance(d_m), cam.clip_end)
 
 
-def _cells_near(cam: CameraModel, cell: float, shift: np.ndarray, near: float, far: float,
-                pad: float, cam_t: np.ndarray, RinvT: np.ndarray) -> np.ndarray:
-    """Integer cells (N, 3) of a lattice of edge ``cell``, displaced by ``shift``, that may hold
-    points of the frustum [near, far] grown by ``pad`` metres."""
-    corners = cam.corners(near, far)
-    lo = np.floor((corners.min(axis=0) - pad - shift) / cell).astype(np.int64)
-    hi = np.floor((corners.max(axis=0) + pad - shift) / cell).astype(np.int64)
-    n = hi - lo + 1
-    if np.prod(n.astype(np.float64)) > 5e7:
-        raise MemoryError("rain field query too large")
-    g = np.indices(tuple(int(v) for v in n)).reshape(3, -1).T + lo
-    c = _apply((g + 0.5) * cell + shift, cam_t, RinvT)
-    depth = -c[:, 2]
-    r = 0.5 * np.sqrt(3.0) * cell + pad
+def _cells_near(cam: CameraModel, cell, shift, near: float, far, pad, cam_t: np.ndarray,
+                RinvT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cells that may hold points of the frustum [near, far_b] grown by pad_b metres, for
+    several lattices b at once (edge cell[b], displaced by shift[b]): integer cells (N, 3) and
+    the lattice index (N,) of each."""
+    cell, far, pad = (np.atleast_1d(np.asarray(a, np.float64)) for a in (cell, far, pad))
+    shift = np.asarray(shift, np.float64).reshape(-1, 3)
     x0, x1, y0, y1 = cam.frame
-    ok = (depth >= near - r) & (depth <= far + r)
-    ok &= (c[:, 0] - x1 * depth) <= r * np.hypot(1.0, x1)
-    ok &= (x0 * depth - c[:, 0]) <= r * np.hypot(1.0, x0)
-    ok &= (c[:, 1] - y1 * depth) <= r * np.hypot(1.0, y1)
-    ok &= (y0 * depth - c[:, 1]) <= r * np.hypot(1.0, y0)
-    return g[ok]
+    R = np.asarray(cam.matrix, np.float64)[:3, :3]
+    rays = np.array([[x, y, -1.0] for x in (x0, x1) for y in (y0, y1)]) @ R.T  # unit depth
+    ends = np.concatenate([np.broadcast_to(near * rays, (len(far), 4, 3)),
+                           far[:, None, None] * rays[None]], axis=1) + cam_t    # (B, 8, 3)
+    lo = np.floor((ends.min(axis=1) - pad[:, None] - shift) / cell[:, None]).astype(np.int64)
+    hi = np.floor((ends.max(axis=1) + pad[:, None] - shift) / cell[:, None]).astype(np.int64)
+    n = hi - lo + 1
+    if np.prod(n.astype(np.float64), axis=1).sum() > 5e7:
+        raise MemoryError("rain field query too large")
+    grids = [np.indices(tuple(int(v) for v in n[b])).reshape(3, -1).T + lo[b]
+             for b in range(len(far))]
+    which = np.repeat(np.arange(len(far)), [len(g) for g in grids])
+    g = np.concatenate(grids)
+    sc = cell[which]
+    c = _apply_rows(((g + 0.5) * sc[:, None] + shift[which]).T.copy(), cam_t, RinvT)
+    depth = -c[2]
+    r = 0.5 * np.sqrt(3.0) * sc + pad[which]
+    ok = (depth >= near - r) & (depth <= far[which] + r)
+    ok &= (c[0] - x1 * depth) <= r * np.hypot(1.0, x1)
+    ok &= (x0 * depth - c[0]) <= r * np.hypot(1.0, x0)
+    ok &= (c[1] - y1 * depth) <= r * np.hypot(1.0, y1)
+    ok &= (y0 * depth - c[1]) <= r * np.hypot(1.0, y0)
+    return g[ok], which[ok]
 
 
 def _expand(ch: np.ndarray, lam: np.ndarray):
@@ -345,23 +370,21 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
     speeds = np.linalg.norm(bins.velocity, axis=1)
     cam_t, Rinv = _camera_frame(cam)
     RinvT = Rinv.T
-    cl, bl = [], []
-    for b in np.nonzero(bins.density > 0)[0]:
-        far_b = float(_far_limit(cam, bins.edges[b + 1] / 1000.0))
-        if far_b <= near:
-            continue
-        pad = 0.5 * speeds[b] * exposure + bins.edges[b + 1] / 1000.0
-        cells = _cells_near(cam, float(bins.cell[b]), bins.velocity[b] * t, near, far_b, pad,
-                            cam_t, RinvT)
-        cl.append(cells)
-        bl.append(np.full(len(cells), b))
+    far_all = _far_limit(cam, bins.edges[1:] / 1000.0)
+    active = np.nonzero((bins.density > 0) & (far_all > near))[0]
+    cells, cb = np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
+    if len(active):
+        pad = 0.5 * speeds[active] * exposure + bins.edges[active + 1] / 1000.0
+        cells, which = _cells_near(cam, bins.cell[active], bins.velocity[active] * t, near,
+                                   far_all[active], pad, cam_t, RinvT)
+        cb = active[which]
     t1 = t2 = clock()
     total, scale = 0, 1.0
-    if not cl or sum(len(c) for c in cl) == 0:
+    if len(cells) == 0:
         out = _empty()
         u_keep = np.zeros(0)
     else:
-        X, ids, b = _cell_drops(p, bins, np.concatenate(cl), np.concatenate(bl), t)
+        X, ids, b = _cell_drops(p, bins, cells, cb, t)
         t2 = clock()
         c = _apply_rows(X, cam_t, RinvT)
         depth = -c[2]
