@@ -39,6 +39,10 @@ HEAVY_RAIN = 50.0
 MODERATE_RAIN = 4.0
 #: Unobstructed overcast sky (lux): the AIJ "normal overcast day".
 SKY_LUX = 15000.0
+#: Map lattice spacing (m). The streaks' near region is only a few metres deep at these
+#: resolutions (a 6 mm drop covers one pixel at 3.7 m at 640 px), so a fine lattice is cheap
+#: and resolves the eaves of the arcade.
+LATTICE_SPACING = 0.5
 
 #: (key, caption, Scene.rain settings)
 CASES = (
@@ -82,11 +86,15 @@ def _render_settings(scene, q: Quality) -> None:
     scene.cycles.use_denoising = q.denoise
     if q.denoise:
         scene.cycles.denoiser = "OPENIMAGEDENOISE"
+        scene.cycles.denoising_input_passes = "RGB_ALBEDO_NORMAL"
+        scene.cycles.denoising_prefilter = "FAST"
     scene.cycles.max_bounces = 4
     r.resolution_x, r.resolution_y = q.resolution
     r.resolution_percentage = 100
     r.threads_mode = "AUTO"
-    r.use_motion_blur = True
+    # The streaks already are each drop's motion over the shutter; the camera's 3 m walk blurs
+    # less than a pixel. So no motion blur (it costs render time with an animated camera).
+    r.use_motion_blur = False
     s = r.image_settings
     s.media_type = "IMAGE"
     s.file_format = "PNG"
@@ -133,30 +141,50 @@ def luminance(img: np.ndarray) -> np.ndarray:
 def far_building_box(scene, cam, shrink: float = 0.15) -> tuple[int, int, int, int]:
     """Pixel box (x0, x1, y0, y1; row 0 at the top) inside the far building's facade at the
     current frame, shrunk by ``shrink`` of its size on each side."""
-    from bpy_extras.object_utils import world_to_camera_view
-    from mathutils import Vector
+    bx0, bx1, by0, by1 = _far_facade_px(scene, cam)
     w, h = scene.render.resolution_x, scene.render.resolution_y
-    x0w, x1w, z1w = street.FAR_HALF_WIDTH * -1, street.FAR_HALF_WIDTH, street.FAR_HEIGHT
-    pts = [world_to_camera_view(scene, cam, Vector((x, street.FAR_Y, z)))
-           for x in (x0w, x1w) for z in (0.0, z1w)]
-    xs = [p.x * w for p in pts]
-    ys = [(1.0 - p.y) * h for p in pts]
-    bx0, bx1, by0, by1 = min(xs), max(xs), min(ys), max(ys)
     dx, dy = (bx1 - bx0) * shrink, (by1 - by0) * shrink
     return (max(0, int(bx0 + dx)), min(w, int(math.ceil(bx1 - dx))),
             max(0, int(by0 + dy)), min(h, int(math.ceil(by1 - dy))))
 
 
+def _far_facade_px(scene, cam) -> tuple[float, float, float, float]:
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+    w, h = scene.render.resolution_x, scene.render.resolution_y
+    pts = [world_to_camera_view(scene, cam, Vector((x, street.FAR_Y, z)))
+           for x in (-street.FAR_HALF_WIDTH, street.FAR_HALF_WIDTH)
+           for z in (0.0, street.FAR_HEIGHT)]
+    xs = [p.x * w for p in pts]
+    ys = [(1.0 - p.y) * h for p in pts]
+    return min(xs), max(xs), min(ys), max(ys)
+
+
+def sky_box(box) -> tuple[int, int, int, int]:
+    """A patch of sky right above the far building: its inner width, from 0.6 of the facade
+    box's height above it down to a little above its top (the box is the shrunk facade)."""
+    x0, x1, y0, y1 = box
+    hb = (y1 - y0) / 0.7                 # the facade's full height in pixels (shrink 0.15)
+    top = y0 - 0.15 * hb                 # the facade's top row
+    return (x0, x1, max(0, int(top - 0.6 * hb)), max(0, int(top - 0.1 * hb)))
+
+
 def image_stats(img: np.ndarray, box) -> dict:
-    """Mean luminance, and the far building's RMS contrast (std/mean of its facade's
-    luminance: windows against walls), from an image."""
+    """Mean luminance of the picture; of the far building: mean, window contrast (standard
+    deviation of luminance over the facade, absolute: haze scales it by e^(-sigma d)) and
+    RMS contrast (std / mean); mean of the sky above it."""
     Y = luminance(img)
     x0, x1, y0, y1 = box
     fac = Y[y0:y1, x0:x1]
     out = {"mean_luminance": float(Y.mean())}
     if fac.size:
         out["far_mean"] = float(fac.mean())
+        out["far_window_contrast"] = float(fac.std())
         out["far_rms_contrast"] = float(fac.std() / max(fac.mean(), 1e-9))
+    sx0, sx1, sy0, sy1 = sky_box(box)
+    sky = Y[sy0:sy1, sx0:sx1]
+    if sky.size:
+        out["sky_mean"] = float(sky.mean())
     return out
 
 
@@ -240,7 +268,12 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
     t_build = time.perf_counter() - t
     _render_settings(scene, q)
     scene.rain.sky_illuminance = SKY_LUX
+    scene.rain.lattice_spacing = LATTICE_SPACING
     api.setup_sky_world(scene)
+    # The overcast sky is smooth and fills half the view: BSDF sampling alone finds it with
+    # less noise and time than the world's importance map (measured: 3.0 s against 21.5 s at
+    # 640x360, 16 samples). An unbiased choice of sampling only; the world is the add-on's.
+    scene.world.cycles.sampling_method = "NONE"
     cam = info["camera"]
     scene.frame_set(1)
     box = far_building_box(scene, cam)
@@ -248,53 +281,84 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
          f"{q.resolution[0]}x{q.resolution[1]} px, {q.samples} samples")
 
     summary = {"quality": asdict(q), "sky_illuminance_lux": SKY_LUX,
-               "triangles": info["triangles"], "build_s": t_build, "cases": {},
-               "far_building_box": box}
-    images, captions = [], []
-    haze_built = streaks_built = False
-    for key, caption, settings in CASES:
-        _apply(scene, settings)
-        case = {"caption": caption, "settings": dict(settings)}
-        if settings["rain_rate"] > 0 and settings["method"] == "PHYSICAL":
-            case["bake"] = _bake(scene)
-        if settings["use_haze"] and not haze_built:
-            api.build_haze(scene)
-            haze_built = True
-        if settings["use_streaks"] and not streaks_built:
-            api.build_streaks(scene)
-            streaks_built = True
+               "lattice_spacing_m": LATTICE_SPACING, "triangles": info["triangles"],
+               "build_s": t_build, "cases": {}, "far_building_box": box,
+               "sky_box": sky_box(box)}
+    cases = {key: {"caption": cap, "settings": dict(st)} for key, cap, st in CASES}
+    images = {}
+
+    def render_case(key: str) -> None:
+        case = cases[key]
+        _apply(scene, case["settings"])
         scene.frame_set(1)
-        if settings["use_streaks"]:
+        if case["settings"]["use_streaks"]:
             case["drops_frame1"] = _drop_stats(scene, 1)
         path = os.path.join(out_dir, f"fig5_{key}.png")
         case["render_s"] = _render(scene, path)
-        img = load_png(path)
+        images[key] = img = load_png(path)
         case.update(image_stats(img, box))
         case["probes_lux"] = _probe_lux(scene, info["probes"])
-        images.append(img)
-        captions.append(caption)
-        summary["cases"][key] = case
-        _log(f"{caption}: {case['render_s']:.1f} s, mean luminance "
-             f"{case['mean_luminance']:.4f}, far-building contrast "
-             f"{case.get('far_rms_contrast', float('nan')):.3f}")
+        _log(f"{case['caption']}: {case['render_s']:.1f} s, mean luminance "
+             f"{case['mean_luminance']:.4f}, far building {case.get('far_mean', 0):.4f}, "
+             f"sky {case.get('sky_mean', 0):.4f}")
 
-    sheet_path = os.path.join(out_dir, "fig5_contact_sheet.png")
-    sheet.write_png(sheet_path, sheet.contact_sheet(images, captions, columns=2,
-                                                    scale=1 if q.resolution[0] < 200 else 2))
-
-    # (c) again: per-frame costs and the animation.
-    _apply(scene, CASES[2][2])
-    summary["cases"]["c"]["bake_reused"] = True
-    summary["bake"] = _bake(scene)
-    if q.timing_renders:
-        summary["frame_costs"] = _frame_costs(scene, out_dir)
+    # (a) is the background alone: no haze node, no streak layer yet.
+    render_case("a")
+    _apply(scene, cases["c"]["settings"])
+    summary["bake"] = cases["c"]["bake"] = _bake(scene)
+    api.build_haze(scene)
+    t_haze = None
+    if q.timing_renders:     # (c)'s haze without the streak layer, for the per-frame costs
+        scene.frame_set(1)
+        t_haze = _render(scene, os.path.join(out_dir, "timing_haze_only.png"))
+    api.build_streaks(scene)
+    _streak_layer_quality(scene)
+    render_case("c")
+    summary["frame_costs"] = _frame_costs(scene, cases, t_haze)
     summary["animation"] = _animation(scene, out_dir, q)
+    render_case("b")                      # conventional: no map needed
+    _apply(scene, cases["d"]["settings"])
+    cases["d"]["bake"] = _bake(scene)
+    render_case("d")
+
+    keys = [k for k, _, _ in CASES]
+    sheet_path = os.path.join(out_dir, "fig5_contact_sheet.png")
+    sheet.write_png(sheet_path, sheet.contact_sheet(
+        [images[k] for k in keys], [cases[k]["caption"] for k in keys], columns=2,
+        scale=1 if q.resolution[0] < 320 else 2))
+    summary["cases"] = {k: cases[k] for k in keys}
+    summary["checks"] = checks(summary)
     summary["total_s"] = time.perf_counter() - t_all
     summary["files"] = sorted(os.path.relpath(os.path.join(d, f), out_dir)
                               for d, _, fs in os.walk(out_dir) for f in fs
                               if f.endswith(".png"))
     _write_summary(out_dir, summary)
     return summary
+
+
+def _streak_layer_quality(scene) -> None:
+    """No denoiser on the streak layer: OIDN would smooth away one-pixel streaks (the layer
+    is emission over holdout and has no path-tracing noise to remove)."""
+    from ..blender import streaks as streaks_mod
+    vl = scene.view_layers.get(streaks_mod.VIEW_LAYER)
+    if vl is not None and hasattr(vl, "cycles"):
+        vl.cycles.use_denoising = False
+
+
+def checks(s: dict) -> dict:
+    """What Fig. 5 should show, as numbers from this run."""
+    c, d, a = s["cases"]["c"], s["cases"]["d"], s["cases"]["a"]
+    out = {"c_darker_than_d": c["mean_luminance"] < d["mean_luminance"]}
+    if "far_window_contrast" in a:
+        out["far_window_contrast_c_over_a"] = c["far_window_contrast"] / max(
+            a["far_window_contrast"], 1e-12)
+        out["far_window_contrast_d_over_a"] = d["far_window_contrast"] / max(
+            a["far_window_contrast"], 1e-12)
+    dc = c.get("drops_frame1", {})
+    out["drops_under_cover_c"] = dc.get("drops_under_cover")
+    if "E_R_near_arcade_lux" in dc and "E_R_open_lux" in dc:
+        out["E_R_arcade_over_open_c"] = dc["E_R_near_arcade_lux"] / dc["E_R_open_lux"]
+    return out
 
 
 def _bake(scene) -> dict:
@@ -325,24 +389,17 @@ def _probe_lux(scene, probes: dict) -> dict:
     return out
 
 
-def _frame_costs(scene, out_dir: str) -> dict:
-    """Frame 1 of (c) rendered three ways: background only, + haze, + streaks; plus the drop
-    generation time. The haze and streak costs are the differences."""
-    scratch = os.path.join(out_dir, "timing")
-    os.makedirs(scratch, exist_ok=True)
-    scene.frame_set(1)
-    times = {}
-    for name, haze, streaks in (("background", False, False), ("haze", True, False),
-                                ("all", True, True)):
-        scene.rain.use_haze, scene.rain.use_streaks = haze, streaks
-        scene.frame_set(1)
-        times[name] = _render(scene, os.path.join(scratch, f"{name}.png"))
-    scene.rain.use_haze = scene.rain.use_streaks = True
+def _frame_costs(scene, cases: dict, t_haze: float | None) -> dict:
+    """Per-frame costs at frame 1: the background render is (a)'s (no haze node, no streak
+    layer), haze is (c) without the streak layer minus that, streaks is (c) minus that; the
+    drop generation (api.streaks_for_frame) is timed on its own."""
     gen = _drop_stats(scene, 1)
-    return {"background_s": times["background"],
-            "haze_s": times["haze"] - times["background"],
-            "streaks_s": times["all"] - times["haze"],
-            "streak_generation_s": gen["time_s"], "render_all_s": times["all"]}
+    out = {"background_s": cases["a"]["render_s"], "render_all_s": cases["c"]["render_s"],
+           "streak_generation_s": gen["time_s"]}
+    if t_haze is not None:
+        out["haze_s"] = t_haze - out["background_s"]
+        out["streaks_s"] = out["render_all_s"] - t_haze
+    return out
 
 
 def _animation(scene, out_dir: str, q: Quality) -> dict:

@@ -70,7 +70,8 @@ def test_street_probes(scene):
                  / scene.rain.sky_illuminance))
     # The covered passage (4 m wide, roof 4 m, 18 m long, probe in its middle at 1.5 m): sky only
     # through the two end openings, each seen below 15.6 deg altitude over +-12.5 deg azimuth.
-    bound = 2 * _cie_fraction_below(math.atan(2.5 / 9.0)) * (2 * math.atan(2.0 / 9.0)) / (2 * math.pi)
+    wedge = 2 * math.atan(2.0 / 9.0) / (2 * math.pi)
+    bound = 2 * _cie_fraction_below(math.atan(2.5 / 9.0)) * wedge
     assert bound < 0.007
     assert E["in_passage"] <= bound
     # Under the shelter roof the opening's view ends on the facades across the street.
@@ -104,3 +105,98 @@ def test_open_square_and_canyon(addon):
     assert E[0] < 0.15
     assert E[0] < E[1] < E[2]
     assert E[2] == pytest.approx(1.0, abs=1e-9)
+
+
+# --- The contact sheet (5x7 font, PNG writer) ------------------------------------------------
+
+def test_text_mask_and_sheet_layout():
+    from rain_addon.demo import sheet
+    m = sheet.text_mask("I1", scale=2)
+    # Two 5x7 glyphs and one blank column between them, each pixel 2x2.
+    assert m.shape == (14, 22)
+    ink_i = sheet._GLYPHS["I"].count("#")
+    ink_1 = sheet._GLYPHS["1"].count("#")
+    assert m.sum() == 4 * (ink_i + ink_1)
+    assert sheet.text_mask("a").sum() == sheet.text_mask("A").sum()   # lower case as upper
+    ims = [np.full((6, 8, 3), v, np.float32) for v in (0.1, 0.4, 0.7, 1.0)]
+    s = sheet.contact_sheet(ims, ["A", "B", "C", "D"], columns=2, scale=1, pad=2)
+    # Two rows of (image + one caption line + pad) and two columns, with pads between.
+    cap_h = (sheet.GLYPH_H + 3) + 2
+    assert s.shape == (2 + 2 * (6 + cap_h + 2), 2 + 2 * (8 + 2), 3)
+    np.testing.assert_array_equal(s[2:8, 2:10], ims[0])
+    np.testing.assert_array_equal(s[2:8, 12:20], ims[1])
+    y = 2 + 6 + cap_h + 2
+    np.testing.assert_array_equal(s[y:y + 6, 12:20], ims[3])
+
+
+def test_png_writer_round_trip(addon, tmp_path):
+    from rain_addon.demo import fig5, sheet
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (5, 7, 3)) / 255.0
+    p = str(tmp_path / "t.png")
+    sheet.write_png(p, img)
+    np.testing.assert_allclose(fig5.load_png(p), img, atol=1e-6)
+
+
+# --- The streaks on the street: rain shadow and dim eaves ----------------------------------
+
+def test_street_streaks_rain_shadow_and_eaves(scene):
+    """At 1280x720 the near region reaches ~7 m; (c)'s drops: none under the arcade ceiling or
+    the shelter roof (rain falls straight down, the rain-shadow map removes drops with geometry
+    above them), E_R from the map matches a direct ray cast, and drops by the arcade's eaves
+    see less sky than drops over the open carriageway."""
+    from rain_addon import api
+    from rain_addon.demo import fig5, street
+    street.build_street_scene(scene)
+    scene.rain.sky_illuminance = fig5.SKY_LUX
+    scene.rain.lattice_spacing = fig5.LATTICE_SPACING
+    fig5._apply(scene, fig5.CASES[2][2])
+    scene.render.resolution_x, scene.render.resolution_y = 1280, 720
+    api.bake_ambient_map(scene, progress=lambda f, m: None)
+    api.build_streaks(scene)
+    d = api.streaks_for_frame(scene, 1)
+    P, E = d["positions"], d["E_R"]
+    assert len(P) > 500
+    assert not fig5._under_cover(P).any()
+    # The map at 0.5 m against ray casts at the drops (the bake's own RMS target is 0.5% of E;
+    # allow 2% of E per drop for interpolation across the eaves).
+    Ed = api.sky_illuminance(P[:200], scene)
+    E_open = api.sky_illuminance(np.array([[0.0, 30.0, 1.6]]), scene)[0]
+    assert np.max(np.abs(E[:200] - Ed)) < 0.02 * scene.rain.sky_illuminance
+    eaves = P[:, 0] > street.ARCADE_EDGE_X - 0.5
+    open_ = P[:, 0] < street.ARCADE_EDGE_X - 2.5
+    assert eaves.sum() > 10 and open_.sum() > 10
+    assert np.median(E[eaves]) < 0.9 * np.median(E[open_])
+    assert np.median(E[open_]) <= 1.05 * E_open
+
+
+# --- The demo end to end (tiny) -------------------------------------------------------------
+
+def test_quick_demo_end_to_end(addon, tmp_path):
+    import json
+    import os
+
+    from rain_addon.demo import fig5
+    s = fig5.run(str(tmp_path), quick=True)
+    for f in ("fig5_a.png", "fig5_b.png", "fig5_c.png", "fig5_d.png", "fig5_contact_sheet.png",
+              "summary.json", "summary.txt", "animation_c/c_0001.png", "animation_c/c_0002.png"):
+        assert os.path.isfile(tmp_path / f), f
+    with open(tmp_path / "summary.json") as fh:
+        assert json.load(fh)["cases"].keys() == {"a", "b", "c", "d"}
+    c, d, a = (s["cases"][k] for k in "cda")
+    # The same background each time; the haze pulls every pixel toward the airlight
+    # A = k_s E_hv, and E_hv (rain-attenuated) is far below the scene's radiance in both rains:
+    # heavier rain (larger sigma, darker A) gives the darker picture, no haze the brightest.
+    assert c["mean_luminance"] < d["mean_luminance"] < a["mean_luminance"]
+    # The far building (250 m): haze scales its window contrast by e^(-sigma d), 0.32 at 50 mm/h
+    # and 0.77 at 4 mm/h (power law + 0.26/km aerosol); the view transform bends it a little.
+    assert c["far_window_contrast"] < 0.7 * a["far_window_contrast"]
+    assert c["far_window_contrast"] < d["far_window_contrast"]
+    # Under the closed shelter roof and in the covered passage no sky is seen.
+    probes = c["probes_lux"]["direct"]
+    assert probes["under_roof"] < 1e-3 * fig5.SKY_LUX
+    assert probes["in_passage"] < 7e-3 * fig5.SKY_LUX
+    assert s["bake"]["error_rms"] < 0.01
+    assert s["animation"]["frames"] == [1, 2]
+    text = (tmp_path / "summary.txt").read_text()
+    assert "bake" in text and "per frame" in text
