@@ -2,6 +2,7 @@
 memory over a 250-frame animation.
 
     .venv/bin/python bench/bench_streaks.py [--frames 250] [--repeats 15] [--res 3840 2160]
+                                            [--rate 100] [--lens 50]
 
 Scene: a ground plane and a few roofs (rain shadow), a 50 mm camera at 3840x2160, 100 mm/h
 (more than 100k resolvable drops, so the default drop budget of 100,000 caps the layer), a
@@ -51,7 +52,7 @@ def _mesh(name, verts, faces):
     return ob
 
 
-def build_scene(res) -> bpy.types.Scene:
+def build_scene(res, rate: float = 100.0, lens: float = 50.0) -> bpy.types.Scene:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     sc = bpy.context.scene
     _mesh("ground", [(-80, -80, 0), (80, -80, 0), (80, 80, 0), (-80, 80, 0)], [(0, 1, 2, 3)])
@@ -60,7 +61,7 @@ def build_scene(res) -> bpy.types.Scene:
         _mesh(f"roof{i}", [(x - 1.5, y - 1.5, z), (x + 1.5, y - 1.5, z), (x + 1.5, y + 1.5, z),
                            (x - 1.5, y + 1.5, z)], [(0, 1, 2, 3)])
     cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    cam.data.lens = 50.0
+    cam.data.lens = lens
     cam.location = (0.0, -8.0, 1.6)
     cam.rotation_euler = (np.pi / 2, 0.0, 0.0)
     sc.collection.objects.link(cam)
@@ -72,7 +73,7 @@ def build_scene(res) -> bpy.types.Scene:
     sc.frame_start, sc.frame_end = 1, 250
     sc.render.resolution_x, sc.render.resolution_y = res
     sc.render.resolution_percentage = 100
-    sc.rain.rain_rate = 100.0
+    sc.rain.rain_rate = rate
     sc.rain.drop_budget = 100_000
     shape = (61, 61, 11)
     amap = AmbientMap(origin=np.array([-30.0, -20.0, -1.0]), spacing=np.ones(3),
@@ -88,9 +89,11 @@ def main(argv=None) -> None:
     ap.add_argument("--frames", type=int, default=250)
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--res", type=int, nargs=2, default=(3840, 2160))
+    ap.add_argument("--rate", type=float, default=100.0, help="rain rate, mm/h")
+    ap.add_argument("--lens", type=float, default=50.0, help="focal length, mm")
     a = ap.parse_args(argv)
     rain_addon.register()
-    sc = build_scene(tuple(a.res))
+    sc = build_scene(tuple(a.res), a.rate, a.lens)
     t0 = time.perf_counter()
     api.build_streaks(sc)
     print(f"build_streaks (rain-shadow bake, mesh, layer): {time.perf_counter() - t0:.2f} s")

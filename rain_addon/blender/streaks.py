@@ -3,8 +3,9 @@
 The physics is in physics/drops.py (the rain field and the streaks) and physics/rainshadow.py
 (no rain under roofs); this module only reads the scene and writes Blender data:
 
-- One mesh object in the add-on's collection (geometry.RAIN_COLLECTION, flagged OWNED_KEY),
-  rendered only in the view layer "Ambient Rain Streaks". In that layer every other top-level
+- One mesh object in the scene's own add-on collection (named geometry.RAIN_COLLECTION, with
+  a number in a second scene; flagged OWNED_KEY and found by its role property), rendered
+  only in the view layer "Ambient Rain Streaks". In that layer every other top-level
   collection is a holdout, and the objects linked directly to the scene collection (whose
   layer collection cannot be a holdout) are also linked into an add-on collection that is,
   so the scene occludes the streaks exactly. The user's view layers exclude both collections.
@@ -179,13 +180,16 @@ def shadow_status(scene) -> str:
 
 # --- The drops of a frame --------------------------------------------------------------------
 
-def _sky_sampler(p):
-    """Open-sky E(z) (lux) interpolated over heights (the closed form is costly per drop)."""
+def _sky_sampler(p, step: float = 0.25):
+    """Open-sky E(z) (lux), linear between heights at multiples of ``step`` metres (the closed
+    form costs a quadrature per point; world-fixed nodes keep a drop's value independent of
+    which other drops are in the frame)."""
     def sky_E(z):
         z = np.asarray(z, np.float64)
         if len(z) == 0:
             return z
-        zs = np.linspace(z.min(), z.max() + 1e-6, 33)
+        k0, k1 = int(np.floor(z.min() / step)), int(np.ceil(z.max() / step)) + 1
+        zs = np.arange(k0, k1 + 1) * step
         return np.interp(z, zs, open_sky_illuminance(zs, p))
     return sky_E
 
@@ -230,7 +234,9 @@ def _strip(L: dict) -> dict:
 
 
 def _camera_animated(scene) -> bool:
-    return scene.camera is not None and cam_mod._is_animated(scene.camera)
+    cam = scene.camera
+    return cam is not None and (cam_mod._is_animated(cam) or (
+        cam.data is not None and cam.data.animation_data is not None))
 
 
 # --- Blender data ----------------------------------------------------------------------------
