@@ -108,6 +108,10 @@ def test_bad_input_changes_nothing(scene):
     assert streaks.VIEW_LAYER not in scene.view_layers
     assert RAIN_COLLECTION not in bpy.data.collections
     street(scene)
+    scene.camera.data.type = "ORTHO"
+    with pytest.raises(RainError, match="perspective"):
+        api.build_streaks(scene)
+    scene.camera.data.type = "PERSP"
     scene.rain.drop_min_diameter = 7.0   # above drop_max_diameter (6)
     with pytest.raises(RainError, match="drop_min_diameter"):
         api.build_streaks(scene)
@@ -200,6 +204,10 @@ def test_per_drop_E_R_is_the_map_interpolation(scene):
     np.testing.assert_allclose(e[:n], 0.13 * d["E_R"] / LUMINOUS_EFFICACY, rtol=1e-6)
     np.testing.assert_allclose(a[:n], d["opacity"], rtol=1e-6)
     assert np.all(a[n:] == 0) and np.all(e[n:] == 0)
+    # Capacity: the smallest MIN_CAPACITY * 2^k that holds the frame's streaks.
+    cap = len(streaks._object(scene).data.polygons)
+    assert n > streaks.MIN_CAPACITY and cap >= n and cap // 2 < max(n, streaks.MIN_CAPACITY)
+    assert cap % streaks.MIN_CAPACITY == 0 and (cap // streaks.MIN_CAPACITY).bit_count() == 1
     # The paper's single value at the centre of the near region.
     scene.rain.streak_light = "CENTER"
     c = api.streaks_for_frame(scene, 3)
