@@ -69,10 +69,9 @@ def ensure_addon():
         import tempfile
         os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="rain_demo_user_")
     import bpy
-    from .. import __name__ as pkg
     if not hasattr(bpy.types.Scene, "rain"):
         import importlib
-        importlib.import_module(pkg).register()
+        importlib.import_module(__package__.rpartition(".")[0]).register()
     return bpy
 
 
@@ -109,12 +108,14 @@ def _apply(scene, settings: dict) -> None:
 
 # --- Rendering and measuring -----------------------------------------------------------------
 
-def _render(scene, path: str) -> float:
+def _render(scene, path: str) -> tuple[float, float]:
+    """Render a still to ``path``; (wall seconds, CPU seconds of this process). The CPU time
+    counts every render thread and is steadier than the wall time on a shared machine."""
     import bpy
     scene.render.filepath = path
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     bpy.ops.render.render(write_still=True)
-    return time.perf_counter() - t
+    return time.perf_counter() - t, time.process_time() - c
 
 
 def load_png(path: str) -> np.ndarray:
@@ -294,7 +295,7 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
         if case["settings"]["use_streaks"]:
             case["drops_frame1"] = _drop_stats(scene, 1)
         path = os.path.join(out_dir, f"fig5_{key}.png")
-        case["render_s"] = _render(scene, path)
+        case["render_s"], case["render_cpu_s"] = _render(scene, path)
         images[key] = img = load_png(path)
         case.update(image_stats(img, box))
         case["probes_lux"] = _probe_lux(scene, info["probes"])
@@ -311,6 +312,7 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
     if q.timing_renders:     # (c)'s haze without the streak layer, for the per-frame costs
         scene.frame_set(1)
         t_haze = _render(scene, os.path.join(out_dir, "timing_haze_only.png"))
+        os.remove(os.path.join(out_dir, "timing_haze_only.png"))
     api.build_streaks(scene)
     _streak_layer_quality(scene)
     render_case("c")
@@ -389,16 +391,20 @@ def _probe_lux(scene, probes: dict) -> dict:
     return out
 
 
-def _frame_costs(scene, cases: dict, t_haze: float | None) -> dict:
-    """Per-frame costs at frame 1: the background render is (a)'s (no haze node, no streak
-    layer), haze is (c) without the streak layer minus that, streaks is (c) minus that; the
-    drop generation (api.streaks_for_frame) is timed on its own."""
+def _frame_costs(scene, cases: dict, t_haze: tuple[float, float] | None) -> dict:
+    """Per-frame costs at frame 1, wall and CPU seconds: the background render is (a)'s (no
+    haze node, no streak layer), haze is (c) without the streak layer minus that, streaks is
+    (c) minus that; the drop generation (api.streaks_for_frame) is timed on its own."""
     gen = _drop_stats(scene, 1)
-    out = {"background_s": cases["a"]["render_s"], "render_all_s": cases["c"]["render_s"],
+    a, c = cases["a"], cases["c"]
+    out = {"background_s": a["render_s"], "background_cpu_s": a["render_cpu_s"],
+           "render_all_s": c["render_s"], "render_all_cpu_s": c["render_cpu_s"],
            "streak_generation_s": gen["time_s"]}
     if t_haze is not None:
-        out["haze_s"] = t_haze - out["background_s"]
-        out["streaks_s"] = out["render_all_s"] - t_haze
+        out["haze_s"] = t_haze[0] - a["render_s"]
+        out["haze_cpu_s"] = t_haze[1] - a["render_cpu_s"]
+        out["streaks_s"] = c["render_s"] - t_haze[0]
+        out["streaks_cpu_s"] = c["render_cpu_s"] - t_haze[1]
     return out
 
 
@@ -433,33 +439,52 @@ def _write_summary(out_dir: str, s: dict) -> None:
 
 
 def format_summary(s: dict) -> str:
+    """The summary as text (also printed)."""
+    nan = float("nan")
     L = []
     q = s["quality"]
     L.append(f"Ambient Rain - Fig. 5 demo ({q['resolution'][0]}x{q['resolution'][1]} px, "
-             f"{q['samples']} samples, Cycles CPU)")
+             f"{q['samples']} samples{', OIDN' if q['denoise'] else ''}, Cycles CPU)")
     L.append(f"street: {s['triangles']} triangles; sky {s['sky_illuminance_lux']:g} lux; "
-             f"total {s['total_s']:.1f} s")
-    b = s.get("bake", {})
-    L.append(f"bake ({HEAVY_RAIN:g} mm/h): {b.get('time_s', float('nan')):.2f} s, lattice "
-             f"{'x'.join(map(str, b.get('lattice', [])))} ({b.get('points')} points, "
-             f"{b.get('directions')} directions), error estimate "
-             f"{100 * b.get('error_rms', float('nan')):.2f}% of E RMS")
+             f"total {s.get('total_s', nan):.1f} s")
     for key, c in s["cases"].items():
-        d = c.get("drops_frame1", {})
+        b = c.get("bake")
+        if b:
+            L.append(f"bake for ({key}): {b['time_s']:.2f} s, lattice "
+                     f"{'x'.join(map(str, b['lattice']))} at {b['spacing_m'][0]:g} m "
+                     f"({b.get('points')} points x {b.get('directions')} directions), error "
+                     f"estimate {100 * b.get('error_rms', nan):.2f}% of E RMS")
+    L.append("images (mean luminance of the picture; far building: mean, window contrast; "
+             "sky above it):")
+    for key, c in s["cases"].items():
         L.append(f"  {c['caption']}")
-        L.append(f"     render {c['render_s']:.1f} s, mean luminance {c['mean_luminance']:.4f}, "
-                 f"far-building RMS contrast {c.get('far_rms_contrast', float('nan')):.3f}"
-                 + (f", drops {d.get('drops')}" if d else ""))
+        L.append(f"     render {c['render_s']:.1f} s ({c.get('render_cpu_s', nan):.1f} s CPU), "
+                 f"mean {c['mean_luminance']:.4f}; far building {c.get('far_mean', nan):.4f}, "
+                 f"{c.get('far_window_contrast', nan):.4f}; sky {c.get('sky_mean', nan):.4f}")
+        d = c.get("drops_frame1")
+        if d:
+            extra = ""
+            if "E_R_near_arcade_lux" in d and "E_R_open_lux" in d:
+                extra = (f"; median E_R by the arcade {d['E_R_near_arcade_lux']:.0f} lux, "
+                         f"open street {d['E_R_open_lux']:.0f} lux")
+            L.append(f"     drops at frame 1: {d['drops']} ({d.get('drops_under_cover', 0)} "
+                     f"under a roof){extra}")
     fc = s.get("frame_costs")
-    if fc:
-        L.append(f"per frame: background {fc['background_s']:.2f} s, haze "
-                 f"{fc['haze_s']:+.2f} s, streaks {fc['streaks_s']:+.2f} s "
-                 f"(drop generation {fc['streak_generation_s'] * 1000:.1f} ms)")
+    if fc and "haze_s" in fc:
+        L.append(f"per frame (wall / CPU s): background {fc['background_s']:.2f} / "
+                 f"{fc['background_cpu_s']:.2f}, haze {fc['haze_s']:+.2f} / "
+                 f"{fc['haze_cpu_s']:+.2f}, streaks {fc['streaks_s']:+.2f} / "
+                 f"{fc['streaks_cpu_s']:+.2f}; drop generation "
+                 f"{fc['streak_generation_s'] * 1000:.1f} ms")
     a = s.get("animation")
     if a:
         n = [d["drops"] for d in a["drops"]]
         ft = list(a["frame_s"].values())
         L.append(f"animation of (c): frames {a['frames'][0]}-{a['frames'][1]}, "
-                 f"{np.mean(ft) if ft else float('nan'):.2f} s/frame, drops per frame "
+                 f"{np.mean(ft) if ft else nan:.2f} s per frame, drops per frame "
                  f"{min(n) if n else 0}-{max(n) if n else 0}")
+    ch = s.get("checks", {})
+    if ch:
+        L.append("checks: " + ", ".join(f"{k} = {v:.3f}" if isinstance(v, float) else f"{k} = {v}"
+                                        for k, v in ch.items()))
     return "\n".join(L) + "\n"
