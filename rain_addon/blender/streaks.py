@@ -548,6 +548,24 @@ def _on_frame_change(scene, depsgraph=None) -> None:
 
 
 @bpy.app.handlers.persistent
+def _on_depsgraph_update(scene, depsgraph=None) -> None:
+    """The camera moved or changed between frames (in the viewport): redraw for it."""
+    if cam_mod.SAMPLING_FRAMES or depsgraph is None or scene.camera is None:
+        return
+    cam = scene.camera
+    ids = {cam.name, cam.data.name if cam.data is not None else ""}
+    if not any(u.id.original.name in ids for u in depsgraph.updates
+               if isinstance(u.id, (bpy.types.Object, bpy.types.Camera))):
+        return
+    if _object(scene) is None:
+        return
+    try:
+        update(scene, depsgraph, force=False)
+    except RainError as e:
+        print(f"Ambient Rain: streaks not updated: {e}")
+
+
+@bpy.app.handlers.persistent
 def _on_load_or_render(*_args) -> None:
     """A loaded file or a starting render: write the next frame whatever was written before."""
     _WRITTEN.clear()
@@ -605,6 +623,7 @@ def register() -> None:
     handlers.add_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
     handlers.add_handler(bpy.app.handlers.load_post, _on_load_or_render)
     handlers.add_handler(bpy.app.handlers.render_init, _on_render_init)
+    handlers.add_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update)
 
 
 def unregister() -> None:
@@ -614,5 +633,6 @@ def unregister() -> None:
     handlers.remove_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
     handlers.remove_handler(bpy.app.handlers.load_post, _on_load_or_render)
     handlers.remove_handler(bpy.app.handlers.render_init, _on_render_init)
+    handlers.remove_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update)
     _WRITTEN.clear()
     _BUFFERS.clear()

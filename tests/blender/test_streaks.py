@@ -300,6 +300,17 @@ def test_handler_writes_the_frame_with_an_animated_camera(scene):
     assert n > 100
     np.testing.assert_allclose(Q[:n], ref, atol=2e-5)
     assert np.all(Q[n:] == Q[n:, :1])               # unused quads collapsed to a point
+    # Moving the camera between frames redraws for it (depsgraph update, not a frame change).
+    cam.location = (1.0, -6.0, 2.5)
+    bpy.context.view_layer.update()
+    a2 = api.streaks_for_frame(scene, 11)
+    cm2 = streaks._camera_model(scene)
+    assert cm2.position[2] == pytest.approx(2.5)
+    Q2 = mesh_quads(ob)[0]
+    n2 = len(a2["ids"])
+    np.testing.assert_allclose(Q2[:n2], dr.streak_quads(
+        cm2, a2["positions"], a2["velocities"], a2["diameters"], a2["widths"], a2["exposure"]),
+        atol=2e-5)
     # Next frame: the same drops moved by v / fps.
     b = api.streaks_for_frame(scene, 12)
     _, ia, ib = np.intersect1d(a["ids"], b["ids"], return_indices=True)
@@ -380,8 +391,10 @@ def _handlers():
     """The add-on's streak handlers and hooks, wherever they are registered."""
     from rain_addon.blender import handlers, settings
     lists = (bpy.app.handlers.frame_change_post, bpy.app.handlers.load_post,
-             bpy.app.handlers.render_init, settings.UPDATE_HOOKS, handlers.MAP_HOOKS)
-    names = ("_on_frame_change", "_on_load_or_render", "_on_render_init", "_hook", "_map_hook")
+             bpy.app.handlers.render_init, bpy.app.handlers.depsgraph_update_post,
+             settings.UPDATE_HOOKS, handlers.MAP_HOOKS)
+    names = ("_on_frame_change", "_on_load_or_render", "_on_render_init",
+             "_on_depsgraph_update", "_hook", "_map_hook")
     return [h for lst in lists for h in lst if getattr(h, "__qualname__", "") in names
             and getattr(h, "__module__", "").endswith("streaks")]
 
@@ -389,14 +402,14 @@ def _handlers():
 def test_reloading_the_addon_keeps_one_handler(scene, addon):
     street(scene, res=(640, 360))
     api.build_streaks(scene)
-    assert len(_handlers()) == 5
+    assert len(_handlers()) == 6
     for _ in range(2):
         addon.unregister()
         assert len(_handlers()) == 0
         addon.register()
-        assert len(_handlers()) == 5
+        assert len(_handlers()) == 6
     streaks.register()                            # a second register() of the module
-    assert len(_handlers()) == 5
+    assert len(_handlers()) == 6
     assert len([h for h in bpy.app.handlers.frame_change_post
                 if getattr(h, "__qualname__", "") == "_on_frame_change"]) == 1
     ob = streaks._object(bpy.context.scene)
