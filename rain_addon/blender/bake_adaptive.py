@@ -1,0 +1,270 @@
+"""The adaptive ambient-light map bake: octree refinement driven by sky ray casts.
+
+Same shape as bake.bake_iter: a generator yielding (fraction, message) that returns the map and
+stores nothing. Where the answer is known no ray is cast: points at or above the top of all
+geometry get E_open(z) analytically, cells there are never split, and rays that cannot reach the
+geometry's box are skipped (Occluder). Points inside closed geometry are found with a sixteenth
+of the directions first and get no further rays.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import os
+import time
+
+import numpy as np
+
+from ..physics.adaptive_map import AdaptiveMap, refine_iter
+from ..physics.directions import overcast_directions
+from ..physics.errors import RainError
+from ..physics.illuminance import illuminance
+from ..physics.params import MAP_FIELDS, RainParams
+from ..physics.sky import open_sky_illuminance
+from .bake import CHECK_POINTS, RAYS_PER_SECOND_PER_CORE, near_region_bounds
+from .geometry import Occluder, geometry_digest, scene_triangles
+
+#: Defaults relative to the lattice spacing h: root cells 2h, finest cells h/8.
+ROOT_FACTOR = 2.0
+MIN_FACTOR = 1.0 / 8.0
+#: Split a cell when its coarse-fine difference exceeds this fraction of E_soc.
+TOLERANCE = 0.01
+#: Cells larger than FORCE_SIZE * h with a point whose sky is more than FORCE_SHADE blocked are
+#: split whatever their indicator.
+FORCE_SIZE = 1.0
+FORCE_SHADE = 0.3
+#: The default budget: this fraction of the rays of the uniform lattice at the lattice spacing.
+BUDGET = 0.6
+#: Ghost values through the surface value on each cut leaf edge (one more point per edge).
+SURFACE = True
+#: Inside-geometry pre-test: every INSIDE_STRIDE-th direction.
+INSIDE_STRIDE = 16
+
+
+def evaluate(occ: Occluder, P: np.ndarray, dirs: np.ndarray, p: RainParams, workers=None,
+             per_point=False):
+    """E (lux), valid flag, standard error (lux) and rays cast (total, or per point) at world
+    points P (N, 3)."""
+    P = np.asarray(P, np.float64).reshape(-1, 3)
+    N, M = len(P), len(dirs)
+    E = open_sky_illuminance(P[:, 2], p)
+    err = np.zeros(N)
+    valid = np.ones(N, bool)
+    rays = np.zeros(N)
+    todo = np.nonzero(P[:, 2] < occ.top)[0] if occ.bvh is not None else np.zeros(0, np.int64)
+    if len(todo) == 0:
+        return E, valid, err, (rays if per_point else 0)
+    blocked = np.zeros((len(todo), M), bool)
+    back = np.zeros((len(todo), M), bool)
+    first = np.arange(0, M, INSIDE_STRIDE) if M >= 2 * INSIDE_STRIDE else np.arange(M)
+    rest = np.setdiff1d(np.arange(M), first)
+    Pt = P[todo]
+    # The pre-test is short per point: use every core once it is worth a fork.
+    w1 = workers if workers is not None else (1 if len(Pt) * len(first) < 40_000
+                                              else _all_cores())
+    n0 = occ.rays_cast
+    b, bk = occ.visibility(Pt, dirs[first], w1)
+    blocked[:, first], back[:, first] = b, bk
+    rays[todo] += (occ.rays_cast - n0) / max(len(Pt), 1)
+    pre = b.all(axis=1) & (bk.sum(axis=1) > 0.5 * len(first))
+    go = np.nonzero(~pre)[0]
+    if len(rest) and len(go):
+        n0 = occ.rays_cast
+        b2, bk2 = occ.visibility(Pt[go], dirs[rest], workers)
+        blocked[np.ix_(go, rest)] = b2
+        back[np.ix_(go, rest)] = bk2
+        rays[todo[go]] += (occ.rays_cast - n0) / len(go)
+    blocked[pre] = True  # inside: the rest of its rays would all be blocked too
+    inside = pre | (blocked.all(axis=1) & (back.sum(axis=1) > 0.5 * M))
+    Et, et = illuminance(Pt[:, 2], dirs, blocked, p, E[todo])
+    E[todo] = Et
+    err[todo] = np.nan_to_num(et)
+    valid[todo] = ~inside
+    return E, valid, err, (rays if per_point else int(rays.sum()))
+
+
+def surface_points(occ: Occluder, U: np.ndarray, V: np.ndarray):
+    """For segments from an outside point U to an inside point V: the fraction t of the way
+    where the first surface is (1 if none), and a point just on U's side of it."""
+    from mathutils import Vector
+    U = np.asarray(U, np.float64)
+    V = np.asarray(V, np.float64)
+    d = V - U
+    L = np.linalg.norm(d, axis=1)
+    t = np.ones(len(U))
+    if occ.bvh is not None:
+        Ul = U - occ.origin
+        rc = occ.bvh.ray_cast
+        for i in range(len(U)):
+            if L[i] <= 0:
+                continue
+            hit = rc(Vector(Ul[i]), Vector(d[i] / L[i]), float(L[i]))
+            if hit[0] is not None:
+                t[i] = hit[3] / L[i]
+    back = np.minimum(1e-3 * L, 0.5 * t * L)  # stay on the outside of the surface
+    W = U + d * t[:, None] - d / np.maximum(L, 1e-300)[:, None] * back[:, None]
+    return t, W
+
+
+def _all_cores() -> int:
+    return os.cpu_count() or 1
+
+
+def _rays(occ, P, D, chunk=4096):
+    """Rays each point casts (those that can reach the geometry's box), (N,)."""
+    n = np.zeros(len(P))
+    for s in range(0, len(P), chunk):
+        n[s:s + chunk] = occ.candidate_distances(P[s:s + chunk] - occ.origin, D).astype(bool).sum(1)
+    return n
+
+
+def uniform_cost(occ, lo, hi, spacing: float, dirs, sample: int = 512, seed: int = 0) -> float:
+    """Rays a uniform lattice of this spacing over [lo, hi] would cast (estimated from a random
+    subset of its points): the adaptive bake's default budget."""
+    from ..physics.ambient_map import lattice_points, lattice_shape
+    shape = lattice_shape(lo, hi, spacing)
+    n = int(np.prod(shape))
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(n, size=min(n, sample), replace=False)
+    P = lattice_points(np.asarray(lo, float), np.full(3, spacing), shape)[idx]
+    if occ.bvh is None:
+        return 0.0
+    return float(_rays(occ, P, dirs).mean() * n)
+
+
+def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None, root=None,
+              min_cell=None, occluder=None, budget="uniform", force_size=None,
+              force_shade=None):
+    """Generator: yields (fraction done, message) while baking; returns the AdaptiveMap.
+
+    tolerance: fraction of E_soc (default TOLERANCE); root / min_cell: cell sizes in m (default
+    ROOT_FACTOR and MIN_FACTOR times the lattice spacing). budget: rays the bake may cast while
+    refining; 'uniform' (default) is what a uniform lattice at the lattice spacing would cast
+    over the same bounds, None no limit. Nothing is stored here (see bake.store_map).
+    """
+    t0 = time.perf_counter()
+    M = int(p.direction_count if directions is None else directions)
+    if M < 1:
+        raise RainError("direction count must be at least 1")
+    h = float(p.lattice_spacing)
+    root = float(ROOT_FACTOR * h if root is None else root)
+    min_cell = float(MIN_FACTOR * h if min_cell is None else min_cell)
+    tol = float(TOLERANCE if tolerance is None else tolerance)
+    if not (np.isfinite(tol) and tol > 0):
+        raise RainError(f"adaptive map tolerance must be positive, got {tol}")
+    if bounds is None:
+        lo, hi = near_region_bounds(scene, p)
+    else:
+        lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
+    if occluder is None:
+        V, T = scene_triangles(scene)
+        occ = Occluder(V, T)
+        gdig = geometry_digest(V, T)
+    else:
+        occ = occluder
+        gdig = getattr(occluder, "digest", "")
+    dirs = overcast_directions(M, p.seed)
+    Es = max(p.sky_illuminance, 1e-12)
+    ucost = uniform_cost(occ, lo, hi, h, dirs)
+    seconds = ucost / (RAYS_PER_SECOND_PER_CORE * (os.cpu_count() or 1))
+    if seconds > p.max_bake_minutes * 60.0:
+        raise RainError(f"the bake would cast about {ucost:,.0f} rays, roughly "
+                        f"{seconds / 60:.0f} min on this machine, more than the limit of "
+                        f"{p.max_bake_minutes:g} min: use a larger lattice spacing, fewer "
+                        "directions or smaller bounds")
+    if isinstance(budget, str) and budget == "uniform":
+        budget = BUDGET * ucost
+    gen = refine_iter(lo, hi, root, min_cell, tol * Es, exact_above=occ.top, surface=SURFACE,
+                      max_points=p.max_lattice_points, budget=budget,
+                      force_size=float(FORCE_SIZE * h if force_size is None else force_size),
+                      force_shade=float(FORCE_SHADE if force_shade is None else force_shade))
+    D = None
+    rays = 0
+    rays0 = occ.rays_cast
+    errs: list[np.ndarray] = []
+    step = 0
+    yield 0.0, "adaptive bake: root lattice"
+    try:
+        pts = next(gen)
+        while True:
+            E, valid, err, r = evaluate(occ, pts, dirs, p, per_point=True)
+            rays += int(r.sum())
+            errs.append(err)
+            step += 1
+            if D is None:
+                D = max(1, int(np.ceil(np.log2(root / min_cell) - 1e-9)))
+            yield min(0.9, step / (D + 2)), f"level {step - 1}: {len(pts):,} points"
+            Eo = open_sky_illuminance(pts[:, 2], p)
+            shade = 1.0 - np.divide(E, Eo, out=np.ones_like(E), where=Eo > 0)
+            pts = gen.send((E, valid, err, shade, r + 1.0))
+            while isinstance(pts, tuple):  # ("segments", U, V): where the surface is
+                _, U, Vv = pts
+                yield 0.85, f"surface values on {len(U):,} cut edges"
+                t, W = surface_points(occ, U, Vv)
+                Ew, _, _, _ = evaluate(occ, W, dirs, p)
+                pts = gen.send((t, Ew))
+    except StopIteration as stop:
+        amap: AdaptiveMap = stop.value
+    # Per-point sampling error, in the order the points were evaluated -> map order.
+    err_all = np.concatenate(errs) if errs else np.zeros(0)
+    amap_err = _reorder_errors(amap, err_all, errs)
+    yield 0.92, "checking the map against direct ray casts"
+    info = error_estimate(amap, occ, dirs, p, lo, hi, amap_err)
+    amap.info.update(info)
+    amap.info.update({
+        "kind": "adaptive",
+        "baked_at": datetime.datetime.now().isoformat(timespec="seconds"),
+        "bake_seconds": time.perf_counter() - t0,
+        "directions": M,
+        "rays_cast": int(occ.rays_cast - rays0),
+        "triangles": occ.n_triangles,
+        "tolerance": tol,
+        "settings_digest": dataclasses.replace(p, direction_count=M).digest(MAP_FIELDS),
+        "geometry_digest": gdig,
+        "bounds_min": [float(v) for v in lo],
+        "bounds_max": [float(v) for v in hi],
+    })
+    yield 1.0, "done"
+    return amap
+
+
+def _reorder_errors(amap, err_all, errs):
+    """Errors were produced in evaluation order; the map's vertices are key-sorted. The refine
+    generator appends new keys in evaluation order before sorting, so rebuild that order."""
+    order = getattr(amap, "_eval_keys", None)
+    if order is None or len(order) != len(err_all):
+        return np.zeros(len(amap.vkeys))
+    j = np.searchsorted(amap.vkeys, order)
+    out = np.zeros(len(amap.vkeys))
+    out[j] = err_all
+    return out
+
+
+def error_estimate(amap: AdaptiveMap, occ, dirs, p, lo, hi, verr) -> dict:
+    """The bake's error estimate, as fractions of E_soc.
+
+    sampling: the direction estimator's standard error (interleaved subsets), averaged over the
+    region by leaf volume. interp: the map against direct casts with the same directions at
+    CHECK_POINTS random points outside geometry (an unbiased estimate of the interpolation RMS).
+    error_rms combines both.
+    """
+    Es = max(p.sky_illuminance, 1e-12)
+    rng = np.random.default_rng([p.seed, 11])
+    lo = np.asarray(lo, float)
+    hi = np.asarray(hi, float)
+    Q = lo + rng.random((CHECK_POINTS, 3)) * (hi - lo)
+    Eq, vq, _, r = evaluate(occ, Q, dirs, p)
+    Ei = amap.sample(Q)
+    d = (Ei - Eq)[vq] / Es
+    interp = float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0
+    interp_max = float(np.abs(d).max()) if len(d) else 0.0
+    # Volume-weighted sampling error over leaves that have a valid corner.
+    j = amap._corner_index(np.arange(len(amap.leaf_level)))
+    vol = amap.leaf_sizes().prod(axis=1)
+    ok = amap.vvalid[j].any(axis=1)
+    e2 = (verr[j] ** 2).mean(axis=1)
+    samp = float(np.sqrt((vol * e2)[ok].sum() / vol[ok].sum()) / Es) if ok.any() else 0.0
+    return {"error_sampling_rms": samp, "error_interp_rms": interp,
+            "error_interp_max": interp_max, "error_rms": float(np.hypot(samp, interp)),
+            "check_points": int(vq.sum())}

@@ -1,0 +1,174 @@
+"""The adaptive ambient-light map without Blender: refinement, continuity, storage, limits."""
+
+import numpy as np
+import pytest
+
+from rain_addon.physics.adaptive_map import AdaptiveMap, cell_indicator, refine_iter
+from rain_addon.physics.errors import RainError
+
+LO, HI = (-5.0, -4.0, 0.0), (15.0, 4.0, 10.0)
+
+
+def wall_field(P):
+    """A stand-in for E/E_soc beside a wall x = 0 of height 6 (building at x < 0): the wall's
+    elevation angle darkens the point; smooth in the street, singular along the roof edge."""
+    x, z = P[:, 0], P[:, 2]
+    ang = np.arctan2(np.maximum(6.0 - z, 0.0), np.maximum(x, 0.0) + 1e-9)
+    return 1.0 - 0.5 * np.sin(ang)
+
+
+def inside_wall(P):
+    return (P[:, 0] < 0.0) & (P[:, 2] < 6.0)
+
+
+def drive(gen, field, inside=None, count=None):
+    """Answer a refine_iter generator's requests with an analytic field."""
+    pts = next(gen)
+    n = 0
+    try:
+        while True:
+            if isinstance(pts, tuple):  # surface requests: answer "no surface found"
+                _, U, V = pts
+                pts = gen.send((np.ones(len(U)), field(U)))
+                continue
+            n += len(pts)
+            valid = np.ones(len(pts), bool) if inside is None else ~inside(pts)
+            pts = gen.send((field(pts), valid))
+    except StopIteration as stop:
+        if count is not None:
+            count.append(n)
+        return stop.value
+
+
+def street_points(n, seed=1):
+    rng = np.random.default_rng(seed)
+    Q = np.array(LO) + rng.random((3 * n, 3)) * (np.array(HI) - LO)
+    return Q[~inside_wall(Q)][:n]
+
+
+def test_refines_only_where_the_field_varies_and_meets_its_accuracy():
+    n = []
+    m = drive(refine_iter(LO, HI, 4.0, 0.125, tol=0.005), wall_field, inside_wall, n)
+    Q = street_points(20000)
+    e = m.sample(Q) - wall_field(Q)
+    rms, p999 = np.sqrt(np.mean(e ** 2)), np.percentile(np.abs(e), 99.9)
+    assert rms < 2e-3 and p999 < 1e-2, (rms, p999)
+    # A uniform lattice at the finest cell would need (160+1)(64+1)(80+1) = 847,665 points.
+    uniform = (20 / 0.125 + 1) * (8 / 0.125 + 1) * (10 / 0.125 + 1)
+    assert n[0] == m.info["points"] and n[0] < 0.15 * uniform
+    # Coarse far from the wall, finest next to the roof edge.
+    sizes = m.leaf_sizes()[:, 0]
+    far = m.locate(np.array([[14.0, 0.0, 9.0]]))[0]
+    edge = m.locate(np.array([[0.05, 0.0, 6.02]]))[0]
+    assert sizes[far] >= 8 * sizes[edge]
+
+
+def test_linear_field_is_reproduced_exactly_on_mixed_cell_sizes():
+    def lin(P):
+        return 3.0 + 0.2 * P[:, 0] - 0.1 * P[:, 1] + 0.05 * P[:, 2]
+
+    def kinked(P):  # forces refinement in one corner; equals lin elsewhere
+        return lin(P) + 0.3 * np.maximum(0.0, 1.0 - np.linalg.norm(P - (1, 1, 1), axis=1) / 3)
+
+    m = drive(refine_iter(LO, HI, 4.0, 0.25, tol=1e-3), kinked)
+    assert len(np.unique(m.leaf_level)) >= 3
+    # Far from the kink every cell interpolates the linear field exactly, even beside finer ones.
+    Q = street_points(5000, seed=3)
+    far = np.linalg.norm(Q - (1, 1, 1), axis=1) > 7.0
+    np.testing.assert_allclose(m.sample(Q[far]), lin(Q[far]), rtol=0, atol=1e-9)
+
+
+def _face_pairs(m, rng, per_face=4):
+    """Points on the faces of every leaf, and the same points nudged to both sides."""
+    lo = m.origin + m.leaf_ijk * m.unit
+    size = m.leaf_sizes()
+    P, N = [], []
+    for axis in range(3):
+        for side in (0, 1):
+            uv = rng.random((len(lo), per_face, 3))
+            pts = lo[:, None, :] + uv * size[:, None, :]
+            pts[:, :, axis] = (lo[:, axis] + side * size[:, axis])[:, None]
+            P.append(pts.reshape(-1, 3))
+            nrm = np.zeros(3)
+            nrm[axis] = 1.0
+            N.append(np.broadcast_to(nrm, (pts.shape[0] * per_face, 3)))
+    return np.concatenate(P), np.concatenate(N)
+
+
+def test_interpolation_is_continuous_across_coarse_fine_faces():
+    m = drive(refine_iter(LO, HI, 4.0, 0.125, tol=0.005), wall_field, inside_wall)
+    P, N = _face_pairs(m, np.random.default_rng(5))
+    lo, hi = m.bounds
+    keep = np.all((P > lo + 1e-6) & (P < hi - 1e-6), axis=1)
+    P, N = P[keep], N[keep]
+    h = 1e-9
+    a, b = m.sample(P - h * N), m.sample(P + h * N)
+    la, lb = m.locate(P - h * N)[0], m.locate(P + h * N)[0]
+    across = m.leaf_level[la] != m.leaf_level[lb]
+    assert across.sum() > 1000  # many faces between cells of different sizes were tested
+    # The field's steepest slope here is ~1/0.125 per m: a jump would be >> 1e-7.
+    assert np.abs(a - b).max() < 1e-7
+
+
+def test_round_trip_through_plain_arrays():
+    m = drive(refine_iter(LO, HI, 4.0, 0.25, tol=0.01), wall_field, inside_wall)
+    m.info = {"bake_seconds": 1.5, "error_rms": 0.004}
+    d = m.to_dict()
+    assert d["kind"] == "adaptive"
+    m2 = AdaptiveMap.from_dict(d)
+    Q = street_points(2000, seed=7)
+    np.testing.assert_allclose(m2.sample(Q), m.sample(Q), rtol=1e-6)  # stored as float32
+    np.testing.assert_array_equal(m2.vkeys, m.vkeys)
+    assert m2.info["error_rms"] == 0.004
+    lo, hi = m2.bounds
+    pts = m2.points()
+    assert pts.shape == (len(m2.vkeys), 3)
+    assert np.all(pts >= lo - 1e-9) and np.all(pts <= hi + 1e-9)
+
+
+def test_outside_the_region_samples_are_clamped_and_finite():
+    m = drive(refine_iter(LO, HI, 4.0, 0.5, tol=0.01), wall_field, inside_wall)
+    far = np.array([[100.0, 0.0, 5.0], [-100.0, 50.0, -3.0], [14.999, 0.0, 5.0]])
+    v = m.sample(far)
+    assert np.all(np.isfinite(v))
+    np.testing.assert_allclose(v[0], m.sample(np.array([[15.0, 0.0, 5.0]]))[0])
+
+
+def test_budget_caps_the_cost_and_worst_cells_are_refined_first():
+    full, capped = [], []
+    drive(refine_iter(LO, HI, 4.0, 0.125, tol=0.005), wall_field, inside_wall, full)
+    m = drive(refine_iter(LO, HI, 4.0, 0.125, tol=0.005, budget=3000), wall_field,
+              inside_wall, capped)
+    assert capped[0] < 0.5 * full[0]
+    assert capped[0] < 3000 * 1.2 + 2000  # the last level may overshoot by its test points
+    edge = m.locate(np.array([[0.05, 0.0, 6.02]]))[0]
+    assert m.leaf_level[edge] >= 3
+
+
+def test_too_many_points_is_refused_before_any_evaluation():
+    gen = refine_iter((0, 0, 0), (1e3, 1e3, 10), 1.0, 0.5, tol=0.01, max_points=10_000)
+    with pytest.raises(RainError, match="11,033,011 root points, more than the limit of 10,000"):
+        next(gen)
+    with pytest.raises(RainError, match="root cells"):
+        next(refine_iter((0, 0, 0), (1e5, 1e5, 100), 1.0, 0.5, tol=0.01))
+    with pytest.raises(RainError, match="empty"):
+        next(refine_iter((0, 0, 0), (0, 1, 1), 1.0, 0.5, tol=0.01))
+    with pytest.raises(RainError, match="positive"):
+        next(refine_iter((0, 0, 0), (1, 1, 1), float("nan"), 0.5, tol=0.01))
+
+
+def test_indicator_zero_for_trilinear_cells_and_ignores_noise():
+    rng = np.random.default_rng(0)
+    from rain_addon.physics.adaptive_map import _P27
+    X = _P27 / 2.0
+    f = 1 + X[:, 0] + 2 * X[:, 1] * X[:, 2]  # trilinear
+    E = np.tile(f, (3, 1))
+    np.testing.assert_allclose(cell_indicator(E, np.ones_like(E, bool)), 0.0, atol=1e-12)
+    noisy = E + rng.normal(0, 0.01, E.shape)
+    assert cell_indicator(noisy, np.ones_like(E, bool)).min() > 0.005
+    assert cell_indicator(noisy, np.ones_like(E, bool), np.full(E.shape, 0.02)).max() == 0.0
+    v = np.ones_like(E, bool)
+    v[:, :9] = False  # a wall cuts off the x = 0 slab: a linear field fits the rest exactly
+    lin = np.tile(1 + X[:, 0] - X[:, 2], (3, 1))
+    np.testing.assert_allclose(cell_indicator(lin, v), 0.0, atol=1e-12)
+    assert np.all(cell_indicator(E, np.zeros_like(v)) == 0.0)
