@@ -200,3 +200,12 @@ def test_quick_demo_end_to_end(addon, tmp_path):
     assert s["animation"]["frames"] == [1, 2]
     text = (tmp_path / "summary.txt").read_text()
     assert "bake" in text and "per frame" in text
+
+
+def test_demo_command_line_refuses_bad_options(capsys):
+    from rain_addon.demo.__main__ import main
+    for bad in (["--resolution", "3x3"], ["--resolution", "wide"], ["--samples", "0"]):
+        with pytest.raises(SystemExit) as e:
+            main(bad)
+        assert e.value.code == 2
+        assert "error: argument" in capsys.readouterr().err
