@@ -43,6 +43,7 @@ def params_from_scene(scene=None) -> RainParams:
         cloud_base_height=s.cloud_base_height, ground_level=s.ground_level,
         ground_albedo=s.ground_albedo, wind=tuple(float(w) for w in s.wind),
         lattice_spacing=s.lattice_spacing, direction_count=s.direction_count, seed=s.seed,
+        map_mode=s.map_mode,
         max_lattice_points=s.max_lattice_points, max_bake_minutes=s.max_bake_minutes,
         drop_reflectance=s.drop_reflectance,
         drop_k=s.drop_k, drop_min_diameter=s.drop_min_diameter,
@@ -80,7 +81,14 @@ def bake_iter(scene=None, bounds=None, spacing=None, directions=None):
     from .blender import bake
     scene = _scene(scene)
     p = params_from_scene(scene)
-    amap = yield from bake.bake_iter(scene, p, bounds, spacing, directions)
+    if p.map_mode == "ADAPTIVE":
+        import dataclasses
+        from .blender import bake_adaptive
+        if spacing is not None:
+            p = dataclasses.replace(p, lattice_spacing=float(spacing))
+        amap = yield from bake_adaptive.bake_iter(scene, p, bounds, directions)
+    else:
+        amap = yield from bake.bake_iter(scene, p, bounds, spacing, directions)
     bake.store_map(scene, amap)
     from .blender import handlers
     handlers.map_changed(scene)

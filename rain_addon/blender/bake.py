@@ -135,6 +135,9 @@ def load_map(scene) -> AmbientMap | None:
     d = scene.get(MAP_KEY)
     if d is None:
         return None
+    if d.get("kind") == "adaptive":
+        from ..physics.adaptive_map import AdaptiveMap
+        return AdaptiveMap.from_dict(d)
     return AmbientMap.from_dict(d)
 
 

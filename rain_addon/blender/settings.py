@@ -94,6 +94,12 @@ class RainSettings(bpy.types.PropertyGroup):
     lattice_spacing: _f(
         "Lattice Spacing", "Distance between map points. Smaller follows walls and eaves more "
         "closely but bakes longer", 2.0, unit="LENGTH", min=0.0, max=10000.0, soft_min=0.1)
+    map_mode: EnumProperty(
+        name="Map Type", description="How the ambient-light map places its points",
+        items=[("UNIFORM", "Uniform Lattice", "A regular lattice at the lattice spacing"),
+               ("ADAPTIVE", "Adaptive", "An octree refined where the light varies (walls, "
+                "edges, overhangs), in about the time of the uniform lattice")],
+        default="UNIFORM", update=_changed)
     direction_count: IntProperty(
         name="Directions", description="Sky rays per map point. More rays, less noise near walls",
         default=384, min=0, max=65536, soft_min=16, soft_max=4096, update=_changed)

@@ -30,6 +30,7 @@ class RainParams:
     ground_albedo: float = 0.2             # world below the horizon (see blender/world.py)
     wind: tuple[float, float] = (0.0, 0.0)  # m/s, horizontal wind (paper's assumption 1)
     lattice_spacing: float = 2.0           # m
+    map_mode: str = "UNIFORM"              # 'UNIFORM' lattice or 'ADAPTIVE' octree (bake_adaptive)
     direction_count: int = 384             # rays per point: <= ~0.6% of E worst case at walls
     seed: int = 0
     max_lattice_points: int = 2_000_000
@@ -57,7 +58,7 @@ class RainParams:
 MAP_FIELDS = (
     "rain_rate", "sky_illuminance", "aerosol_extinction", "extinction_model", "extinction_a",
     "extinction_b", "extinction_linear", "cloud_base_model", "cloud_base_height", "ground_level",
-    "lattice_spacing", "direction_count", "seed",
+    "lattice_spacing", "direction_count", "seed", "map_mode",
 )
 
 _LIMITS = {
@@ -87,6 +88,7 @@ _CHOICES = {
     "cloud_base_model": ("POWER", "FIXED"),
     "streak_light": ("PER_DROP", "CENTER"),
     "method": ("PHYSICAL", "CONVENTIONAL"),
+    "map_mode": ("UNIFORM", "ADAPTIVE"),
 }
 
 
