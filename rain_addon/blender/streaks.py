@@ -16,8 +16,9 @@ The physics is in physics/drops.py (the rain field and the streaks) and physics/
 - A @persistent frame_change_post handler updates it for the evaluated camera of the frame
   (post, not pre: before the frame's evaluation the camera is still where it was on the last
   frame; what the handler changes is evaluated in the same frame update, in the viewport and
-  in render(animation=True) alike). The integer frame is used, so motion-blur subframes see
-  the same streaks (the streak already is the drop's motion over the shutter).
+  in render(animation=True) alike). Subframes (motion-blur steps) are skipped, so every
+  motion step sees the integer frame's streaks (a streak already is the drop's motion over
+  the shutter; Cycles does not blur a mesh moved by a handler).
 - The rain-shadow map is baked once (build_streaks, or when missing or stale) and saved in the
   scene as an ID property.
 """
@@ -539,7 +540,9 @@ def remove_streaks(scene) -> None:
 
 @bpy.app.handlers.persistent
 def _on_frame_change(scene, depsgraph=None) -> None:
-    if cam_mod.SAMPLING_FRAMES:
+    # Motion-blur steps visit subframes (f - 0.25, f + 0.25: frame_current is then f - 1 or
+    # f): the streaks stay those of the integer frame (they already are its shutter's motion).
+    if cam_mod.SAMPLING_FRAMES or scene.frame_subframe != 0.0:
         return
     try:
         update(scene, depsgraph, force=False)

@@ -473,6 +473,7 @@ def test_frames_3_4_alone_equal_1_to_4_in_other_processes(scene, tmp_path):
     scene.cycles.device = "CPU"
     scene.cycles.use_denoising = False
     r.use_compositing = False
+    r.use_motion_blur = True          # motion steps visit subframes; streaks stay the frame's
     for vl in scene.view_layers:
         vl.use = vl.name == streaks.VIEW_LAYER
     r.image_settings.file_format = "OPEN_EXR"
