@@ -40,7 +40,6 @@ CELL_TARGET = 8.0
 #: Smallest on-screen streak width, in pixels (thinner drops are widened and made fainter).
 MIN_WIDTH_PX = 1.0
 
-_M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _C1 = np.uint64(0xBF58476D1CE4E5B9)
 _C2 = np.uint64(0x94D049BB133111EB)
