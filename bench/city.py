@@ -89,11 +89,22 @@ def street_points(n: int, bounds, boxes: np.ndarray, seed: int = 1) -> np.ndarra
     return np.concatenate(out)[:n]
 
 
-def reference(occ, P, p, directions: int = 4096, seed: int = 12345) -> np.ndarray:
-    """Dense direct ray-cast E (lux) at points P: the reference the maps are measured against."""
+def reference(occ, P, p, directions: int = 4096, seed: int = 12345, with_inside=False):
+    """Dense direct ray-cast E (lux) at points P: the reference the maps are measured against.
+    with_inside: also return which points are inside closed geometry (every ray blocked, most
+    from behind), for scenes without a box list."""
     from rain_addon.physics.directions import overcast_directions
     from rain_addon.physics.illuminance import illuminance
     dirs = overcast_directions(directions, seed)
-    blocked, _ = occ.visibility(P, dirs)
+    blocked, back = occ.visibility(P, dirs)
     E, _ = illuminance(P[:, 2], dirs, blocked, p)
+    if with_inside:
+        return E, blocked.all(axis=1) & (back.sum(axis=1) > 0.5 * directions)
     return E
+
+
+def region_points(n: int, bounds, seed: int = 1) -> np.ndarray:
+    """n uniform random points in a box."""
+    rng = np.random.default_rng([0x57, seed])
+    lo, hi = (np.asarray(b, float) for b in bounds)
+    return lo + rng.random((n, 3)) * (hi - lo)

@@ -244,27 +244,30 @@ def _reorder_errors(amap, err_all, errs):
 def error_estimate(amap: AdaptiveMap, occ, dirs, p, lo, hi, verr) -> dict:
     """The bake's error estimate, as fractions of E_soc.
 
-    sampling: the direction estimator's standard error (interleaved subsets), averaged over the
-    region by leaf volume. interp: the map against direct casts with the same directions at
-    CHECK_POINTS random points outside geometry (an unbiased estimate of the interpolation RMS).
-    error_rms combines both.
+    error_rms: the map against direct casts with twice the directions (a different lattice) at
+    CHECK_POINTS / 2 random points of the region outside geometry: an unbiased estimate of the
+    RMS error at arbitrary points, sampling and interpolation together (the reference's own
+    noise, ~0.7x the map's sampling noise, adds in quadrature). error_max_check: the largest of
+    those. error_sampling_rms: the direction estimator's standard error from interleaved
+    subsets, averaged over the region by leaf volume (conservative for a low-discrepancy set);
+    error_interp_rms: what remains of error_rms after it.
     """
     Es = max(p.sky_illuminance, 1e-12)
     rng = np.random.default_rng([p.seed, 11])
     lo = np.asarray(lo, float)
     hi = np.asarray(hi, float)
-    Q = lo + rng.random((CHECK_POINTS, 3)) * (hi - lo)
-    Eq, vq, _, r = evaluate(occ, Q, dirs, p)
-    Ei = amap.sample(Q)
-    d = (Ei - Eq)[vq] / Es
-    interp = float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0
-    interp_max = float(np.abs(d).max()) if len(d) else 0.0
+    Q = lo + rng.random((CHECK_POINTS // 2, 3)) * (hi - lo)
+    dirs2 = overcast_directions(2 * len(dirs), p.seed + 1)
+    Eq, vq, _, _ = evaluate(occ, Q, dirs2, p)
+    d = (amap.sample(Q) - Eq)[vq] / Es
+    rms = float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0
+    worst = float(np.abs(d).max()) if len(d) else 0.0
     # Volume-weighted sampling error over leaves that have a valid corner.
     j = amap._corner_index(np.arange(len(amap.leaf_level)))
     vol = amap.leaf_sizes().prod(axis=1)
     ok = amap.vvalid[j].any(axis=1)
     e2 = (verr[j] ** 2).mean(axis=1)
     samp = float(np.sqrt((vol * e2)[ok].sum() / vol[ok].sum()) / Es) if ok.any() else 0.0
-    return {"error_sampling_rms": samp, "error_interp_rms": interp,
-            "error_interp_max": interp_max, "error_rms": float(np.hypot(samp, interp)),
+    return {"error_rms": rms, "error_max_check": worst, "error_sampling_rms": samp,
+            "error_interp_rms": float(np.sqrt(max(rms ** 2 - samp ** 2, 0.0))),
             "check_points": int(vq.sum())}

@@ -145,6 +145,11 @@ class AdaptiveMap:
         return self.root / 2 ** int(self.max_level)
 
     @property
+    def spacing(self) -> np.ndarray:
+        """(3,) m, the finest cell size (what a tolerance should scale with)."""
+        return self.unit
+
+    @property
     def nf(self) -> np.ndarray:
         return self.dims * 2 ** int(self.max_level)
 

@@ -1,0 +1,166 @@
+"""The adaptive bake on real geometry: accuracy against dense casts, its own error estimate,
+no rays where the answer is known, storage and the API switch."""
+
+import numpy as np
+import pytest
+
+from bench.city import build_city, reference, region_points, street_points
+
+from . import scenes
+
+
+def _run(it):
+    try:
+        while True:
+            next(it)
+    except StopIteration as stop:
+        return stop.value
+
+
+def _bake(scene, bounds, **kw):
+    from rain_addon import api
+    from rain_addon.blender import bake_adaptive
+    p = api.params_from_scene(scene)
+    return _run(bake_adaptive.bake_iter(scene, p, bounds=bounds, **kw)), p
+
+
+def _measure(scene, amap, p, Q, directions=2048):
+    from rain_addon import api
+    Eref, inside = reference(api.occluder(scene), Q, p, directions, with_inside=True)
+    e = (amap.sample(Q) - Eref)[~inside] / p.sky_illuminance
+    return float(np.sqrt(np.mean(e ** 2))), float(np.abs(e).max())
+
+
+def test_city_map_accuracy_and_error_estimate(scene):
+    c = build_city(scene, seed=0, blocks=2)
+    amap, p = _bake(scene, c["bounds"])
+    Q = street_points(600, c["bounds"], c["boxes"])
+    rms, worst = _measure(scene, amap, p, Q)
+    print(f"city: rms {rms:.4f} max {worst:.4f} estimate {amap.info['error_rms']:.4f} "
+          f"points {amap.info['points']} rays {amap.info['rays_cast']}")
+    assert rms < 0.01 and worst < 0.05
+    assert 0.5 * rms <= amap.info["error_rms"] <= 3.0 * rms
+
+
+def test_refines_near_edges_and_stays_coarse_in_the_open(scene):
+    scenes.box(scene, "Block", (-3, -3, 0), (3, 3, 6))
+    bounds = ((-12, -12, 0.0), (12, 12, 8.0))
+    amap, p = _bake(scene, bounds, budget=None)
+    size = amap.leaf_sizes()[:, 0]
+    edge = amap.locate(np.array([[3.05, 0.0, 5.95], [0.0, -3.05, 5.95]]))[0]
+    open_ = amap.locate(np.array([[-11.0, 11.0, 7.5], [11.0, -11.0, 7.5]]))[0]
+    assert size[edge].max() <= size.min() * 2
+    assert size[open_].min() >= 4 * size[edge].max()
+    Q = region_points(600, bounds, seed=4)
+    Q = Q[~np.all((Q > (-3, -3, 0)) & (Q < (3, 3, 6)), axis=1)]
+    rms, worst = _measure(scene, amap, p, Q)
+    assert rms < 0.005 and worst < 0.05, (rms, worst)
+
+
+def test_canyon_error_estimate_matches_measurement(scene):
+    from rain_addon.demo.street import build_canyon
+    d = build_canyon(scene, detail=0.5)
+    lo, hi = (np.asarray(b, float) for b in d["bounds"])
+    bounds = (lo + (0.3, 0, 0), hi - (0.3, 0, 0))  # the street between the facades
+    amap, p = _bake(scene, bounds)
+    Q = region_points(500, bounds, seed=2)
+    rms, worst = _measure(scene, amap, p, Q)
+    print(f"canyon: rms {rms:.4f} max {worst:.4f} estimate {amap.info['error_rms']:.4f}")
+    assert rms < 0.01
+    assert 0.5 * rms <= amap.info["error_rms"] <= 3.0 * rms
+
+
+def test_no_rays_where_the_sky_is_known(scene):
+    from rain_addon.physics.sky import open_sky_illuminance
+    scenes.box(scene, "Block", (-2, -2, 0), (2, 2, 5))
+    # A map entirely above the top of the geometry: every value analytic, no ray cast.
+    amap, p = _bake(scene, ((-10, -10, 5.0), (10, 10, 15)))
+    assert amap.info["rays_cast"] == 0
+    assert len(amap.leaf_level) == int(np.prod(amap.dims))  # never split
+    Q = region_points(200, ((-10, -10, 5.0), (10, 10, 15)))
+    # exact at the vertices; between them the slight curvature of E_open(z) over 10 m
+    np.testing.assert_allclose(amap.sample(Q), open_sky_illuminance(Q[:, 2], p), rtol=1e-5)
+    # An empty scene: no ray at all, E_open everywhere.
+    for ob in list(scene.objects):
+        scene.collection.objects.unlink(ob)
+    amap, p = _bake(scene, ((-10, -10, 0.0), (10, 10, 10)))
+    assert amap.info["rays_cast"] == 0
+    np.testing.assert_allclose(amap.sample(Q - (0, 0, 5)), open_sky_illuminance(Q[:, 2] - 5, p),
+                               rtol=1e-5)
+
+
+def test_inside_points_cost_a_sixteenth_of_the_rays(scene):
+    from rain_addon import api
+    from rain_addon.blender import bake_adaptive
+    from rain_addon.physics.directions import overcast_directions
+    scenes.box(scene, "Block", (-5, -5, 0), (5, 5, 10))
+    p = api.params_from_scene(scene)
+    occ = api.occluder(scene)
+    dirs = overcast_directions(p.direction_count, p.seed)
+    P = np.array([[0.0, 0.0, 5.0], [1.0, -2.0, 3.0], [0.0, -6.0, 1.0]])
+    E, valid, _, _ = bake_adaptive.evaluate(occ, P, dirs, p)
+    assert valid.tolist() == [False, False, True] and E[0] == 0.0 and E[1] == 0.0
+    from rain_addon.physics.sky import open_sky_illuminance
+    Eo = open_sky_illuminance(P[2:, 2], p)[0]
+    assert 0.3 * Eo < E[2] < 0.7 * Eo  # beside the wall: about half the sky
+    n0 = occ.rays_cast
+    bake_adaptive.evaluate(occ, P[:2], dirs, p)
+    assert occ.rays_cast - n0 == 2 * (p.direction_count // bake_adaptive.INSIDE_STRIDE)
+    n0 = occ.rays_cast
+    bake_adaptive.evaluate(occ, P[2:], dirs, p)
+    assert occ.rays_cast - n0 > 4 * (p.direction_count // bake_adaptive.INSIDE_STRIDE)
+
+
+def test_api_switch_store_reload_and_status(scene, tmp_path):
+    import bpy
+    from rain_addon import api
+    from rain_addon.physics.adaptive_map import AdaptiveMap
+    c = build_city(scene, seed=3, blocks=1)
+    scenes.camera(scene, location=(0, -12, 1.6))
+    scene.rain.map_mode = "ADAPTIVE"
+    amap = api.bake_ambient_map(scene, bounds=c["bounds"])
+    assert isinstance(amap, AdaptiveMap)
+    for key in ("bake_seconds", "points", "rays_cast", "error_rms", "error_sampling_rms",
+                "error_interp_rms", "settings_digest", "geometry_digest"):
+        assert key in amap.info, key
+    assert amap.info["kind"] == "adaptive"
+    assert api.map_status(scene)["state"] == "fresh"
+    Q = street_points(300, c["bounds"], c["boxes"])
+    path = str(tmp_path / "adaptive.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    back = api.ambient_map(bpy.context.scene)
+    assert isinstance(back, AdaptiveMap)
+    np.testing.assert_allclose(back.sample(Q), amap.sample(Q), rtol=1e-5)
+    assert api.map_status(bpy.context.scene)["state"] == "fresh"
+    bpy.context.scene.rain.map_mode = "UNIFORM"  # a map of the other kind is stale
+    assert "settings changed" in api.map_status(bpy.context.scene)["reasons"]
+
+
+def test_cancelled_adaptive_bake_keeps_the_previous_map(scene):
+    from rain_addon import api
+    c = build_city(scene, seed=1, blocks=1)
+    scene.rain.map_mode = "ADAPTIVE"
+    first = api.bake_ambient_map(scene, bounds=c["bounds"])
+    it = api.bake_iter(scene, bounds=c["bounds"], spacing=1.0)
+    next(it)
+    next(it)
+    it.close()
+    kept = api.ambient_map(scene)
+    np.testing.assert_array_equal(kept.vkeys, first.vkeys)
+
+
+def test_bad_tolerance_and_time_limit_refused(scene):
+    from rain_addon import api
+    from rain_addon.blender import bake_adaptive
+    from rain_addon.physics.errors import RainError
+    scenes.box(scene, "Block", (-2, -2, 0), (2, 2, 5))
+    p = api.params_from_scene(scene)
+    with pytest.raises(RainError, match="tolerance"):
+        _run(bake_adaptive.bake_iter(scene, p, bounds=((-5, -5, 0), (5, 5, 5)),
+                                     tolerance=float("nan")))
+    scene.rain.max_bake_minutes = 0.0001
+    p = api.params_from_scene(scene)
+    with pytest.raises(RainError, match="min on this machine"):
+        _run(bake_adaptive.bake_iter(scene, p, bounds=((-50, -50, 0), (50, 50, 5))))
