@@ -19,8 +19,9 @@ The physics is in physics/drops.py (the rain field and the streaks) and physics/
   in render(animation=True) alike). Subframes (motion-blur steps) are skipped, so every
   motion step sees the integer frame's streaks (a streak already is the drop's motion over
   the shutter; Cycles does not blur a mesh moved by a handler).
-- The rain-shadow map is baked once (build_streaks, or when missing or stale) and saved in the
-  scene as an ID property.
+- The rain-shadow maps (one per class of fall directions: with wind, small drops fall more
+  slanted than large ones) are baked once (build_streaks, or when missing or stale) and saved
+  in the scene as an ID property.
 """
 
 from __future__ import annotations
@@ -33,8 +34,8 @@ import numpy as np
 from ..physics import drops as drops_mod
 from ..physics.camera import CameraModel
 from ..physics.errors import RainError
-from ..physics.rainshadow import (NO_BLOCKER, RainShadow, column_centres, column_rays,
-                                  fall_direction, grid_for_bounds)
+from ..physics.rainshadow import (NO_BLOCKER, RainShadow, RainShadowSet, column_centres,
+                                  column_rays, direction_classes, grid_for_bounds)
 from ..physics.sky import open_sky_illuminance
 from . import camera as cam_mod
 from .geometry import OWNED_KEY, RAIN_COLLECTION, Occluder, geometry_digest, scene_triangles
@@ -100,20 +101,24 @@ def exposure(scene) -> float:
 
 # --- The rain-shadow map ---------------------------------------------------------------------
 
-def load_shadow(scene) -> RainShadow | None:
+def load_shadow(scene) -> RainShadowSet | None:
     d = scene.get(SHADOW_KEY)
-    return None if d is None else RainShadow.from_dict(d)
+    if d is None or "count" not in d:
+        return None
+    return RainShadowSet.from_dict(d)
 
 
-def bake_shadow(scene, p, bounds, depsgraph=None) -> RainShadow:
-    """Cast one ray down each fall column of a grid over the columns of ``bounds`` and store
-    the highest hit per column in the scene."""
+def _shadow_classes(p) -> tuple[np.ndarray, np.ndarray]:
+    """Fall directions the rain-shadow maps are baked along, and the class of each size bin."""
+    return direction_classes(drops_mod.field_bins(p).velocity)
+
+
+def _bake_one(occ: Occluder, direction, bounds) -> RainShadow:
+    """Cast one ray down each fall column of a grid over the columns of ``bounds``: the
+    height of its first hit is the highest occluder on the column."""
     from mathutils import Vector
 
-    direction = fall_direction(drops_mod.mean_fall_velocity(p))
     origin, h, shape = grid_for_bounds(bounds[0], bounds[1], direction)
-    V, T = scene_triangles(scene, depsgraph)
-    occ = Occluder(V, T)
     heights = np.full(shape, NO_BLOCKER)
     if occ.bvh is not None:
         q = column_centres(origin, h, shape)
@@ -128,17 +133,26 @@ def bake_shadow(scene, p, bounds, depsgraph=None) -> RainShadow:
         d = Vector(direction)
         rc = occ.bvh.ray_cast
         flat = heights.ravel()
-        S = (starts[cand] - occ.origin).tolist()
         oz = float(occ.origin[2])
-        for i, s in zip(cand.tolist(), S):
+        for i, s in zip(cand.tolist(), (starts[cand] - occ.origin).tolist()):
             loc = rc(Vector(s), d, dist)[0]
             if loc is not None:
                 flat[i] = loc.z + oz
         heights = flat.reshape(shape)
-    sh = RainShadow(origin=origin, spacing=h, heights=heights, direction=direction,
-                    info={"geometry_digest": geometry_digest(V, T),
-                          "bounds_min": [float(v) for v in bounds[0]],
-                          "bounds_max": [float(v) for v in bounds[1]]})
+    return RainShadow(origin=origin, spacing=h, heights=heights, direction=np.asarray(direction))
+
+
+def bake_shadow(scene, p, bounds, depsgraph=None) -> RainShadowSet:
+    """Bake one rain-shadow map per fall-direction class over the columns of ``bounds`` and
+    store them in the scene (one direction without wind)."""
+    directions, bin_class = _shadow_classes(p)
+    V, T = scene_triangles(scene, depsgraph)
+    occ = Occluder(V, T)
+    sh = RainShadowSet(maps=[_bake_one(occ, d, bounds) for d in directions],
+                       bin_class=bin_class,
+                       info={"geometry_digest": geometry_digest(V, T),
+                             "bounds_min": [float(v) for v in bounds[0]],
+                             "bounds_max": [float(v) for v in bounds[1]]})
     scene[SHADOW_KEY] = sh.to_dict()
     return sh
 
@@ -149,31 +163,29 @@ def _near_box(cam, p):
     return c.min(axis=0) - 1.0, c.max(axis=0) + 1.0
 
 
-def shadow_for(scene, p, cam=None, depsgraph=None) -> RainShadow:
-    """The stored rain-shadow map, re-baked when the fall direction changed or the camera's
-    near region leaves it (the grid is world-aligned, so a re-bake changes no column)."""
+def shadow_for(scene, p, cam=None, depsgraph=None) -> RainShadowSet:
+    """The stored rain-shadow maps, re-baked when the fall directions changed or the camera's
+    near region leaves them (the grids are world-aligned, so a re-bake changes no column)."""
     sh = load_shadow(scene)
-    direction = fall_direction(drops_mod.mean_fall_velocity(p))
-    if sh is not None and np.allclose(sh.direction, direction, atol=1e-9):
-        if cam is None or sh.covers(*_near_box(cam, p)):
-            return sh
+    fresh = sh is not None and sh.matches(*_shadow_classes(p))
+    if fresh and (cam is None or sh.covers(*_near_box(cam, p))):
+        return sh
     if cam is None:
         cam = _camera_model(scene, depsgraph)
     lo, hi = _near_box(cam, p)
-    if sh is not None and np.allclose(sh.direction, direction, atol=1e-9):
+    if fresh:
         lo = np.minimum(lo, sh.info.get("bounds_min", lo))
         hi = np.maximum(hi, sh.info.get("bounds_max", hi))
     return bake_shadow(scene, p, (lo, hi), depsgraph)
 
 
 def shadow_status(scene) -> str:
-    """'missing', 'fresh' or 'stale' (fall direction or geometry changed since the bake)."""
+    """'missing', 'fresh' or 'stale' (fall directions or geometry changed since the bake)."""
     from .. import api
     sh = load_shadow(scene)
     if sh is None:
         return "missing"
-    p = api.params_from_scene(scene)
-    if not np.allclose(sh.direction, fall_direction(drops_mod.mean_fall_velocity(p)), atol=1e-9):
+    if not sh.matches(*_shadow_classes(api.params_from_scene(scene))):
         return "stale"
     V, T = scene_triangles(scene)
     return "fresh" if sh.info.get("geometry_digest") == geometry_digest(V, T) else "stale"

@@ -351,7 +351,7 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
     A drop is kept when its centre is in front of the camera between clip_start and
     min(clip_end, visible_distance(D)), inside the image grown by its streak's half length
     (so a streak entering from outside the frame is drawn), and (with ``shadow``, a
-    RainShadow) above the highest blocker on its fall column.
+    RainShadow or RainShadowSet) above the highest blocker on its fall column.
 
     With ``budget``, at most that many drops are kept: those with the smallest budget
     uniforms (the same drops stay chosen from frame to frame); the layer's opacity is then
@@ -403,7 +403,7 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
         idx = np.nonzero(ok)[0]
         P = np.stack([np.take(X[0], idx), np.take(X[1], idx), np.take(X[2], idx)], axis=1)
         if shadow is not None and len(idx):
-            keep = shadow.is_open(P)
+            keep = shadow.is_open(P, np.take(b, idx))
             if not keep.all():
                 idx, P = idx[keep], P[keep]
         total = len(idx)

@@ -25,6 +25,11 @@ Z_REF = 0.0
 #: Finest grid spacing (m); coarser by powers of two when the region needs more than MAX_CELLS.
 SPACING = 0.05
 MAX_CELLS = 1 << 20
+#: With wind, drops of different sizes fall at different slopes |v_xy / v_z|: one map per
+#: class of slopes at most SLOPE_STEP wide (so a drop's column is off by at most SLOPE_STEP/2
+#: metres per metre below its occluder), and at most MAX_CLASSES maps.
+SLOPE_STEP = 0.05
+MAX_CLASSES = 8
 
 
 def column_coords(points, direction) -> np.ndarray:
@@ -112,7 +117,7 @@ class RainShadow:
             flat = flat * n + i if axis else i
         return np.where(inside, np.take(self.heights.ravel(), flat), NO_BLOCKER)
 
-    def is_open(self, points) -> np.ndarray:
+    def is_open(self, points, bins=None) -> np.ndarray:
         """True where nothing is above the point on its fall column (rain can be there)."""
         P = np.asarray(points, np.float64).reshape(-1, 3)
         return P[:, 2] > self.blocker_height(P)
@@ -140,3 +145,76 @@ class RainShadow:
         return cls(origin=np.array(d["origin"], np.float64), spacing=float(d["spacing"]),
                    heights=np.array(d["heights"], np.float64).reshape(shape),
                    direction=np.array(d["direction"], np.float64), info=info)
+
+
+def direction_classes(velocities, step: float = SLOPE_STEP,
+                      max_classes: int = MAX_CLASSES) -> tuple[np.ndarray, np.ndarray]:
+    """Group fall velocities (B, 3) by shear slope: (K, 3) unit fall directions, one per
+    class (the middle slope of the class), and the class (B,) of each velocity. Without wind
+    every velocity is vertical and there is one class. Wind is one vector, so all slopes lie
+    on one line and are classed by their length."""
+    V = np.asarray(velocities, np.float64).reshape(-1, 3)
+    falls = V[:, 2] < -1e-9
+    slope = np.zeros((len(V), 2))
+    slope[falls] = V[falls, :2] / -V[falls, 2:3]
+    mag = np.linalg.norm(slope, axis=1)
+    lo, hi = float(mag.min()), float(mag.max())
+    k = int(np.clip(np.ceil((hi - lo) / step - 1e-9), 1, max_classes))
+    edges = np.linspace(lo, hi, k + 1)
+    cls = np.clip(np.searchsorted(edges, mag, side="right") - 1, 0, k - 1)
+    used, cls = np.unique(cls, return_inverse=True)
+    unit = slope[np.argmax(mag)] / hi if hi > 0 else np.zeros(2)
+    mid = 0.5 * (edges[used] + edges[used + 1])
+    d = np.concatenate([mid[:, None] * unit[None, :], -np.ones((len(used), 1))], axis=1)
+    return d / np.linalg.norm(d, axis=1, keepdims=True), cls.astype(np.int64)
+
+
+@dataclasses.dataclass
+class RainShadowSet:
+    """One RainShadow per fall-direction class; each size bin uses its class's map."""
+
+    maps: list
+    bin_class: np.ndarray      # (B,) class of each size bin
+    info: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def directions(self) -> np.ndarray:
+        return np.array([m.direction for m in self.maps])
+
+    def matches(self, directions, bin_class) -> bool:
+        """Whether this set was baked for these classes (else it is stale)."""
+        d = np.asarray(directions, np.float64)
+        return (d.shape == self.directions.shape and np.allclose(d, self.directions, atol=1e-9)
+                and np.array_equal(np.asarray(bin_class), self.bin_class))
+
+    def is_open(self, points, bins=None) -> np.ndarray:
+        """True where nothing is above each point on its own bin's fall column."""
+        P = np.asarray(points, np.float64).reshape(-1, 3)
+        if len(self.maps) == 1:
+            return self.maps[0].is_open(P)
+        if bins is None:
+            raise ValueError("several fall directions: give each point's size bin")
+        cls = self.bin_class[np.asarray(bins)]
+        out = np.empty(len(P), bool)
+        for k, m in enumerate(self.maps):
+            sel = np.nonzero(cls == k)[0]
+            if len(sel):
+                out[sel] = m.is_open(P[sel])
+        return out
+
+    def covers(self, lo, hi) -> bool:
+        return all(m.covers(lo, hi) for m in self.maps)
+
+    def to_dict(self) -> dict:
+        d = {f"map_{k}": m.to_dict() for k, m in enumerate(self.maps)}
+        d.update(count=len(self.maps), bin_class=np.asarray(self.bin_class, np.int32),
+                 info=dict(self.info))
+        return d
+
+    @classmethod
+    def from_dict(cls, d) -> "RainShadowSet":
+        info = {}
+        for k, v in dict(d.get("info", {})).items():
+            info[k] = v.to_list() if hasattr(v, "to_list") else v
+        return cls(maps=[RainShadow.from_dict(d[f"map_{k}"]) for k in range(int(d["count"]))],
+                   bin_class=np.array(d["bin_class"], np.int64), info=info)

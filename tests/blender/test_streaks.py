@@ -48,13 +48,14 @@ def mesh_quads(ob) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return pos.reshape(n, 4, 3) + np.array(ob.location, np.float32), a, e
 
 
-def ray_hits(occ, points, direction) -> np.ndarray:
-    """Whether the ray from each point against the fall direction (upstream) hits geometry."""
+def ray_hits(occ, points, directions) -> np.ndarray:
+    """Whether the ray from each point against its fall direction (upstream) hits geometry."""
     from mathutils import Vector
-    up = Vector(-np.asarray(direction))
+    D = np.broadcast_to(np.asarray(directions, np.float64), np.shape(points))
     out = []
-    for p in np.asarray(points) - occ.origin:
-        out.append(occ.bvh.ray_cast(Vector(p + 1e-6 * np.asarray(up)), up)[0] is not None)
+    for p, d in zip(np.asarray(points) - occ.origin, D):
+        up = -d / np.linalg.norm(d)
+        out.append(occ.bvh.ray_cast(Vector(p + 1e-6 * up), Vector(up))[0] is not None)
     return np.array(out, bool)
 
 
@@ -146,33 +147,49 @@ def test_no_drops_inside_a_closed_box_or_under_eaves_with_wind(scene):
     scene.rain.drop_min_diameter = 1.0
     scene.rain.wind = (4.0, 1.0)
     box(scene, "house", (-2, -6, 0), (2, -3, 2.5))           # closed: walls, floor and roof
-    plane(scene, "eave", (-3, -7), (3, -6), 2.5)        # overhang on the camera side
+    plane(scene, "eave", (-3, -7), (3, -6), 2.5)              # overhang on the camera side
     api.build_streaks(scene)
     d = api.streaks_for_frame(scene, 7)
     P = d["positions"]
     inside = (np.abs(P[:, 0]) < 2) & (P[:, 1] > -6) & (P[:, 1] < -3) & (P[:, 2] < 2.5)
     assert inside.sum() == 0
-    # Every drop's upstream ray misses the geometry; every removed drop's ray hits it
-    # (along the baked mean fall direction; columns within one grid cell of an edge excepted).
     from rain_addon.blender.geometry import Occluder, scene_triangles
     occ = Occluder(*scene_triangles(scene))
     p = api.params_from_scene(scene)
-    direction = fall_direction(dr.mean_fall_velocity(p))
-    assert direction[0] > 0.3                                  # really slanted
     sh = streaks.load_shadow(scene)
-    for pts, expect in ((P, False), (None, True)):
-        if pts is None:
-            bare = dr.field_drops(p, streaks._camera_model(scene), streaks.frame_time(scene, 7),
-                                  streaks.exposure(scene))
-            pts = bare["positions"][~np.isin(bare["ids"], d["ids"])]
-            assert len(pts) > 200
-        hits = ray_hits(occ, pts, direction)
-        # A mismatch may only happen where the 3x3 neighbourhood of columns is mixed.
-        states = [sh.is_open(pts + np.array([dx, dy, 0.0]) * sh.spacing)
-                  for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
-        mixed = np.any(states, axis=0) & ~np.all(states, axis=0)
-        bad = (hits != expect) & ~mixed
-        assert bad.sum() == 0, (expect, bad.sum(), len(pts), pts[bad][:3])
+    # With wind the small drops fall more slanted: several maps, one per slope class.
+    assert len(sh.maps) > 1 and sh.directions[:, 0].max() > 0.5
+    bare = dr.field_drops(p, streaks._camera_model(scene), streaks.frame_time(scene, 7),
+                          streaks.exposure(scene))
+    gone = ~np.isin(bare["ids"], d["ids"])
+    assert gone.sum() > 200
+    bins = bare["bins"]
+    pts = bare["positions"]
+    # 1. Exact along each drop's class direction: a kept drop's upstream ray misses the
+    # geometry, a removed drop's hits it, except where the 3x3 columns around it are mixed
+    # (the 5 cm grid at an edge).
+    class_dir = sh.directions[sh.bin_class[bins]]
+    hits = ray_hits(occ, pts, class_dir)
+    states = [sh.is_open(pts + np.array([dx, dy, 0.0]) * sh.maps[0].spacing, bins)
+              for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+    mixed = np.any(states, axis=0) & ~np.all(states, axis=0)
+    bad = (hits != gone) & ~mixed
+    assert bad.sum() == 0, (bad.sum(), len(pts), pts[bad][:3])
+    # 2. Along each drop's own velocity: a class is max(SLOPE_STEP, range / MAX_CLASSES) wide
+    # in slope (here 0.56 / 8 = 0.070: bins of 1 to 6 mm drops in 4.1 m/s wind), so a column is off
+    # by at most half that per metre below the roof: only drops near the edges differ.
+    from rain_addon.physics.rainshadow import MAX_CLASSES, SLOPE_STEP
+    own = ray_hits(occ, pts, bare["velocities"])
+    slope = lambda v: np.linalg.norm(v[:, :2], axis=1) / -v[:, 2]  # noqa: E731
+    s_all = slope(dr.field_bins(p).velocity)
+    width = max(SLOPE_STEP, (s_all.max() - s_all.min()) / MAX_CLASSES)
+    assert width == pytest.approx(0.070, abs=1e-3)
+    assert np.all(np.abs(slope(class_dir) - slope(bare["velocities"])) <= width / 2 + 1e-9)
+    assert np.mean(own != gone) < 0.02, np.mean(own != gone)
+    # One map along the mean direction gets twice as many drops wrong here (1.2% vs 0.6%:
+    # the near drops hang at most 2.5 m below the roof).
+    mean = np.broadcast_to(fall_direction(dr.mean_fall_velocity(p)), pts.shape)
+    assert np.mean(ray_hits(occ, pts, mean) != own) > 1.5 * np.mean(own != gone)
 
 
 # --- Light -------------------------------------------------------------------------------------

@@ -7,7 +7,9 @@ from rain_addon.physics import drops as dr
 from rain_addon.physics.ambient_map import AmbientMap
 from rain_addon.physics.camera import CameraModel
 from rain_addon.physics.params import RainParams
-from rain_addon.physics.rainshadow import NO_BLOCKER, RainShadow, column_coords, grid_for_bounds
+from rain_addon.physics.rainshadow import (MAX_CLASSES, NO_BLOCKER, SLOPE_STEP, RainShadow,
+                                           RainShadowSet, column_coords, direction_classes,
+                                           grid_for_bounds)
 
 
 def camera(position=(0.0, -10.0, 1.6), res=(320, 180), lens=35.0, clip_start=0.1):
@@ -296,3 +298,42 @@ def test_rainshadow_columns_and_lookup():
     sh2 = RainShadow.from_dict(sh.to_dict())
     np.testing.assert_array_equal(sh2.is_open(pts), sh.is_open(pts))
     assert sh.covers((-1, -1, 0), (1, 1, 3)) and not sh.covers((-1, -1, 0), (30, 1, 3))
+
+
+def test_direction_classes_and_shadow_set():
+    # No wind: one vertical class for every bin.
+    V0 = dr.field_bins(RainParams()).velocity
+    d, cls = direction_classes(V0)
+    np.testing.assert_allclose(d, [[0, 0, -1]])
+    assert np.all(cls == 0)
+    # Light wind over large drops: classes SLOPE_STEP wide; each bin's slope within half.
+    V = dr.field_bins(RainParams(wind=(2.0, 0.0), drop_min_diameter=2.0)).velocity
+    d, cls = direction_classes(V)
+    s = V[:, 0] / -V[:, 2]
+    assert 1 < len(d) == int(np.ceil((s.max() - s.min()) / SLOPE_STEP - 1e-9)) < MAX_CLASSES
+    assert np.all(np.abs(d[cls, 0] / -d[cls, 2] - s) <= SLOPE_STEP / 2 + 1e-12)
+    # Strong wind: at most MAX_CLASSES.
+    d8, _ = direction_classes(dr.field_bins(RainParams(wind=(10.0, 0.0))).velocity)
+    assert len(d8) == MAX_CLASSES
+    # A set picks each point's map by its bin: a roof at z = 30 over the columns |q| < 1,
+    # one map per class.
+    maps = []
+    for k in range(len(d)):
+        o, h, shape = grid_for_bounds((-4, -2, 0), (4, 2, 30), d[k], spacing=0.1)
+        q = o + h * np.indices(shape).reshape(2, -1).T
+        heights = np.where((np.abs(q[:, 0]) < 1) & (np.abs(q[:, 1]) < 1), 30.0, NO_BLOCKER)
+        maps.append(RainShadow(origin=o, spacing=h, heights=heights.reshape(shape),
+                               direction=d[k]))
+    sset = RainShadowSet(maps=maps, bin_class=cls)
+    # A point at height 20 is on column q = x + 20 s (s the slope of its bin's class): with
+    # x = 1 - 10 (s_slow + s_fast) the slow drop's column is 0.4 past the roof's edge and the
+    # fast drop's 0.4 inside it (the 0.1 grid cannot blur that).
+    b_slow, b_fast = 0, len(V) - 1
+    s_slow = d[cls[b_slow], 0] / -d[cls[b_slow], 2]
+    s_fast = d[cls[b_fast], 0] / -d[cls[b_fast], 2]
+    x = 1.0 - 10 * (s_slow + s_fast)
+    pts = np.array([[x, 0.0, 20.0], [x, 0.0, 20.0]])
+    np.testing.assert_array_equal(sset.is_open(pts, [b_slow, b_fast]), [True, False])
+    back = RainShadowSet.from_dict(sset.to_dict())
+    np.testing.assert_array_equal(back.is_open(pts, [b_slow, b_fast]), [True, False])
+    assert back.matches(d, cls) and not back.matches(d[:1], cls[:1])
