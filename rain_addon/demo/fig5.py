@@ -227,6 +227,41 @@ def _under_cover(P: np.ndarray) -> np.ndarray:
     return arc | sh_
 
 
+def streak_light_figure(scene, base: np.ndarray, path: str, frame: int = 1) -> dict:
+    """A diagnostic picture of what the streaks are lit by: (c)'s frame darkened, each streak of
+    the frame drawn as a 1-pixel line from its start to its end over the shutter, coloured by
+    its E_R from blue (the frame's dimmest streak) to yellow (its brightest). The composited
+    streaks are faint (time coverage D / (v T) ~ 1%), this shows where they are dim or bright."""
+    from .. import api
+    from ..blender.camera import camera_model
+    scene.frame_set(frame)
+    cam = camera_model(scene)
+    d = api.streaks_for_frame(scene, frame)
+    P = np.asarray(d["positions"], np.float64).reshape(-1, 3)
+    V = np.asarray(d["velocities"], np.float64).reshape(-1, 3)
+    E = np.asarray(d["E_R"], np.float64).reshape(-1)
+    T = float(d.get("exposure", 0.0))
+    img = (np.asarray(base, np.float32) * 0.35).copy()
+    h = img.shape[0]
+    out = {"drops": len(P)}
+    if len(P):
+        lo, hi = float(E.min()), float(E.max())
+        v = (E - lo) / (hi - lo) if hi > lo else np.ones_like(E)
+        pa, _ = cam.project(P - 0.5 * T * V)
+        pb, _ = cam.project(P + 0.5 * T * V)
+        # Pixel coordinates from the bottom-left corner -> rows from the top.
+        pa[:, 1] = h - pa[:, 1]
+        pb[:, 1] = h - pb[:, 1]
+        sheet.draw_segments(img, pa, pb, sheet.ramp(v))
+        out.update(E_R_min_lux=lo, E_R_max_lux=hi)
+        label = f"(c) streak light E_R: blue {lo:.0f} to yellow {hi:.0f} lux"
+    else:
+        label = "(c) no streaks in this frame"
+    sheet.draw_text(img, label, 4, 4, (1.0, 1.0, 1.0), scale=1 if img.shape[1] < 320 else 2)
+    sheet.write_png(path, img)
+    return out
+
+
 class _FrameTimer:
     """render_pre/render_post wall times per frame of an animation render."""
 
@@ -316,6 +351,8 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
     api.build_streaks(scene)
     _streak_layer_quality(scene)
     render_case("c")
+    summary["streak_light_figure"] = streak_light_figure(
+        scene, images["c"], os.path.join(out_dir, "fig5_c_streak_light.png"))
     summary["frame_costs"] = _frame_costs(scene, cases, t_haze)
     summary["animation"] = _animation(scene, out_dir, q)
     render_case("b")                      # conventional: no map needed

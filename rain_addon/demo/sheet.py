@@ -63,6 +63,7 @@ _GLYPHS = {
     "%": "##...|##..#|...#.|..#..|.#...|#..##|...##",
     "?": ".###.|#...#|....#|...#.|..#..|.....|..#..",
     "'": "..#..|..#..|.#...|.....|.....|.....|.....",
+    "_": ".....|.....|.....|.....|.....|.....|#####",
 }
 GLYPH_W, GLYPH_H = 5, 7
 
@@ -158,3 +159,32 @@ def write_png(path: str, img: np.ndarray) -> None:
            + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
     with open(path, "wb") as f:
         f.write(png)
+
+
+def draw_segments(img: np.ndarray, a_px: np.ndarray, b_px: np.ndarray, colors: np.ndarray) -> None:
+    """Draw 1-pixel line segments from a_px to b_px ((N, 2) pixel coordinates, x right, y down
+    from the top-left corner) with colours (N, 3) into img (h, w, 3), clipped to the image.
+    Vectorised: every segment is sampled at one point per pixel of the longest segment."""
+    a = np.asarray(a_px, np.float64).reshape(-1, 2)
+    b = np.asarray(b_px, np.float64).reshape(-1, 2)
+    if len(a) == 0:
+        return
+    ok = np.all(np.isfinite(a) & np.isfinite(b), axis=1)
+    a, b, col = a[ok], b[ok], np.asarray(colors, np.float64).reshape(-1, 3)[ok]
+    n = int(min(4096, np.ceil(np.max(np.abs(b - a), initial=0.0))) + 1)
+    t = np.linspace(0.0, 1.0, n)
+    pts = a[:, None, :] + (b - a)[:, None, :] * t[None, :, None]       # (N, n, 2)
+    x = np.floor(pts[..., 0]).astype(np.int64)
+    y = np.floor(pts[..., 1]).astype(np.int64)
+    h, w = img.shape[:2]
+    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    rows = np.broadcast_to(np.arange(len(a))[:, None], x.shape)[inside]
+    img[y[inside], x[inside]] = col[rows].astype(img.dtype)
+
+
+def ramp(v) -> np.ndarray:
+    """Blue (0) to yellow (1) colours (N, 3) for values v clipped to 0..1."""
+    v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)[:, None]
+    lo = np.array([0.15, 0.35, 1.0])
+    hi = np.array([1.0, 0.9, 0.15])
+    return lo + (hi - lo) * v

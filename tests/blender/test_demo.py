@@ -129,6 +129,21 @@ def test_text_mask_and_sheet_layout():
     np.testing.assert_array_equal(s[y:y + 6, 12:20], ims[3])
 
 
+def test_draw_segments():
+    from rain_addon.demo import sheet
+    img = np.zeros((6, 8, 3), np.float32)
+    sheet.draw_segments(img, np.array([[1.5, 2.5], [7.5, 0.5], [-3.0, 4.5]]),
+                        np.array([[5.5, 2.5], [7.5, 3.5], [2.5, 4.5]]),
+                        np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1]]))
+    ink = img.any(axis=2)
+    assert ink[2, 1:6].all() and (img[2, 1:6] == (1, 0, 0)).all()   # horizontal, 5 pixels
+    assert ink[0:4, 7].all() and (img[0:4, 7] == (0, 1, 0)).all()   # vertical, 4 pixels
+    assert ink[4, 0:3].all() and (img[4, 0:3] == (0, 0, 1)).all()   # clipped at the left
+    assert ink.sum() == 5 + 4 + 3
+    np.testing.assert_allclose(sheet.ramp([0.0, 1.0, 2.0])[[0, 2]],
+                               [[0.15, 0.35, 1.0], [1.0, 0.9, 0.15]])
+
+
 def test_png_writer_round_trip(addon, tmp_path):
     from rain_addon.demo import fig5, sheet
     rng = np.random.default_rng(3)
@@ -179,6 +194,7 @@ def test_quick_demo_end_to_end(addon, tmp_path):
     from rain_addon.demo import fig5
     s = fig5.run(str(tmp_path), quick=True)
     for f in ("fig5_a.png", "fig5_b.png", "fig5_c.png", "fig5_d.png", "fig5_contact_sheet.png",
+              "fig5_c_streak_light.png",
               "summary.json", "summary.txt", "animation_c/c_0001.png", "animation_c/c_0002.png"):
         assert os.path.isfile(tmp_path / f), f
     with open(tmp_path / "summary.json") as fh:
