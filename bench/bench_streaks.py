@@ -2,7 +2,7 @@
 memory over a 250-frame animation.
 
     .venv/bin/python bench/bench_streaks.py [--frames 250] [--repeats 15] [--res 3840 2160]
-                                            [--rate 100] [--lens 50]
+                                            [--rate 100] [--lens 50] [--wind 0 0]
 
 Scene: a ground plane and a few roofs (rain shadow), a 50 mm camera at 3840x2160, 100 mm/h
 (more than 100k resolvable drops, so the default drop budget of 100,000 caps the layer), a
@@ -52,7 +52,8 @@ def _mesh(name, verts, faces):
     return ob
 
 
-def build_scene(res, rate: float = 100.0, lens: float = 50.0) -> bpy.types.Scene:
+def build_scene(res, rate: float = 100.0, lens: float = 50.0,
+                wind=(0.0, 0.0)) -> bpy.types.Scene:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     sc = bpy.context.scene
     _mesh("ground", [(-80, -80, 0), (80, -80, 0), (80, 80, 0), (-80, 80, 0)], [(0, 1, 2, 3)])
@@ -74,6 +75,7 @@ def build_scene(res, rate: float = 100.0, lens: float = 50.0) -> bpy.types.Scene
     sc.render.resolution_x, sc.render.resolution_y = res
     sc.render.resolution_percentage = 100
     sc.rain.rain_rate = rate
+    sc.rain.wind = wind
     sc.rain.drop_budget = 100_000
     shape = (61, 61, 11)
     amap = AmbientMap(origin=np.array([-30.0, -20.0, -1.0]), spacing=np.ones(3),
@@ -91,12 +93,14 @@ def main(argv=None) -> None:
     ap.add_argument("--res", type=int, nargs=2, default=(3840, 2160))
     ap.add_argument("--rate", type=float, default=100.0, help="rain rate, mm/h")
     ap.add_argument("--lens", type=float, default=50.0, help="focal length, mm")
+    ap.add_argument("--wind", type=float, nargs=2, default=(0.0, 0.0), help="m/s")
     a = ap.parse_args(argv)
     rain_addon.register()
-    sc = build_scene(tuple(a.res), a.rate, a.lens)
+    sc = build_scene(tuple(a.res), a.rate, a.lens, tuple(a.wind))
     t0 = time.perf_counter()
     api.build_streaks(sc)
-    print(f"build_streaks (rain-shadow bake, mesh, layer): {time.perf_counter() - t0:.2f} s")
+    print(f"build_streaks (rain-shadow bake, mesh, layer): {time.perf_counter() - t0:.2f} s, "
+          f"{len(streaks.load_shadow(sc).maps)} rain-shadow map(s)")
     keys = ("inputs", "cells", "generate", "cull", "light", "quads", "upload")
     rows, total = [], []
     for i in range(a.repeats):

@@ -26,6 +26,7 @@ The physics is in physics/drops.py (the rain field and the streaks) and physics/
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import bpy
@@ -64,6 +65,9 @@ LAST_TIMINGS: dict = {}
 _WRITTEN: dict = {}
 #: Per streak mesh: reusable upload buffers (positions, alpha, emission, quads in use).
 _BUFFERS: dict = {}
+#: Per scene: (bake id, RainShadowSet) of the last loaded rain-shadow maps.
+_SHADOW_CACHE: dict = {}
+_BAKE_COUNT = itertools.count()
 
 
 # --- Reading the scene -----------------------------------------------------------------------
@@ -102,10 +106,17 @@ def exposure(scene) -> float:
 # --- The rain-shadow map ---------------------------------------------------------------------
 
 def load_shadow(scene) -> RainShadowSet | None:
+    """The scene's rain-shadow maps (kept in memory between frames until the next bake)."""
     d = scene.get(SHADOW_KEY)
     if d is None or "count" not in d:
         return None
-    return RainShadowSet.from_dict(d)
+    tag = str(d["info"].get("bake_id", "")) if "info" in d else ""
+    hit = _SHADOW_CACHE.get(scene.as_pointer())
+    if hit is not None and hit[0] == tag and tag:
+        return hit[1]
+    sh = RainShadowSet.from_dict(d)
+    _SHADOW_CACHE[scene.as_pointer()] = (tag, sh)
+    return sh
 
 
 def _shadow_classes(p) -> tuple[np.ndarray, np.ndarray]:
@@ -152,8 +163,10 @@ def bake_shadow(scene, p, bounds, depsgraph=None) -> RainShadowSet:
                        bin_class=bin_class,
                        info={"geometry_digest": geometry_digest(V, T),
                              "bounds_min": [float(v) for v in bounds[0]],
-                             "bounds_max": [float(v) for v in bounds[1]]})
+                             "bounds_max": [float(v) for v in bounds[1]],
+                             "bake_id": f"{time.time_ns()}-{next(_BAKE_COUNT)}"})
     scene[SHADOW_KEY] = sh.to_dict()
+    _SHADOW_CACHE.pop(scene.as_pointer(), None)
     return sh
 
 
@@ -585,6 +598,7 @@ def _on_load_or_render(*_args) -> None:
     """A loaded file or a starting render: write the next frame whatever was written before."""
     _WRITTEN.clear()
     _BUFFERS.clear()
+    _SHADOW_CACHE.clear()
 
 
 @bpy.app.handlers.persistent
@@ -651,3 +665,4 @@ def unregister() -> None:
     handlers.remove_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update)
     _WRITTEN.clear()
     _BUFFERS.clear()
+    _SHADOW_CACHE.clear()

@@ -88,7 +88,7 @@ class RainShadow:
 
     origin: np.ndarray      # (2,) column coordinates of cell [0, 0] (its centre)
     spacing: float          # m
-    heights: np.ndarray     # (nx, ny) world z, NO_BLOCKER where the column is open
+    heights: np.ndarray     # (nx, ny) world z (float32 when loaded), NO_BLOCKER when open
     direction: np.ndarray   # (3,) unit fall direction
     info: dict = dataclasses.field(default_factory=dict)
 
@@ -143,7 +143,7 @@ class RainShadow:
         for k, v in dict(d.get("info", {})).items():
             info[k] = v.to_list() if hasattr(v, "to_list") else v
         return cls(origin=np.array(d["origin"], np.float64), spacing=float(d["spacing"]),
-                   heights=np.array(d["heights"], np.float64).reshape(shape),
+                   heights=np.array(d["heights"], np.float32).reshape(shape),
                    direction=np.array(d["direction"], np.float64), info=info)
 
 
