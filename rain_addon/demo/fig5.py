@@ -4,6 +4,17 @@
 white light on every streak, r = 0.5, no haze), (c) the proposed method in heavy rain, (d) the
 proposed method at the paper's 4 mm/h. Everything goes through rain_addon.api and Scene.rain;
 this module only sets the scene up, renders with Cycles on the CPU, and measures.
+
+Written to out_dir: fig5_a..d.png, fig5_contact_sheet.png (2x2 with captions),
+fig5_c_streak_light.png (a diagnostic: every streak of (c)'s frame 1 as a line coloured by its
+E_R, since the composited streaks are faint), animation_c/c_0001.png... (frames of (c)),
+summary.json and summary.txt (bake time and error estimate per bake, drops per frame, per-frame
+wall and CPU seconds of background, haze and streaks, and the measured checks: mean luminance,
+the far building's window contrast and the sky above it, E_R by the arcade and in the open).
+
+Order of work: (a) first, with neither haze node nor streak layer (the background's cost);
+then (c)'s map, haze, one haze-only render for the timing, the streak layer, (c) and its
+animation; then (b) and (d) (its own bake). ~75 s at 640x360 on an idle 2-core machine.
 """
 
 from __future__ import annotations
@@ -334,6 +345,7 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
         images[key] = img = load_png(path)
         case.update(image_stats(img, box))
         case["probes_lux"] = _probe_lux(scene, info["probes"])
+        case["open_sky_lux"] = _open_sky_lux(scene)
         _log(f"{case['caption']}: {case['render_s']:.1f} s, mean luminance "
              f"{case['mean_luminance']:.4f}, far building {case.get('far_mean', 0):.4f}, "
              f"sky {case.get('sky_mean', 0):.4f}")
@@ -428,6 +440,15 @@ def _probe_lux(scene, probes: dict) -> dict:
     return out
 
 
+def _open_sky_lux(scene, z: float = 1.6) -> float:
+    """E_h (lux) of the open, unobstructed sky at height z with the scene's rain and aerosol:
+    what the map and the streaks take as the open sky (the world lights Cycles with
+    sky_illuminance whatever the rain)."""
+    from .. import api
+    from ..physics.sky import open_sky_illuminance
+    return float(open_sky_illuminance(np.array([z]), api.params_from_scene(scene))[0])
+
+
 def _frame_costs(scene, cases: dict, t_haze: tuple[float, float] | None) -> dict:
     """Per-frame costs at frame 1, wall and CPU seconds: the background render is (a)'s (no
     haze node, no streak layer), haze is (c) without the streak layer minus that, streaks is
@@ -520,6 +541,9 @@ def format_summary(s: dict) -> str:
         L.append(f"animation of (c): frames {a['frames'][0]}-{a['frames'][1]}, "
                  f"{np.mean(ft) if ft else nan:.2f} s per frame, drops per frame "
                  f"{min(n) if n else 0}-{max(n) if n else 0}")
+    L.append("open-sky E_h at 1.6 m (map and streaks) / sky_illuminance (world): "
+             + ", ".join(f"({k}) {c['open_sky_lux'] / s['sky_illuminance_lux']:.3f}"
+                         for k, c in s["cases"].items() if "open_sky_lux" in c))
     ch = s.get("checks", {})
     if ch:
         L.append("checks: " + ", ".join(f"{k} = {v:.3f}" if isinstance(v, float) else f"{k} = {v}"
