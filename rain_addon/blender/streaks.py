@@ -124,11 +124,54 @@ def _shadow_classes(p) -> tuple[np.ndarray, np.ndarray]:
     return direction_classes(drops_mod.field_bins(p).velocity)
 
 
-def _bake_one(occ: Occluder, direction, bounds) -> RainShadow:
-    """Cast one ray down each fall column of a grid over the columns of ``bounds``: the
-    height of its first hit is the highest occluder on the column."""
+_JOB = None
+
+
+def _cast_span(span) -> np.ndarray:
+    """Local z of the first hit of rays [s, e) of the current job (NaN: no hit)."""
     from mathutils import Vector
 
+    occ, starts, direction, dist = _JOB
+    s, e = span
+    d = Vector(direction)
+    rc = occ.bvh.ray_cast
+    out = np.full(e - s, np.nan)
+    for i, o in enumerate(starts[s:e].tolist()):
+        loc = rc(Vector(o), d, dist)[0]
+        if loc is not None:
+            out[i] = loc.z
+    return out
+
+
+def _cast_columns(occ: Occluder, starts: np.ndarray, direction, dist: float,
+                  parallel: bool = False) -> np.ndarray:
+    """Cast the column rays; with ``parallel``, in forked workers that inherit the tree when
+    there are many (BVHTree cannot be pickled; geometry.py does the same for the sky rays).
+    Never parallel from a frame handler: no fork in the middle of a render."""
+    import multiprocessing
+
+    from .geometry import _worker_count
+
+    global _JOB
+    n = len(starts)
+    workers = _worker_count(None, n) if parallel else 1
+    chunk = 50_000
+    spans = [(s, min(n, s + chunk)) for s in range(0, n, chunk)]
+    _JOB = (occ, starts, np.asarray(direction, np.float64), float(dist))
+    try:
+        if workers <= 1 or len(spans) < 2:
+            parts = [_cast_span(sp) for sp in spans]
+        else:
+            with multiprocessing.get_context("fork").Pool(min(workers, len(spans))) as pool:
+                parts = pool.map(_cast_span, spans)
+    finally:
+        _JOB = None
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def _bake_one(occ: Occluder, direction, bounds, parallel: bool = False) -> RainShadow:
+    """Cast one ray down each fall column of a grid over the columns of ``bounds``: the
+    height of its first hit is the highest occluder on the column."""
     origin, h, shape = grid_for_bounds(bounds[0], bounds[1], direction)
     heights = np.full(shape, NO_BLOCKER)
     if occ.bvh is not None:
@@ -141,25 +184,20 @@ def _bake_one(occ: Occluder, direction, bounds) -> RainShadow:
         cand = np.nonzero(np.all(np.maximum(starts[:, :2], end[:, :2]) >= lo_xy, axis=1)
                           & np.all(np.minimum(starts[:, :2], end[:, :2]) <= hi_xy, axis=1))[0]
         dist = (z_top - occ.lo[2] + 1.0) / -direction[2]
-        d = Vector(direction)
-        rc = occ.bvh.ray_cast
+        hit = _cast_columns(occ, starts[cand] - occ.origin, direction, dist, parallel)
         flat = heights.ravel()
-        oz = float(occ.origin[2])
-        for i, s in zip(cand.tolist(), (starts[cand] - occ.origin).tolist()):
-            loc = rc(Vector(s), d, dist)[0]
-            if loc is not None:
-                flat[i] = loc.z + oz
+        flat[cand] = np.where(np.isnan(hit), NO_BLOCKER, hit + occ.origin[2])
         heights = flat.reshape(shape)
     return RainShadow(origin=origin, spacing=h, heights=heights, direction=np.asarray(direction))
 
 
-def bake_shadow(scene, p, bounds, depsgraph=None) -> RainShadowSet:
+def bake_shadow(scene, p, bounds, depsgraph=None, parallel: bool = False) -> RainShadowSet:
     """Bake one rain-shadow map per fall-direction class over the columns of ``bounds`` and
     store them in the scene (one direction without wind)."""
     directions, bin_class = _shadow_classes(p)
     V, T = scene_triangles(scene, depsgraph)
     occ = Occluder(V, T)
-    sh = RainShadowSet(maps=[_bake_one(occ, d, bounds) for d in directions],
+    sh = RainShadowSet(maps=[_bake_one(occ, d, bounds, parallel) for d in directions],
                        bin_class=bin_class,
                        info={"geometry_digest": geometry_digest(V, T),
                              "bounds_min": [float(v) for v in bounds[0]],
@@ -505,7 +543,7 @@ def build_streaks(scene):
     lo, hi = near_region_bounds(scene, p)
     lo = np.minimum(lo, _near_box(cam, p)[0])
     hi = np.maximum(hi, _near_box(cam, p)[1])
-    bake_shadow(scene, p, (lo, hi))
+    bake_shadow(scene, p, (lo, hi), parallel=True)
     state = dict(scene.get(STATE_KEY, {}))
     ob = _object(scene, create=True)
     _setup_view_layers(scene)
@@ -631,7 +669,7 @@ def _map_hook(scene) -> None:
             from .. import api
             p = api.params_from_scene(scene)
             bake_shadow(scene, p, (np.asarray(sh.info["bounds_min"]),
-                                   np.asarray(sh.info["bounds_max"])))
+                                   np.asarray(sh.info["bounds_max"])), parallel=True)
         update(scene)
     except RainError as e:
         print(f"Ambient Rain: streaks not updated: {e}")

@@ -605,3 +605,20 @@ def test_a_new_map_bake_refreshes_a_stale_rain_shadow(scene):
     P = after["positions"]
     assert not np.any((np.abs(P[:, 0]) < 3) & (P[:, 1] > -7) & (P[:, 1] < -3) & (P[:, 2] < 3))
     assert len(after["ids"]) < len(before["ids"])
+
+
+def test_parallel_rain_shadow_bake_equals_serial(scene):
+    street(scene)
+    box(scene, "roof", (-3, -7, 2.8), (3, -3, 3.0))
+    p = api.params_from_scene(scene)
+    bounds = (np.array([-15.0, -15.0, 0.0]), np.array([15.0, 15.0, 3.0]))   # 361k columns
+    a = streaks.bake_shadow(scene, p, bounds, parallel=True).maps[0]
+    b = streaks.bake_shadow(scene, p, bounds, parallel=False).maps[0]
+    assert a.heights.size > 200_000
+    np.testing.assert_array_equal(a.heights, b.heights)
+    # The roof's columns hold its top, the rest the ground.
+    q = a.origin + a.spacing * np.indices(a.shape).reshape(2, -1).T
+    roof = (np.abs(q[:, 0]) < 2.97) & (q[:, 1] > -6.97) & (q[:, 1] < -3.03)
+    np.testing.assert_allclose(a.heights.ravel()[roof], 3.0, atol=1e-5)
+    np.testing.assert_allclose(a.heights.ravel()[~roof & (np.abs(q[:, 0]) > 3.03)], 0.0,
+                               atol=1e-5)
