@@ -480,8 +480,28 @@ def _layer_collection(root, name: str):
     return None
 
 
+def _main_view_layer(scene):
+    """The user's picture layer: the compositor's, else the first rendered other layer."""
+    others = [v for v in scene.view_layers if v.name != VIEW_LAYER]
+    for v in others:
+        if v.use:
+            return v
+    return others[0] if others else None
+
+
+def _mirror_exclude(lc, main_root) -> None:
+    """Give a user collection, and its children, the exclusion it has in the user's layer: a
+    collection left out of the picture must not hold out the rain either."""
+    ref = _layer_collection(main_root, lc.name)
+    if ref is not None:
+        lc.exclude = ref.exclude
+    for child in lc.children:
+        _mirror_exclude(child, main_root)
+
+
 def _setup_view_layers(scene) -> None:
-    """Streak layer: everything but the rain a holdout. Other layers: no rain collections."""
+    """Streak layer: everything the user's layer renders is a holdout, the rain is not. Other
+    layers: no rain collections."""
     hold = _collection(scene, "holdout")
     rain = _collection(scene, "rain")
     own = {rain.name, hold.name}
@@ -496,9 +516,13 @@ def _setup_view_layers(scene) -> None:
     if vl is None:
         vl = scene.view_layers.new(VIEW_LAYER)
     vl.use = True
+    main = _main_view_layer(scene)
     for lc in vl.layer_collection.children:
-        lc.exclude = False
         lc.holdout = lc.name != rain.name
+        if lc.name in own:
+            lc.exclude = False
+        elif main is not None:
+            _mirror_exclude(lc, main.layer_collection)
     for other in scene.view_layers:
         if other.name == VIEW_LAYER:
             continue

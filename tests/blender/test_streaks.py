@@ -87,11 +87,18 @@ def test_build_and_remove_restore_the_scene(scene):
     assert scene.render.use_lock_interface
     assert streaks.SHADOW_KEY in scene
     assert len(ob.data.polygons) >= streaks.MIN_CAPACITY
-    # Idempotent: a second build keeps one object, one layer.
+    # A collection the user leaves out of the picture does not hold out the rain either.
+    hidden = bpy.data.collections.new("Reference")
+    scene.collection.children.link(hidden)
+    scene.view_layers[layers0[0]].layer_collection.children["Reference"].exclude = True
     api.build_streaks(scene)
+    assert vl.layer_collection.children["Reference"].exclude
+    assert not vl.layer_collection.children["Props"].exclude
+    # Idempotent: a second build keeps one object, one layer.
     assert [o.name for o in bpy.data.objects if o.get(OWNED_KEY)] == [ob.name]
     assert [v.name for v in scene.view_layers].count(streaks.VIEW_LAYER) == 1
     api.remove_streaks(scene)
+    assert scene.view_layers[layers0[0]].layer_collection.children["Reference"].exclude
     assert [vl.name for vl in scene.view_layers] == layers0
     assert scene.cycles.transparent_max_bounces == bounces0
     assert not scene.render.use_lock_interface
