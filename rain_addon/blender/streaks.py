@@ -10,7 +10,8 @@ The physics is in physics/drops.py (the rain field and the streaks) and physics/
   layer collection cannot be a holdout) are also linked into an add-on collection that is,
   so the scene occludes the streaks exactly. The user's view layers exclude both collections.
   The compositor (blender/compositor.py) alpha-overs the layer onto the hazed picture.
-- The mesh has a fixed capacity of quads (doubling when it must grow); a frame writes only the
+- The mesh has a fixed capacity of quads (doubling when it must grow, halved back when a
+  frame needs less than a quarter of it); a frame writes only the
   ``position`` attribute and two FACE attributes (rain_alpha, rain_emission), unused quads
   collapsed to a point. The material mixes Transparent and Emission by rain_alpha.
 - A @persistent frame_change_post handler updates it for the evaluated camera of the frame
@@ -399,19 +400,22 @@ def _object(scene, create: bool = False):
 
 def write_mesh(ob, L: dict) -> None:
     """Upload one frame's streaks: positions and the two face attributes (the mesh grows by
-    doubling when needed; unused quads collapse onto the object's origin)."""
+    doubling when needed, shrinking below a quarter; unused quads collapse onto the object's
+    origin)."""
     t0 = time.perf_counter()
     me = ob.data
     cam = L["camera"]
     origin = np.round(cam.position / 64.0) * 64.0  # float32 precision far from the origin
     n = len(L["positions"])
     cap = len(me.polygons)
-    if n > cap:
-        new = max(MIN_CAPACITY, cap)
+    if n > cap or (cap > MIN_CAPACITY and 4 * n < cap):
+        # Grow by doubling; shrink only below a quarter (no rebuild back and forth), so
+        # the renderer is not left with a large mesh of collapsed quads.
+        new = MIN_CAPACITY
         while new < n:
             new *= 2
-        _set_capacity(me, new)
-        cap = new
+        _set_capacity(me, max(new, MIN_CAPACITY))
+        cap = len(me.polygons)
     buf = _BUFFERS.get(me.as_pointer())
     if buf is None or len(buf[1]) != cap:
         buf = [np.zeros((cap, 4, 3), np.float32), np.zeros(cap, np.float32),

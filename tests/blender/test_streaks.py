@@ -232,6 +232,10 @@ def test_per_drop_E_R_is_the_map_interpolation(scene):
     cap = len(streaks._object(scene).data.polygons)
     assert n > streaks.MIN_CAPACITY and cap >= n and cap // 2 < max(n, streaks.MIN_CAPACITY)
     assert cap % streaks.MIN_CAPACITY == 0 and (cap // streaks.MIN_CAPACITY).bit_count() == 1
+    scene.rain.drop_budget = 100        # far below a quarter: the mesh shrinks back
+    assert len(streaks._object(scene).data.polygons) == streaks.MIN_CAPACITY
+    scene.rain.drop_budget = 100_000
+    assert len(streaks._object(scene).data.polygons) == cap
     # The paper's single value at the centre of the near region.
     scene.rain.streak_light = "CENTER"
     c = api.streaks_for_frame(scene, 3)
