@@ -11,6 +11,7 @@ Each builder returns a dict:
                under the shelter roof, inside the covered passage, ...)
     triangles  total triangle count of the built meshes
     bounds     (lo, hi) a box over the street around the camera, usable as map bounds
+    collection the collection holding the objects (COLLECTION)
 """
 
 from __future__ import annotations
