@@ -102,16 +102,17 @@ def main(argv=None) -> None:
     print(f"build_streaks (rain-shadow bake, mesh, layer): {time.perf_counter() - t0:.2f} s, "
           f"{len(streaks.load_shadow(sc).maps)} rain-shadow map(s)")
     keys = ("inputs", "cells", "generate", "cull", "light", "quads", "upload")
-    rows, total = [], []
+    rows, total, cpu = [], [], []
     for i in range(a.repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sc.frame_set(10 + i)
         total.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         rows.append([streaks.LAST_TIMINGS[k] for k in keys])
     T = np.array(rows) * 1e3
     L = streaks.LAST_TIMINGS
     d = api.streaks_for_frame(sc, sc.frame_current)
-    print(f"streaks in the frame: {L['count']:,} (of {d['count_total']:,} resolvable; "
+    print(f"streaks in the frame: {L['count']:,} (of {round(d['count_total']):,} resolvable; "
           f"budget scale {d['budget_scale']:.3f}); mesh capacity "
           f"{len(streaks._object(sc).data.polygons):,} quads; light from {d['light_source']}")
     print(f"{'step':<10}{'median ms':>10}{'best ms':>10}")
@@ -122,6 +123,10 @@ def main(argv=None) -> None:
           "(cells..upload; target <= 30 ms)")
     ft = np.array(total) * 1e3
     print(f"{'frame_set':<10}{np.median(ft):>10.2f}{ft.min():>10.2f}   (all handlers)")
+    ct = np.array(cpu) * 1e3
+    print(f"{'cpu time':<10}{np.median(ct):>10.2f}{ct.min():>10.2f}   (process CPU time of "
+          f"frame_set: the work without other processes' share; load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
     r0 = rss_mb()
     trace = []

@@ -39,6 +39,9 @@ BIN_MAX_DD = 0.5
 CELL_TARGET = 8.0
 #: Smallest on-screen streak width, in pixels (thinner drops are widened and made fainter).
 MIN_WIDTH_PX = 1.0
+#: Under a drop budget the field is thinned before culling to this many times the budget's
+#: share of the expected count (so the cost follows the budget, not the rain), then capped.
+PRETHIN_HEADROOM = 1.25
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _C1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -259,28 +262,54 @@ def _cells_near(cam: CameraModel, cell, shift, near: float, far, pad, cam_t: np.
     return g[ok], which[ok]
 
 
-def _expand(ch: np.ndarray, lam: np.ndarray):
-    """Per-drop (cell row, drop hash) of cells with expected counts lam (one per cell):
-    floor(lam) + (u < frac(lam)) drops each."""
+def _expand(ch: np.ndarray, lam: np.ndarray, keep: float = 1.0):
+    """Drops of cells with expected counts lam (one per cell): floor(lam) + (u < frac(lam))
+    each. Returns per drop its cell row, id hash and index k in the cell. With keep < 1 only
+    the indices k < keep * lam are made: the others cannot pass the budget (see
+    _budget_uniform), so thinning costs nothing for the drops it removes."""
     base = np.floor(lam)
     counts = (base + (unit_float(splitmix64(ch ^ np.uint64(0x632BE59BD9B4E019)))
                       < lam - base)).astype(np.int64)
+    if keep < 1.0:
+        counts = np.minimum(counts, np.ceil(keep * lam).astype(np.int64))
     total = int(counts.sum())
     row = np.repeat(np.arange(len(ch)), counts)
     start = np.cumsum(counts) - counts
     k = np.arange(total, dtype=np.int64) - np.repeat(start, counts)
     with np.errstate(over="ignore"):
         ids = splitmix64(ch[row] ^ (_u64(k + 1) * _GOLDEN))
-    return row, ids
+    return row, ids, k
 
 
-def _cell_drops(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray, t: float):
-    """Positions (3, N) (one contiguous row per axis) at time t, ids and bins of every drop of
-    the given cells."""
+_D_SALT = np.uint64(0x5851F42D4C957F2D)
+
+
+def _budget_uniform(hd: np.ndarray, k: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """A drop's uniform for the drop budget, stratified within its cell: (k + v) / lam with v
+    its own uniform (high half of its diameter hash) and lam the cell's expected count. Over
+    the field it is uniform on [0, 1) (up to the last drop of a cell), and a drop with index
+    k can only be below a level q if k < q lam."""
+    u = unit_float(hd, 32, 32)
+    u += k
+    u /= lam
+    return u
+
+
+def _cell_drops(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray, t: float,
+                keep: float = 1.0):
+    """Every drop of the given cells at time t: positions (3, N) (one contiguous row per
+    axis), ids, bins, diameter hashes and budget uniforms; with keep < 1 only the drops whose
+    budget uniform is below it."""
     cb = np.asarray(cell_bins, np.int64)
     ch = cell_hash(p.seed, cb, cells)
     s_c = bins.cell[cb]
-    row, ids = _expand(ch, bins.density[cb] * s_c ** 3)
+    lam_c = bins.density[cb] * s_c ** 3
+    row, ids, k = _expand(ch, lam_c, keep)
+    hd = splitmix64(ids ^ _D_SALT)
+    ub = _budget_uniform(hd, k, np.take(lam_c, row))
+    if keep < 1.0:
+        sel = np.nonzero(ub < keep)[0]
+        row, ids, hd, ub = (np.take(a, sel) for a in (row, ids, hd, ub))
     base = (cells * s_c[:, None] + bins.velocity[cb] * t).T.copy()
     # 3 x 21 bits of one hash place the drop in its cell (cell / 2^21: micrometres).
     hp = splitmix64(ids)
@@ -290,13 +319,40 @@ def _cell_drops(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray, t:
         u = unit_float(hp, 21, shift)
         u *= sr
         np.add(np.take(base[j], row), u, out=X[j])
-    return X, ids, np.take(cb, row)
+    return X, ids, np.take(cb, row), hd, ub
 
 
-def _diameters(bins: FieldBins, ids: np.ndarray, b: np.ndarray):
-    """Each drop's diameter (m), Marshall-Palmer truncated to its bin, and its budget uniform,
-    from the two 32-bit halves of one hash of its id."""
-    hd = splitmix64(ids ^ np.uint64(0x5851F42D4C957F2D))
+def expected_count(bins: FieldBins, cam: CameraModel, exposure: float = 0.0,
+                   n: int = 17) -> float:
+    """Expected number of drops field_drops finds without a rain shadow: the sum over bins of
+    int N(D) V(D) dD (Simpson's rule), V the volume between clip_start and z_far(D) =
+    min(clip_end, D / pixel angle) of the image rectangle (slopes W x H, grown by a pixel)
+    widened by the streak's half length h = v_b T / 2 + D on each side:
+    V = W H (f^3 - n^3) / 3 + h (W + H) (f^2 - n^2) + 4 h^2 (f - n)."""
+    if not np.any(bins.density > 0):
+        return 0.0
+    x0, x1, y0, y1 = cam.frame
+    pa = cam.pixel_angle
+    W, H = x1 - x0 + 2 * pa, y1 - y0 + 2 * pa
+    near = float(cam.clip_start)
+    u = np.linspace(0.0, 1.0, n)
+    w = np.ones(n)
+    w[1:-1:2], w[2:-1:2] = 4.0, 2.0
+    w /= 3.0 * (n - 1)
+    width = np.diff(bins.edges)
+    d = bins.edges[:-1, None] + u[None, :] * width[:, None]                    # (B, n) mm
+    f = np.maximum(np.minimum(cam.clip_end, d / 1000.0 / pa), near)
+    speed = np.linalg.norm(bins.velocity, axis=1)[:, None]
+    h = 0.5 * speed * exposure + d / 1000.0
+    vol = (W * H * (f ** 3 - near ** 3) / 3 + h * (W + H) * (f ** 2 - near ** 2)
+           + 4 * h ** 2 * (f - near))
+    per_mm = N0 * np.exp(-bins.lam * d) * vol                 # N(D) x volume, per mm
+    return float(((per_mm * w).sum(axis=1) * width).sum())
+
+
+def _diameters(bins: FieldBins, hd: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Each drop's diameter (m), Marshall-Palmer truncated to its bin, from the low half of
+    its diameter hash hd = splitmix64(id ^ _D_SALT)."""
     ea = np.exp(-bins.lam * bins.edges[:-1])
     diff = ea - np.exp(-bins.lam * bins.edges[1:])
     D = unit_float(hd, 32, 0)
@@ -304,15 +360,15 @@ def _diameters(bins: FieldBins, ids: np.ndarray, b: np.ndarray):
     D += ea[b]
     np.log(D, out=D)
     D *= -1.0 / (1000.0 * bins.lam)       # = sample_diameter(u, lam, d0, d1) / 1000
-    return D, unit_float(hd, 32, 32)
+    return D
 
 
 def drops_of_cells(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray,
                    t: float) -> dict:
     """Every drop of the given cells (N, 3) of bins ``cell_bins`` at time t: positions (m),
     diameters (m), ids (uint64), bins. The static field is shifted by v_b t."""
-    X, ids, b = _cell_drops(p, bins, cells, cell_bins, t)
-    return dict(positions=X.T.copy(), diameters=_diameters(bins, ids, b)[0], ids=ids,
+    X, ids, b, hd, _ = _cell_drops(p, bins, cells, cell_bins, t)
+    return dict(positions=X.T.copy(), diameters=_diameters(bins, hd, b), ids=ids,
                 bins=b.astype(np.int32))
 
 
@@ -355,11 +411,16 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
 
     With ``budget``, at most that many drops are kept: those with the smallest budget
     uniforms (the same drops stay chosen from frame to frame); the layer's opacity is then
-    scaled by budget_scale = count_total / kept, so its mean contribution is unchanged.
+    scaled by budget_scale = count_total / kept, so its mean contribution is unchanged. When
+    the expected count (expected_count) exceeds the budget, the field is thinned before the
+    culling to the drops with uniforms below PRETHIN_HEADROOM x budget / expected, so the cost
+    follows the budget; count_total is then the thinned count divided by that level (an
+    unbiased estimate), and the cap still keeps the smallest uniforms.
 
     Returns positions (N, 3) m, velocities (N, 3) m/s, diameters (N,) m, ids (N,) uint64,
     bins (N,) int, depth (N,) m, u_keep (N,) uniforms for the drop budget, the time,
-    count_total (drops before the budget) and budget_scale (count_total / kept, or 1).
+    count_total (drops before the budget; a float when estimated) and budget_scale
+    (count_total / kept, or 1).
     ``timings``, if given, receives the seconds of 'cells', 'generate' and 'cull'.
     """
     clock = time.perf_counter
@@ -377,17 +438,26 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
         cells, which = _cells_near(cam, bins.cell[active], bins.velocity[active] * t, near,
                                    far_all[active], pad, cam_t, RinvT)
         cb = active[which]
+    # Thin in advance by each drop's budget uniform (exact subset semantics are kept: the
+    # budget's drops are those with the smallest uniforms, all below the thinning level).
+    keep = 1.0
+    if budget is not None and budget <= 0:
+        keep = 0.0
+    elif budget is not None:
+        n_est = expected_count(bins, cam, exposure)
+        if n_est > 0:
+            keep = min(1.0, PRETHIN_HEADROOM * budget / n_est)
     t1 = t2 = clock()
     total, scale = 0, 1.0
-    if len(cells) == 0:
+    if len(cells) == 0 or keep <= 0.0:
         out = _empty()
         u_keep = np.zeros(0)
     else:
-        X, ids, b = _cell_drops(p, bins, cells, cb, t)
+        X, ids, b, hd, u = _cell_drops(p, bins, cells, cb, t, keep)
         t2 = clock()
         c = _apply_rows(X, cam_t, RinvT)
         depth = -c[2]
-        D, u = _diameters(bins, ids, b)
+        D = _diameters(bins, hd, b)
         x0, x1, y0, y1 = cam.frame
         pa = cam.pixel_angle
         # depth <= visible_distance(D) = D / pixel angle, and clip_end.
@@ -403,21 +473,21 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
         idx = np.nonzero(ok)[0]
         P = np.stack([np.take(X[0], idx), np.take(X[1], idx), np.take(X[2], idx)], axis=1)
         if shadow is not None and len(idx):
-            keep = shadow.is_open(P, np.take(b, idx))
-            if not keep.all():
-                idx, P = idx[keep], P[keep]
-        total = len(idx)
-        if budget is not None and total > budget:
+            keep_s = shadow.is_open(P, np.take(b, idx))
+            if not keep_s.all():
+                idx, P = idx[keep_s], P[keep_s]
+        n_in = len(idx)
+        # Drops before the budget: counted, or estimated from the thinned field.
+        total = n_in if keep >= 1.0 else n_in / keep
+        if budget is not None and n_in > budget:
             # The budget's subset: the drops with the smallest own uniforms (coherent).
             ui = np.take(u, idx)
-            if budget > 0:
-                sel = np.nonzero(ui <= np.partition(ui, budget - 1)[budget - 1])[0]
-                if len(sel) > budget:              # ties at the threshold (32-bit uniforms)
-                    sel = np.sort(np.argpartition(ui, budget - 1)[:budget])
-            else:
-                sel = np.zeros(0, np.int64)
+            sel = np.nonzero(ui <= np.partition(ui, budget - 1)[budget - 1])[0]
+            if len(sel) > budget:              # ties at the threshold (32-bit uniforms)
+                sel = np.sort(np.argpartition(ui, budget - 1)[:budget])
             idx, P = np.take(idx, sel), np.take(P, sel, axis=0)
-            scale = total / budget if budget > 0 else 1.0
+        if len(idx) and total > len(idx):
+            scale = total / len(idx)
         b = np.take(b, idx)
         out = dict(positions=P, velocities=bins.velocity[b], diameters=np.take(D, idx),
                    ids=np.take(ids, idx), bins=b.astype(np.int32), depth=np.take(depth, idx))

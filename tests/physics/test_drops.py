@@ -99,8 +99,9 @@ def test_drop_diameters_are_the_inverse_cdf_of_their_hash():
     bins = dr.field_bins(p)
     ids = dr.splitmix64(np.arange(20000, dtype=np.uint64))
     b = np.arange(20000) % len(bins.density)
-    D, u_keep = dr._diameters(bins, ids, b)
-    u = dr.unit_float(dr.splitmix64(ids ^ np.uint64(0x5851F42D4C957F2D)), 32, 0)
+    hd = dr.splitmix64(ids ^ dr._D_SALT)
+    D = dr._diameters(bins, hd, b)
+    u = dr.unit_float(hd, 32, 0)
     ref = dr.sample_diameter(u, bins.lam, bins.edges[b], bins.edges[b + 1]) / 1000
     np.testing.assert_allclose(D, ref, rtol=1e-12)
     assert np.all((D * 1000 >= bins.edges[b] - 1e-12) & (D * 1000 <= bins.edges[b + 1] + 1e-12))
@@ -108,7 +109,24 @@ def test_drop_diameters_are_the_inverse_cdf_of_their_hash():
     lam, d0, d1 = bins.lam, bins.edges[0], bins.edges[1]
     med = -np.log(0.5 * (np.exp(-lam * d0) + np.exp(-lam * d1))) / lam
     assert float(dr.sample_diameter(0.5, lam, d0, d1)) == pytest.approx(med)
-    assert abs(np.mean(u_keep) - 0.5) < 4 * np.sqrt(1 / 12 / len(u_keep))
+
+
+def test_budget_uniforms_are_uniform_and_thinning_makes_the_same_drops():
+    # (k + v) / lam over a field: the fraction below q is q (for q <= floor(lam) / lam).
+    p = RainParams(rain_rate=10.0)
+    bins = dr.field_bins(p)
+    cells = np.indices((20, 20, 20)).reshape(3, -1).T
+    cb = np.full(len(cells), 3)
+    X, ids, b, hd, ub = dr._cell_drops(p, bins, cells, cb, 0.0)
+    lam = bins.density[3] * bins.cell[3] ** 3
+    assert lam == pytest.approx(dr.CELL_TARGET, rel=1e-4)
+    for q in (0.1, 0.3, 0.6, 0.85):
+        n = len(ub)
+        assert abs(np.mean(ub < q) - q) < 4 * np.sqrt(q * (1 - q) / n), q
+    # Thinning in advance keeps exactly the drops whose uniform is below the level.
+    X2, ids2, _, _, ub2 = dr._cell_drops(p, bins, cells, cb, 0.0, keep=0.3)
+    np.testing.assert_array_equal(ids2, ids[ub < 0.3])
+    np.testing.assert_array_equal(X2, X[:, ub < 0.3])
 
 
 def test_field_is_uniform_in_space():
@@ -183,28 +201,52 @@ def test_near_region_culling():
 
 # --- Budget and streaks ------------------------------------------------------------------------
 
+def test_expected_count_is_the_mean_count():
+    # The closed-form volume of the near region (with the streak margin) times Marshall-Palmer,
+    # against the mean count over 8 instants 1 s apart (different drops: 1 s moves them 2-9 m).
+    p = RainParams(rain_rate=25.0)
+    c = camera(res=(1920, 1080))
+    T = 1 / 48
+    n = [len(dr.field_drops(p, c, 10.0 + k, T)["ids"]) for k in range(8)]
+    e = dr.expected_count(dr.field_bins(p), c, T)
+    assert e > 3000
+    assert abs(np.mean(n) - e) < 4 * np.sqrt(e / len(n)), (np.mean(n), e)
+
+
 def test_budget_keeps_mean_contribution_and_is_coherent():
     p = RainParams(rain_rate=50.0, drop_budget=10**7)
-    c = camera(res=(640, 360))
+    c = camera(res=(1280, 720))
     full = dr.streak_layer(p, c, 2.0, 1 / 48)
     n = len(full["ids"])
     budget = n // 4
     pb = RainParams(rain_rate=50.0, drop_budget=budget)
     cut = dr.streak_layer(pb, c, 2.0, 1 / 48)
-    assert len(cut["ids"]) == budget and cut["count_total"] == n
-    assert cut["budget_scale"] == pytest.approx(n / budget)
+    assert len(cut["ids"]) == budget
+    # Exactly the budget's drops of the full layer: those with the smallest own uniforms.
+    order = np.argsort(full["u_keep"])[:budget]
+    np.testing.assert_array_equal(np.sort(cut["ids"]), np.sort(full["ids"][order]))
+    # The field was thinned before culling (keep = 1.25 budget / expected): count_total is
+    # the thinned count / keep, Binomial(n, keep) / keep: std sqrt(n (1 - keep) / keep).
+    keep = dr.PRETHIN_HEADROOM * budget / dr.expected_count(dr.field_bins(pb), c, 1 / 48)
+    assert 0.2 < keep < 0.5
+    assert abs(cut["count_total"] - n) < 4 * np.sqrt(n * (1 - keep) / keep)
+    assert cut["budget_scale"] == pytest.approx(cut["count_total"] / budget)
     # The summed light (opacity x emission) is kept to sampling accuracy (no opacity clips).
     assert cut["opacity"].max() < 1.0
     s_full = (full["opacity"] * full["emission"]).sum()
     s_cut = (cut["opacity"] * cut["emission"]).sum()
-    rel = np.std(full["opacity"]) / np.mean(full["opacity"]) / np.sqrt(budget)
-    assert s_cut == pytest.approx(s_full, rel=5 * rel + 1e-3)
+    rel = (np.std(full["opacity"]) / np.mean(full["opacity"]) / np.sqrt(budget)
+           + np.sqrt((1 - keep) / keep / n))
+    assert s_cut == pytest.approx(s_full, rel=4 * rel)
     # The same drops stay chosen from one frame to the next.
     nxt = dr.streak_layer(pb, c, 2.0 + 1 / 24, 1 / 48)
     common_all = np.intersect1d(full["ids"], dr.streak_layer(p, c, 2.0 + 1 / 24, 1 / 48)["ids"])
     kept_both = np.intersect1d(cut["ids"], nxt["ids"])
     chosen = np.isin(common_all, cut["ids"])
     assert len(kept_both) >= 0.95 * chosen.sum()
+    # A budget of 0 draws nothing.
+    assert len(dr.streak_layer(RainParams(rain_rate=50.0, drop_budget=0), c, 2.0,
+                               1 / 48)["ids"]) == 0
 
 
 def test_opacity_and_time_coverage():
