@@ -498,7 +498,7 @@ def _mirror_exclude(lc, main_root) -> None:
     collection left out of the picture must not hold out the rain either."""
     ref = _layer_collection(main_root, lc.name)
     if ref is not None:
-        lc.exclude = ref.exclude
+        _set(lc, "exclude", ref.exclude)
     for child in lc.children:
         _mirror_exclude(child, main_root)
 
@@ -519,12 +519,12 @@ def _setup_view_layers(scene) -> None:
     vl = scene.view_layers.get(VIEW_LAYER)
     if vl is None:
         vl = scene.view_layers.new(VIEW_LAYER)
-    vl.use = True
+    _set(vl, "use", True)
     main = _main_view_layer(scene)
     for lc in vl.layer_collection.children:
-        lc.holdout = lc.name != rain.name
+        _set(lc, "holdout", lc.name != rain.name)
         if lc.name in own:
-            lc.exclude = False
+            _set(lc, "exclude", False)
         elif main is not None:
             _mirror_exclude(lc, main.layer_collection)
     for other in scene.view_layers:
@@ -533,7 +533,13 @@ def _setup_view_layers(scene) -> None:
         for name in own:
             lc = _layer_collection(other.layer_collection, name)
             if lc is not None:
-                lc.exclude = True
+                _set(lc, "exclude", True)
+
+
+def _set(owner, attr: str, value) -> None:
+    """Assign only a changed value (render_init runs this: no needless depsgraph rebuild)."""
+    if getattr(owner, attr) != value:
+        setattr(owner, attr, value)
 
 
 def _set_render_flags(scene, state: dict) -> None:
