@@ -298,18 +298,18 @@ def _budget_uniform(hd: np.ndarray, k: np.ndarray, lam: np.ndarray) -> np.ndarra
 def _cell_drops(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray, t: float,
                 keep: float = 1.0):
     """Every drop of the given cells at time t: positions (3, N) (one contiguous row per
-    axis), ids, bins, diameter hashes and budget uniforms; with keep < 1 only the drops whose
-    budget uniform is below it."""
+    axis), ids, bins, diameter hashes and (k, cell row, cell lam) for the budget uniforms
+    (computed later, for the drops that survive the culling); with keep < 1 only the drops
+    whose budget uniform is below it."""
     cb = np.asarray(cell_bins, np.int64)
     ch = cell_hash(p.seed, cb, cells)
     s_c = bins.cell[cb]
     lam_c = bins.density[cb] * s_c ** 3
     row, ids, k = _expand(ch, lam_c, keep)
     hd = splitmix64(ids ^ _D_SALT)
-    ub = _budget_uniform(hd, k, np.take(lam_c, row))
     if keep < 1.0:
-        sel = np.nonzero(ub < keep)[0]
-        row, ids, hd, ub = (np.take(a, sel) for a in (row, ids, hd, ub))
+        sel = np.nonzero(_budget_uniform(hd, k, np.take(lam_c, row)) < keep)[0]
+        row, ids, hd, k = (np.take(a, sel) for a in (row, ids, hd, k))
     base = (cells * s_c[:, None] + bins.velocity[cb] * t).T.copy()
     # 3 x 21 bits of one hash place the drop in its cell (cell / 2^21: micrometres).
     hp = splitmix64(ids)
@@ -319,7 +319,7 @@ def _cell_drops(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray, t:
         u = unit_float(hp, 21, shift)
         u *= sr
         np.add(np.take(base[j], row), u, out=X[j])
-    return X, ids, np.take(cb, row), hd, ub
+    return X, ids, np.take(cb, row), hd, (k, row, lam_c)
 
 
 def expected_count(bins: FieldBins, cam: CameraModel, exposure: float = 0.0,
@@ -453,7 +453,7 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
         out = _empty()
         u_keep = np.zeros(0)
     else:
-        X, ids, b, hd, u = _cell_drops(p, bins, cells, cb, t, keep)
+        X, ids, b, hd, (k, row, lam_c) = _cell_drops(p, bins, cells, cb, t, keep)
         t2 = clock()
         c = _apply_rows(X, cam_t, RinvT)
         depth = -c[2]
@@ -477,21 +477,22 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
             if not keep_s.all():
                 idx, P = idx[keep_s], P[keep_s]
         n_in = len(idx)
+        u = _budget_uniform(np.take(hd, idx), np.take(k, idx),
+                            np.take(lam_c, np.take(row, idx)))
         # Drops before the budget: counted, or estimated from the thinned field.
         total = n_in if keep >= 1.0 else n_in / keep
         if budget is not None and n_in > budget:
             # The budget's subset: the drops with the smallest own uniforms (coherent).
-            ui = np.take(u, idx)
-            sel = np.nonzero(ui <= np.partition(ui, budget - 1)[budget - 1])[0]
+            sel = np.nonzero(u <= np.partition(u, budget - 1)[budget - 1])[0]
             if len(sel) > budget:              # ties at the threshold (32-bit uniforms)
-                sel = np.sort(np.argpartition(ui, budget - 1)[:budget])
-            idx, P = np.take(idx, sel), np.take(P, sel, axis=0)
+                sel = np.sort(np.argpartition(u, budget - 1)[:budget])
+            idx, P, u = np.take(idx, sel), np.take(P, sel, axis=0), np.take(u, sel)
         if len(idx) and total > len(idx):
             scale = total / len(idx)
         b = np.take(b, idx)
         out = dict(positions=P, velocities=bins.velocity[b], diameters=np.take(D, idx),
                    ids=np.take(ids, idx), bins=b.astype(np.int32), depth=np.take(depth, idx))
-        u_keep = np.take(u, idx)
+        u_keep = u
     out["u_keep"] = u_keep
     out["time"] = float(t)
     out["count_total"] = total

@@ -117,14 +117,15 @@ def test_budget_uniforms_are_uniform_and_thinning_makes_the_same_drops():
     bins = dr.field_bins(p)
     cells = np.indices((20, 20, 20)).reshape(3, -1).T
     cb = np.full(len(cells), 3)
-    X, ids, b, hd, ub = dr._cell_drops(p, bins, cells, cb, 0.0)
+    X, ids, b, hd, (k, row, lam_c) = dr._cell_drops(p, bins, cells, cb, 0.0)
+    ub = dr._budget_uniform(hd, k, lam_c[row])
     lam = bins.density[3] * bins.cell[3] ** 3
     assert lam == pytest.approx(dr.CELL_TARGET, rel=1e-4)
     for q in (0.1, 0.3, 0.6, 0.85):
         n = len(ub)
         assert abs(np.mean(ub < q) - q) < 4 * np.sqrt(q * (1 - q) / n), q
     # Thinning in advance keeps exactly the drops whose uniform is below the level.
-    X2, ids2, _, _, ub2 = dr._cell_drops(p, bins, cells, cb, 0.0, keep=0.3)
+    X2, ids2, _, _, _ = dr._cell_drops(p, bins, cells, cb, 0.0, keep=0.3)
     np.testing.assert_array_equal(ids2, ids[ub < 0.3])
     np.testing.assert_array_equal(X2, X[:, ub < 0.3])
 
