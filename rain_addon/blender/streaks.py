@@ -278,8 +278,10 @@ def _layer(scene, frame, depsgraph=None, cam=None) -> dict:
 def streaks_for_frame(scene, frame) -> dict:
     """The drops of ``frame`` as numpy arrays: positions (N, 3) m at the frame's time (the middle
     of the shutter), velocities (N, 3) m/s, diameters (N,) m, E_R (N,) lux, opacity (N,),
-    emission (N,) cd/m^2 (k E_R), widths (N,) m, ids (N,) uint64, and count_total,
-    budget_scale, exposure, light_source ('map', 'open sky' or 'constant').
+    emission (N,) cd/m^2 (k E_R), widths (N,) m, ids (N,) uint64, bins (N,) size bins,
+    depth (N,) m, and time (s), exposure (s), count_total (resolvable drops before the drop
+    budget; an unbiased float estimate when the budget thinned the field), budget_scale
+    (count_total / N, the opacity factor) and light_source ('map', 'open sky' or 'constant').
 
     The scene's current frame is left as it is (it is stepped to ``frame`` and back with the
     add-on's handlers quiet when the camera is animated)."""
