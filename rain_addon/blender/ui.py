@@ -6,7 +6,7 @@ import bpy
 
 from .. import api
 from ..physics.errors import RainError
-from ..physics.sky import cloud_base_height, extinction_per_m
+from ..physics.sky import cloud_base_height, extinction_per_m, open_sky_illuminance
 from . import map_preview
 from .bake import MAP_KEY
 
@@ -62,6 +62,11 @@ def status_lines(st: dict) -> list[tuple[str, str]]:
                  f"{float(st.get('error_interp_rms', 0.0)) * 100:.2f}%)"),
     ]
     return lines
+
+
+def open_sky_label(p) -> str:
+    """'Open sky at ground: N lux': sky.open_sky_illuminance at ground_level for RainParams p."""
+    return f"Open sky at ground: {float(open_sky_illuminance(p.ground_level, p)[0]):,.0f} lux"
 
 
 #: Settings of the map section that are not drawn by name above: any property added to
@@ -141,8 +146,14 @@ class RAIN_PT_sky(_RainPanel, bpy.types.Panel):
         sub.prop(s, "cloud_base_height")
         col.prop(s, "ground_level")
         try:
-            H = cloud_base_height(api.params_from_scene(context.scene))
+            p = api.params_from_scene(context.scene)
+            H = cloud_base_height(p)
             col.label(text=f"Cloud base {H:,.0f} m above ground", icon="OUTLINER_OB_VOLUME")
+            # What the rain layer leaves of E_soc in the open at street level: the light the
+            # world, the map, the haze's airlight and the streaks all use (world.py).
+            col.label(text=open_sky_label(p), icon="LIGHT_SUN")
+            if p.method == "CONVENTIONAL":
+                col.label(text="Conventional method: the world keeps the full sky", icon="INFO")
         except RainError as e:
             col.label(text=str(e), icon="ERROR")
 

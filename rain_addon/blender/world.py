@@ -1,22 +1,35 @@
-"""The CIE overcast sky as the add-on's own World, in the add-on's one photometric scale.
+"""The CIE overcast sky as the add-on's own World, in the add-on's one photometric scale: the
+same light as the ambient-light map.
 
 World "Ambient Rain Sky": for a view direction D (unit, world space) with sin(gamma) = D.z,
 
-    L = L_z (1 + 2 sin gamma) / 3 = L_h (1 + 2 D.z)     above the horizon (D.z > 0),
-    L = albedo E / pi                                   below it (a Lambertian ground of
-                                                        Scene.rain.ground_albedo under the
-                                                        open sky: a constant, documented ground),
+    L = L_h (1 + 2 D.z) tau(D)      above the horizon (D.z > 0),
+    L = albedo E_open / pi          below it (a Lambertian ground of Scene.rain.ground_albedo
+                                    lit by the open sky at ground level: a constant ground),
 
-with L_z = 9 E / (7 pi), L_h = L_z / 3 = 3 E / (7 pi), E = Scene.rain.sky_illuminance, the
-unattenuated sky (the sky itself; rain attenuation acts on the light reaching the ground, in the
-map), all divided by photometry.LUMINOUS_EFFICACY = 110 lm/W. The direction is the Texture
-Coordinate node's Generated output, which in a world shader is the view ray's direction pointing
-away from the camera into the sky (Geometry > Incoming points the other way; the sign is checked
-by tests/blender/test_world.py). A horizontal white Lambertian plane under this sky has radiance
-E / (110 pi), which the same test measures in a Cycles render.
+with L_h = L_z / 3 = 3 E / (7 pi), E = Scene.rain.sky_illuminance, all divided by
+photometry.LUMINOUS_EFFICACY = 110 lm/W, and for the 'PHYSICAL' method
 
-The two radiances are Value nodes updated by settings.UPDATE_HOOKS (no rebuild). The scene's
-view exposure is set to the fixed photometry.EXPOSURE_EV; the user's world and exposure are kept
+    tau(D) = exp(-sigma H / max(D.z, 1e-6)),   E_open = sky.open_sky_illuminance(ground_level),
+
+the rain layer's transmittance from the cloud base down to the ground (physics/sky.py
+sky_transmittance: the same tau as the map, sigma = sky.extinction_per_m, H = cloud_base_height,
+evaluated at z = ground_level; grazing directions give exactly 0, never NaN or inf). So the world
+lights a horizontal white plane at ground level with E_open / (110 pi) -- 0.46 E with no rain and
+the default aerosol, 0.22 E at 4 mm/h, 0.05 E at 50 mm/h -- exactly the open-sky value the map,
+the haze's airlight (k_s E_hv) and the streaks (k E_R) use: heavier rain renders darker, and the
+haze and streaks sit on a background lit by the same light. The 'CONVENTIONAL' method (the
+paper's earlier rendering, no rain model) keeps the unattenuated sky: tau = 1, E_open = E.
+tests/blender/test_world.py measures both in a Cycles render.
+
+The direction is the Texture Coordinate node's Generated output, which in a world shader is the
+view ray's direction pointing away from the camera into the sky (Geometry > Incoming points the
+other way; the sign is checked by tests/blender/test_world.py).
+
+The three values (horizon radiance L_h/110, optical depth sigma H, ground radiance) are Value
+nodes updated by settings.UPDATE_HOOKS (sky illuminance, albedo, rain rate, aerosol, extinction
+model, cloud base, ground level, method) without a rebuild. The scene's view exposure is set to
+the fixed photometry.EXPOSURE_EV; the user's world and exposure are kept
 (Scene.rain.previous_world, a scene custom property) and restore_world puts them back.
 """
 
@@ -25,7 +38,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from ..physics import photometry
+from ..physics import photometry, sky
 from ..physics.errors import RainError
 
 WORLD_NAME = "Ambient Rain Sky"
@@ -33,6 +46,10 @@ OWNED_KEY = "ambient_rain_sky"
 PREV_EXPOSURE_KEY = "ambient_rain_prev_exposure"
 HORIZON_NODE = "Sky Horizon Radiance"
 GROUND_NODE = "Ground Radiance"
+DEPTH_NODE = "Sky Optical Depth"
+#: Bumped when the world's nodes change, so a world from an older file is rebuilt.
+WORLD_VERSION = 2
+VERSION_KEY = "ambient_rain_sky_version"
 
 
 def sky_radiances(E: float, albedo: float) -> tuple[float, float]:
@@ -43,6 +60,21 @@ def sky_radiances(E: float, albedo: float) -> tuple[float, float]:
         raise RainError(f"ground albedo must be within 0..1, got {albedo}")
     L_h = float(photometry.radiance(3.0 * E / (7.0 * np.pi)))
     return L_h, float(photometry.lambertian_radiance(E, albedo))
+
+
+def sky_values(p) -> tuple[float, float, float]:
+    """(L_h, sigma H, L_ground) of the world for RainParams p, Blender radiance and optical depth.
+
+    'PHYSICAL': L_h = 3 E / (7 pi 110), sigma H = extinction_per_m * cloud_base_height (the sky
+    shows L_h (1 + 2 z) exp(-sigma H / max(z, 1e-6))), L_ground = albedo E_open / (pi 110) with
+    E_open = open_sky_illuminance(ground_level). 'CONVENTIONAL': sigma H = 0, E_open = E.
+    """
+    L_h, L_g = sky_radiances(p.sky_illuminance, p.ground_albedo)
+    if p.method == "CONVENTIONAL":
+        return L_h, 0.0, L_g
+    depth = float(sky.extinction_per_m(p) * sky.cloud_base_height(p))
+    E_open = float(sky.open_sky_illuminance(p.ground_level, p)[0])
+    return L_h, depth, float(photometry.lambertian_radiance(E_open, p.ground_albedo))
 
 
 def _is_own(world) -> bool:
@@ -74,17 +106,24 @@ def _build(world) -> None:
     hv.name = hv.label = HORIZON_NODE
     gv = N.new("ShaderNodeValue")
     gv.name = gv.label = GROUND_NODE
-    sky = math("MULTIPLY", math("MULTIPLY_ADD", z, 2.0, 1.0), hv.outputs[0])
+    dv = N.new("ShaderNodeValue")
+    dv.name = dv.label = DEPTH_NODE
+    # tau = exp(-sigma H / max(z, 1e-6)): 0 at grazing (exp of -huge), 1 for sigma H = 0
+    tau = math("EXPONENT", math("DIVIDE", math("MULTIPLY", dv.outputs[0], -1.0),
+                                math("MAXIMUM", z, sky.GRAZING_Z)), None)
+    sky_L = math("MULTIPLY", math("MULTIPLY", math("MULTIPLY_ADD", z, 2.0, 1.0), hv.outputs[0]),
+                 tau)
     above = math("GREATER_THAN", z, 0.0)
     # ground + above * (sky - ground): exact sky above, exact ground below
-    L_out = math("MULTIPLY_ADD", above, math("SUBTRACT", sky, gv.outputs[0]), gv.outputs[0])
+    L_out = math("MULTIPLY_ADD", above, math("SUBTRACT", sky_L, gv.outputs[0]), gv.outputs[0])
     bg = N.new("ShaderNodeBackground")
     bg.inputs["Strength"].default_value = 1.0
     L.new(L_out, bg.inputs["Color"])
     out = N.new("ShaderNodeOutputWorld")
     L.new(bg.outputs["Background"], out.inputs["Surface"])
-    for i, n in enumerate((tc, sep, hv, gv, bg, out)):
+    for i, n in enumerate((tc, sep, hv, gv, dv, bg, out)):
         n.location = (-800 + 200 * i, 0)
+    world[VERSION_KEY] = WORLD_VERSION
 
 
 def update_world(scene) -> bool:
@@ -92,9 +131,14 @@ def update_world(scene) -> bool:
     world = scene.world
     if not _is_own(world):
         return False
-    L_h, L_g = sky_radiances(scene.rain.sky_illuminance, scene.rain.ground_albedo)
-    world.node_tree.nodes[HORIZON_NODE].outputs[0].default_value = L_h
-    world.node_tree.nodes[GROUND_NODE].outputs[0].default_value = L_g
+    from .. import api
+    L_h, depth, L_g = sky_values(api.params_from_scene(scene))
+    if world.get(VERSION_KEY) != WORLD_VERSION or DEPTH_NODE not in world.node_tree.nodes:
+        _build(world)  # a world saved by an older version of the add-on
+    nodes = world.node_tree.nodes
+    nodes[HORIZON_NODE].outputs[0].default_value = L_h
+    nodes[DEPTH_NODE].outputs[0].default_value = depth
+    nodes[GROUND_NODE].outputs[0].default_value = L_g
     return True
 
 
@@ -110,7 +154,8 @@ def sky_world() -> bpy.types.World:
 def setup_sky_world(scene):
     """Make the add-on's CIE overcast world the scene's world (idempotent) and set the fixed
     exposure; the user's world and exposure are kept for restore_world. Returns the world."""
-    sky_radiances(scene.rain.sky_illuminance, scene.rain.ground_albedo)  # validate first
+    from .. import api
+    sky_values(api.params_from_scene(scene))  # validate first
     if not _is_own(scene.world):
         world = sky_world()
         scene.rain.previous_world = scene.world

@@ -80,6 +80,35 @@ def transmittance(z, cos_zenith, sigma: float, H_abs: float) -> np.ndarray:
     return out
 
 
+#: Smallest direction z the sky's path length divides by: grazing rays give tau = exp(-sigma H
+#: / 1e-6), 0 in floating point for any rain, never a division by zero (blender/world.py uses it).
+GRAZING_Z = 1.0e-6
+
+
+def sky_transmittance(dir_z, p: RainParams, z=None) -> np.ndarray:
+    """tau of the sky light reaching height z (default p.ground_level) from a direction whose
+    z component (sin of the altitude gamma) is dir_z: the same tau as the map,
+
+        tau = exp(-sigma (H_abs - z) / max(dir_z, GRAZING_Z)),  H_abs = ground_level + H(R),
+
+    sigma = extinction_per_m(p). 1 for sigma = 0 (exactly) and at or above the cloud base,
+    0 for grazing and downward directions below it, never NaN or inf. The world shows the sky
+    L(gamma) tau / 110 (blender/world.py), so its light on a horizontal plane at ground level is
+    open_sky_illuminance(ground_level, p) / 110, the E the map holds in the open.
+    """
+    d = np.asarray(dir_z, dtype=np.float64)
+    zz = float(p.ground_level) if z is None else np.asarray(z, dtype=np.float64)
+    shape = np.broadcast_shapes(d.shape, np.shape(zz))
+    sigma = extinction_per_m(p)
+    if sigma <= 0.0:
+        return np.ones(shape)
+    dz = np.maximum(p.ground_level + cloud_base_height(p) - zz, 0.0)
+    with np.errstate(over="ignore", under="ignore"):
+        tau = np.exp(-sigma * dz / np.maximum(d, GRAZING_Z))
+    out = np.where(d > 0.0, tau, np.where(dz > 0.0, 0.0, 1.0))
+    return np.array(np.broadcast_to(out, shape))
+
+
 def open_sky_illuminance(z, p: RainParams, n_quad: int = 256) -> np.ndarray:
     """E_h (lux) of an unobstructed point at height z: the attenuated sky integrated in closed form
     over azimuth and by Gauss-Legendre over the zenith angle (exactly E when sigma = 0).

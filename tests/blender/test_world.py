@@ -1,5 +1,6 @@
-"""The CIE overcast world: values, updates, keeping and restoring the user's world, and a Cycles
-render that measures the light it gives against E / (110 pi)."""
+"""The CIE overcast world: values, updates, keeping and restoring the user's world, and Cycles
+renders that measure the light it gives against open_sky_illuminance(ground_level) / (110 pi),
+the map's open-sky E: the world is attenuated by the rain layer exactly as the map's sky is."""
 
 import bpy
 import numpy as np
@@ -8,6 +9,7 @@ import pytest
 from rain_addon import api
 from rain_addon.blender import world as wo
 from rain_addon.physics import photometry as ph
+from rain_addon.physics import sky
 from rain_addon.physics.errors import RainError
 
 
@@ -17,6 +19,28 @@ def _nodes(scene):
             nt.nodes[wo.GROUND_NODE].outputs[0].default_value)
 
 
+def _depth(scene):
+    return scene.world.node_tree.nodes[wo.DEPTH_NODE].outputs[0].default_value
+
+
+def _expected(scene):
+    """(L_h, sigma H, L_ground) from the closed forms, for the scene's settings."""
+    p = api.params_from_scene(scene)
+    E = p.sky_illuminance
+    if p.method == "CONVENTIONAL":
+        return 3 * E / (7 * np.pi) / 110, 0.0, p.ground_albedo * E / np.pi / 110
+    E_open = sky.open_sky_illuminance(p.ground_level, p)[0]
+    return (3 * E / (7 * np.pi) / 110, sky.extinction_per_m(p) * sky.cloud_base_height(p),
+            p.ground_albedo * E_open / np.pi / 110)
+
+
+def _check(scene):
+    L_h, depth, L_g = _expected(scene)
+    assert _nodes(scene)[0] == pytest.approx(L_h, rel=1e-6)
+    assert _depth(scene) == pytest.approx(depth, rel=1e-6, abs=1e-12)
+    assert _nodes(scene)[1] == pytest.approx(L_g, rel=1e-6)
+
+
 def test_values_and_scale(scene):
     scene.rain.sky_illuminance = 7000.0
     scene.rain.ground_albedo = 0.3
@@ -24,7 +48,11 @@ def test_values_and_scale(scene):
     assert w.name == wo.WORLD_NAME and scene.world == w
     L_h, L_g = _nodes(scene)
     assert L_h == pytest.approx(3 * 7000 / (7 * np.pi) / 110, rel=1e-6)
-    assert L_g == pytest.approx(0.3 * 7000 / np.pi / 110, rel=1e-6)
+    # 4 mm/h (default): sigma = (0.26 + 0.312 * 4^0.67) / 1000 per m, H = 1500 * 4^-0.28 m
+    sigma = (0.26 + 0.312 * 4 ** 0.67) / 1000
+    assert _depth(scene) == pytest.approx(sigma * 1500 * 4 ** -0.28, rel=1e-6)  # float32
+    # the ground is lit by the attenuated open sky: 0.221 E at 4 mm/h
+    assert L_g == pytest.approx(0.3 * 0.2211 * 7000 / np.pi / 110, rel=1e-3)
     assert scene.view_settings.exposure == ph.EXPOSURE_EV
 
 
@@ -36,10 +64,38 @@ def test_settings_update_without_rebuild(scene):
     scene.rain.ground_albedo = 0.1
     L_h, L_g = _nodes(scene)
     assert L_h == pytest.approx(3 * 2000 / (7 * np.pi) / 110, rel=1e-6)
-    assert L_g == pytest.approx(0.1 * 2000 / np.pi / 110, rel=1e-6)
+    _check(scene)
+    # every setting of the rain layer reaches the world's light
+    steps = [("rain_rate", 50.0), ("aerosol_extinction", 1.5), ("extinction_model", "LINEAR"),
+             ("cloud_base_model", "FIXED"), ("cloud_base_height", 400.0),
+             ("rain_rate", 0.0)]
+    last = (_depth(scene), _nodes(scene)[1])
+    for name, value in steps:
+        setattr(scene.rain, name, value)
+        _check(scene)
+        now = (_depth(scene), _nodes(scene)[1])
+        assert now != last, name
+        last = now
+    scene.rain.aerosol_extinction = 0.0
+    assert _depth(scene) == 0.0  # no extinction: tau = 1 exactly
+    assert _nodes(scene)[1] == pytest.approx(0.1 * 2000 / np.pi / 110, rel=1e-6)
+    scene.rain.rain_rate = 20.0
+    assert _depth(scene) > 0.0
+    scene.rain.method = "CONVENTIONAL"  # the paper's earlier method: the unattenuated sky
+    assert _depth(scene) == 0.0
+    assert _nodes(scene)[1] == pytest.approx(0.1 * 2000 / np.pi / 110, rel=1e-6)
     assert sorted(n.as_pointer() for n in nt.nodes) == ptrs
     # the exposure stays fixed: a darker sky renders darker
     assert scene.view_settings.exposure == ph.EXPOSURE_EV
+
+
+def test_old_world_without_the_rain_node_is_rebuilt(scene):
+    w = api.setup_sky_world(scene)
+    w.node_tree.nodes.remove(w.node_tree.nodes[wo.DEPTH_NODE])
+    del w[wo.VERSION_KEY]
+    scene.rain.rain_rate = 10.0
+    assert w[wo.VERSION_KEY] == wo.WORLD_VERSION
+    _check(scene)
 
 
 def test_user_world_kept_and_restored(scene):
@@ -72,6 +128,14 @@ def test_bad_values_raise():
         wo.sky_radiances(float("nan"), 0.2)
     with pytest.raises(RainError):
         wo.sky_radiances(1000.0, 1.5)
+
+
+def test_bad_settings_change_nothing(scene):
+    scene.rain.ground_albedo = 0.2
+    scene.rain.drop_min_diameter = scene.rain.drop_max_diameter  # invalid RainParams
+    with pytest.raises(RainError):
+        api.setup_sky_world(scene)
+    assert scene.world is None and scene.view_settings.exposure == 0.0
 
 
 def test_operators(scene):
@@ -108,14 +172,7 @@ def _render(scene, path):
     return a.reshape(h, w, 4)
 
 
-def test_white_plane_radiance_is_E_over_110_pi(scene, tmp_path):
-    """Cycles under the sky world lights an upward white Lambertian plane with E / 110: the map's
-    lux and Blender's light are the same light. The EXR is linear: the fixed exposure (-5 EV,
-    set by setup_sky_world) does not touch it."""
-    E = 7500.0
-    scene.rain.sky_illuminance = E
-    cam = _cycles(scene, 24, 24, 256)
-    cam.location = (0.0, 0.0, 3.0)  # looking straight down
+def _white_plane(scene):
     bpy.ops.mesh.primitive_plane_add(size=200.0)
     plane = bpy.context.object
     m = bpy.data.materials.new("White")
@@ -126,16 +183,40 @@ def test_white_plane_radiance_is_E_over_110_pi(scene, tmp_path):
     out = nt.nodes.new("ShaderNodeOutputMaterial")
     nt.links.new(d.outputs[0], out.inputs[0])
     plane.data.materials.append(m)
+    return plane
+
+
+def test_white_plane_radiance_is_open_sky_E_over_110_pi(scene, tmp_path):
+    """Cycles under the sky world lights an upward white Lambertian plane at ground level with
+    open_sky_illuminance(ground_level) / (110 pi): the map's lux and Blender's light are the same
+    light, with and without rain. The EXR is linear: the fixed exposure (-5 EV, set by
+    setup_sky_world) does not touch it."""
+    E = 7500.0
+    scene.rain.sky_illuminance = E
+    scene.rain.rain_rate = 0.0
+    scene.rain.aerosol_extinction = 0.0
+    scene.rain.ground_level = 0.0
+    cam = _cycles(scene, 16, 16, 512)
+    cam.location = (0.0, 0.0, 3.0)  # looking straight down
+    _white_plane(scene)
     api.setup_sky_world(scene)
     assert scene.view_settings.exposure == ph.EXPOSURE_EV
     px = _render(scene, tmp_path / "plane.exr")
-    expected = E / 110 / np.pi
+    expected = E / 110 / np.pi  # no extinction: the whole sky, E / (110 pi)
     assert px[..., :3].mean() == pytest.approx(expected, rel=0.02)
     assert px[..., :3].mean() == pytest.approx(float(ph.lambertian_radiance(E)), rel=0.02)
-    # Half the sky: exposure does not matter, the light does (heavier rain = darker)
-    scene.rain.sky_illuminance = E / 2
+    # 50 mm/h: the rain layer leaves 0.049 E on the ground, and the world gives that light
+    scene.rain.rain_rate = 50.0
+    scene.rain.aerosol_extinction = 0.26
+    E_open = float(sky.open_sky_illuminance(0.0, api.params_from_scene(scene))[0])
+    assert E_open / E == pytest.approx(0.0488, abs=5e-4)
     px2 = _render(scene, tmp_path / "plane2.exr")
-    assert px2[..., :3].mean() == pytest.approx(expected / 2, rel=0.02)
+    assert np.isfinite(px2).all()
+    assert px2[..., :3].mean() == pytest.approx(E_open / 110 / np.pi, rel=0.02)
+    # the conventional method has no rain model: the whole sky again
+    scene.rain.method = "CONVENTIONAL"
+    px3 = _render(scene, tmp_path / "plane3.exr")
+    assert px3[..., :3].mean() == pytest.approx(expected, rel=0.02)
 
 
 def test_sky_direction_zenith_horizon_and_ground(scene, tmp_path):
@@ -144,13 +225,17 @@ def test_sky_direction_zenith_horizon_and_ground(scene, tmp_path):
     E = 10000.0
     scene.rain.sky_illuminance = E
     scene.rain.ground_albedo = 0.2
+    scene.rain.rain_rate = 20.0
     cam = _cycles(scene, 9, 9, 1)
     api.setup_sky_world(scene)
+    p = api.params_from_scene(scene)
     L_h = 3 * E / (7 * np.pi) / 110
+    E_open = sky.open_sky_illuminance(0.0, p)[0]
     cam.rotation_euler = (np.pi, 0.0, 0.0)  # looking up
     cam.data.angle = np.radians(1.0)
     px = _render(scene, tmp_path / "up.exr")
-    np.testing.assert_allclose(px[4, 4, :3], 3 * L_h, rtol=1e-4)
+    tau_z = np.exp(-sky.extinction_per_m(p) * sky.cloud_base_height(p))  # 0.19 at 20 mm/h
+    np.testing.assert_allclose(px[4, 4, :3], 3 * L_h * tau_z, rtol=1e-4)
     cam.rotation_euler = (np.pi / 2, 0.0, 0.0)  # level, 90 degree view, rays through centres
     cam.data.angle = np.radians(90.0)
     scene.cycles.filter_width = 0.01
@@ -158,6 +243,9 @@ def test_sky_direction_zenith_horizon_and_ground(scene, tmp_path):
     col = px[:, 4, 0].astype(np.float64)  # bottom row first
     t = (np.arange(9) + 0.5 - 4.5) / 4.5  # tan of the elevation at each row's centre
     sin_g = t / np.hypot(1.0, t)
-    expected = np.where(sin_g > 0, L_h * (1 + 2 * sin_g), 0.2 * E / np.pi / 110)
+    tau = np.exp(-sky.extinction_per_m(p) * sky.cloud_base_height(p) / np.maximum(sin_g, 1e-6))
+    np.testing.assert_allclose(tau, sky.sky_transmittance(sin_g, p))
+    expected = np.where(sin_g > 0, L_h * (1 + 2 * sin_g) * tau, 0.2 * E_open / np.pi / 110)
     rows = np.arange(9) != 4  # the centre row looks exactly at the horizon: either side
     np.testing.assert_allclose(col[rows], expected[rows], rtol=1e-4)
+    assert np.isfinite(col).all()

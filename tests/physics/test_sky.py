@@ -41,7 +41,8 @@ def test_cloud_base_clamps_and_fixed():
     assert sky.cloud_base_height(RainParams(rain_rate=0.0)) == 2000.0
     assert sky.cloud_base_height(RainParams(rain_rate=1.0)) == pytest.approx(1500.0)
     assert sky.cloud_base_height(RainParams(rain_rate=500.0)) == 300.0
-    assert sky.cloud_base_height(RainParams(cloud_base_model="FIXED", cloud_base_height=750.0)) == 750.0
+    fixed = RainParams(cloud_base_model="FIXED", cloud_base_height=750.0)
+    assert sky.cloud_base_height(fixed) == 750.0
 
 
 def test_transmittance_limits_are_exact_and_finite():
@@ -76,3 +77,29 @@ def test_open_sky_with_rain_matches_independent_integral():
     got = sky.open_sky_illuminance(0.0, p)[0]
     assert got == pytest.approx(ref, rel=1e-6)
     assert got < p.sky_illuminance  # rain dims the sky light
+
+
+def test_sky_transmittance_per_direction_is_the_maps_tau_and_integrates_to_open_sky():
+    """The world's tau(direction) at ground level: the map's transmittance at z = ground_level,
+    0 (not NaN) for grazing directions, exactly 1 without extinction, and L tau integrated over
+    the hemisphere is open_sky_illuminance(ground_level) (what the world lights a plane with)."""
+    p = RainParams(rain_rate=50.0, ground_level=12.0)
+    sigma, H = sky.extinction_per_m(p), sky.cloud_base_height(p)
+    mu = np.array([1.0, 0.5, 0.1, 1e-3])
+    tau = sky.sky_transmittance(mu, p)
+    np.testing.assert_allclose(tau, np.exp(-sigma * H / mu), rtol=1e-12)
+    np.testing.assert_allclose(tau, sky.transmittance(12.0, mu, sigma, 12.0 + H), rtol=1e-12)
+    # 50 mm/h: sigma H = 4.54e-3 * 501 = 2.27, so the zenith keeps e^-2.27 = 0.10
+    assert tau[0] == pytest.approx(np.exp(-(0.26 + 0.312 * 50 ** 0.67) * 1500 * 50 ** -0.28
+                                          / 1000), rel=1e-12)
+    g = sky.sky_transmittance(np.array([0.0, 1e-300, -0.5]), p)
+    assert np.all(np.isfinite(g)) and np.all(g == 0.0)
+    dry = RainParams(rain_rate=0.0, aerosol_extinction=0.0)
+    assert np.all(sky.sky_transmittance(np.array([0.0, 1e-9, 0.7]), dry) == 1.0)
+    for q in (p, RainParams(rain_rate=4.0), RainParams(rain_rate=0.0)):
+        got = hemisphere_integral(lambda m: sky.overcast_luminance(m, q.sky_illuminance)
+                                  * sky.sky_transmittance(m, q))
+        assert got == pytest.approx(sky.open_sky_illuminance(q.ground_level, q)[0], rel=1e-6)
+    # the documented open-sky fractions at the ground: 0.46, 0.22, 0.05 of E
+    fr = [sky.open_sky_illuminance(0.0, RainParams(rain_rate=R))[0] / 10000 for R in (0, 4, 50)]
+    np.testing.assert_allclose(fr, [0.46, 0.22, 0.05], atol=0.006)
