@@ -55,7 +55,11 @@ ALPHA_ATTR, EMISSION_ATTR = "rain_alpha", "rain_emission"
 OBJECT_KEY = "ambient_rain_streaks_object"     # scene -> the streak object
 SHADOW_KEY = "ambient_rain_rainshadow"         # scene -> the rain-shadow map
 STATE_KEY = "ambient_rain_streaks_state"       # scene -> what build_streaks changed
-#: Cycles transparent bounces needed where streaks overlap (raised, never lowered).
+#: Cycles transparent bounces needed where streaks overlap (raised, never lowered). Also the
+#: minimum transparent bounces: Cycles' Russian roulette on transparent bounces (its default
+#: min_transparent_bounces = 0) ends some paths behind a half-opaque streak, which with a
+#: transparent film overstates the layer's alpha against its emission (measured: rgb / (e alpha)
+#: down to 0.83 for opacity-0.5 streaks, tests/blender/test_streaks.py conventional test).
 TRANSPARENT_BOUNCES = 64
 MIN_CAPACITY = 1024
 
@@ -553,6 +557,10 @@ def _set_render_flags(scene, state: dict) -> None:
         state.setdefault("transparent_max_bounces", int(cy.transparent_max_bounces))
         if cy.transparent_max_bounces < TRANSPARENT_BOUNCES:
             cy.transparent_max_bounces = TRANSPARENT_BOUNCES
+    if cy is not None and hasattr(cy, "min_transparent_bounces"):
+        state.setdefault("min_transparent_bounces", int(cy.min_transparent_bounces))
+        if cy.min_transparent_bounces < TRANSPARENT_BOUNCES:
+            cy.min_transparent_bounces = TRANSPARENT_BOUNCES
     state.setdefault("use_lock_interface", bool(scene.render.use_lock_interface))
     scene.render.use_lock_interface = True
 
@@ -561,6 +569,8 @@ def _restore_render_flags(scene, state) -> None:
     cy = getattr(scene, "cycles", None)
     if cy is not None and "transparent_max_bounces" in state:
         cy.transparent_max_bounces = int(state["transparent_max_bounces"])
+    if cy is not None and "min_transparent_bounces" in state:
+        cy.min_transparent_bounces = int(state["min_transparent_bounces"])
     if "use_lock_interface" in state:
         scene.render.use_lock_interface = bool(state["use_lock_interface"])
 

@@ -522,7 +522,7 @@ def time_coverage(diameters, speeds, exposure: float) -> np.ndarray:
 
 
 def streak_opacity(diameters, speeds, widths, exposure: float, reflectance: float,
-                   budget_scale: float = 1.0) -> np.ndarray:
+                   budget_scale: float = 1.0, coverage: bool = True) -> np.ndarray:
     """Material alpha of each streak: min(1, a * r * (D / width) * budget_scale).
 
     Per covered pixel and moment a drop shows I_v = r I_R + (1 - r) I_T; over the exposure a
@@ -530,9 +530,18 @@ def streak_opacity(diameters, speeds, widths, exposure: float, reflectance: floa
     alpha = a r of the emission I_R. A streak widened to one pixel is made fainter by D/width
     and a thinned-out layer (drop budget) brighter by N/kept, so the mean is kept (the clip at
     1 only binds for streaks that are already opaque).
+
+    ``coverage`` True (the 'PHYSICAL' method): a = time_coverage = min(1, D / (v T)), Garg &
+    Nayar. False (the 'CONVENTIONAL' method, the paper's earlier rendering of Fig. 5b): a = 1,
+    each streak a line blended at reflectance r over its whole length, with no motion-blur
+    dilution, so alpha = min(1, r (D / width) budget_scale) -- about 1 / 0.015 times brighter
+    than the physical streak of a 2 mm drop at 1/48 s (D / (v T) = 0.0147).
     """
-    a = time_coverage(diameters, speeds, exposure)
     wf = np.asarray(diameters, np.float64) / np.asarray(widths, np.float64)
+    if coverage:
+        a = time_coverage(diameters, speeds, exposure)
+    else:
+        a = np.ones_like(wf)
     return np.minimum(1.0, a * reflectance * wf * budget_scale)
 
 
@@ -585,7 +594,8 @@ def streak_layer(p, cam: CameraModel, t: float, exposure: float, shadow=None,
     ``sample_E(points) -> lux`` gives E_R (the ambient-light map); ``sky_E(z) -> lux`` is the
     fall-back without a map. PHYSICAL: E_R per drop ('PER_DROP') or one value at the centroid
     of the frame's drops ('CENTER', the paper's single value), r = drop_reflectance.
-    CONVENTIONAL (paper Fig. 5b): E_R = sky_illuminance everywhere, r = 0.5.
+    CONVENTIONAL (paper Fig. 5b): E_R = sky_illuminance everywhere, r = 0.5 and no time
+    coverage (opacity = min(1, 0.5 (D / width) budget_scale)): the earlier method's bright lines.
 
     Adds to field_drops' dict: E_R (lux), widths (m), opacity (alpha), emission (k E_R in
     cd/m^2), count_total (before the budget), budget_scale, exposure, light_source.
@@ -616,7 +626,8 @@ def streak_layer(p, cam: CameraModel, t: float, exposure: float, shadow=None,
             E = np.full(len(D), float(E[0]) if len(E) else 0.0)
     W = streak_width(cam, P, D, depth=drops.get("depth"))
     drops.update(
-        E_R=E, widths=W, opacity=streak_opacity(D, speed, W, exposure, r, scale),
+        E_R=E, widths=W, opacity=streak_opacity(D, speed, W, exposure, r, scale,
+                                                coverage=p.method != "CONVENTIONAL"),
         emission=float(p.drop_k) * E, count_total=total, budget_scale=scale,
         exposure=float(exposure), light_source=source)
     if timings is not None:

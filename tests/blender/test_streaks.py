@@ -70,6 +70,7 @@ def test_build_and_remove_restore_the_scene(scene):
     scene.collection.objects.unlink(b)
     user.objects.link(b)
     bounces0 = scene.cycles.transparent_max_bounces
+    min_bounces0 = scene.cycles.min_transparent_bounces
     scene.render.use_lock_interface = False
     layers0 = [vl.name for vl in scene.view_layers]
     ob = api.build_streaks(scene)
@@ -84,6 +85,8 @@ def test_build_and_remove_restore_the_scene(scene):
     user_lc = {lc.name: lc for lc in scene.view_layers[layers0[0]].layer_collection.children}
     assert user_lc[RAIN_COLLECTION].exclude and user_lc[streaks.HOLDOUT_COLLECTION].exclude
     assert scene.cycles.transparent_max_bounces == max(bounces0, streaks.TRANSPARENT_BOUNCES)
+    # no Russian roulette inside the rain: alpha and emission stay in step (conventional test)
+    assert scene.cycles.min_transparent_bounces == streaks.TRANSPARENT_BOUNCES
     assert scene.render.use_lock_interface
     assert streaks.SHADOW_KEY in scene
     assert len(ob.data.polygons) >= streaks.MIN_CAPACITY
@@ -101,6 +104,7 @@ def test_build_and_remove_restore_the_scene(scene):
     assert scene.view_layers[layers0[0]].layer_collection.children["Reference"].exclude
     assert [vl.name for vl in scene.view_layers] == layers0
     assert scene.cycles.transparent_max_bounces == bounces0
+    assert scene.cycles.min_transparent_bounces == min_bounces0
     assert not scene.render.use_lock_interface
     assert not any(o.get(OWNED_KEY) for o in bpy.data.objects)
     assert RAIN_COLLECTION not in bpy.data.collections
@@ -271,13 +275,20 @@ def test_conventional_mode_is_constant_white_light(scene):
     d = api.streaks_for_frame(scene, 1)
     assert len(d["ids"]) > 10
     assert np.all(d["E_R"] == 6000.0) and d["light_source"] == "constant"
+    # The paper's earlier method: each streak blended at r = 0.5 (not drop_reflectance) with no
+    # Garg & Nayar time coverage, so alpha = 0.5 (D / width) x budget scale (1 here).
+    assert d["budget_scale"] == 1.0
+    np.testing.assert_allclose(d["opacity"], np.minimum(1, 0.5 * d["diameters"] / d["widths"]),
+                               rtol=1e-12)
     speed = np.linalg.norm(d["velocities"], axis=1)
-    np.testing.assert_allclose(d["opacity"], np.minimum(1, 0.5 * dr.time_coverage(
-        d["diameters"], speed, streaks.exposure(scene)) * d["diameters"] / d["widths"]))
+    a = dr.time_coverage(d["diameters"], speed, streaks.exposure(scene))
+    assert a.max() < 0.05  # what the physical method would have multiplied it by
     # Rendered: every pixel of the layer is e * alpha with e = k E / 110 (premultiplied).
     A = render_layer(scene, "/tmp/rain_test_conv.exr")
     e = 0.13 * 6000.0 / LUMINOUS_EFFICACY
-    assert A[..., 3].max() > 0.005
+    # the brightest pixel is close to the most opaque streak (not diluted by D / (v T) ~ 1%)
+    assert A[..., 3].max() > 0.25 * d["opacity"].max()
+    assert A[..., 3].max() <= 1.0
     np.testing.assert_allclose(A[..., :3], e * A[..., 3:4] * np.ones(3), atol=2e-5)
 
 
@@ -575,7 +586,9 @@ def test_composited_over_the_hazed_background(scene):
         vl.use = True
     api.remove_streaks(scene)
     bg = render("/tmp/rain_test_bg.exr")
-    assert S[..., 3].max() > 0.05
+    # a physical streak is a r D / w <= 0.033 x 0.5 opaque (D / (v T) <= 3.3% at 1/48 s);
+    # overlapping streaks add up (0.027 measured, no Russian roulette on transparent bounces)
+    assert S[..., 3].max() > 0.01
     pred = S[..., :3] + (1 - S[..., 3:4]) * bg[..., :3]
     np.testing.assert_allclose(full[..., :3], pred, rtol=1e-5, atol=1e-6)
     assert np.abs(full[..., :3] - bg[..., :3]).max() > 1e-3   # the streaks do show

@@ -262,6 +262,11 @@ def test_opacity_and_time_coverage():
     al = dr.streak_opacity(0.002, v, 0.004, 1 / 60, 0.5, 3.0)
     assert al == pytest.approx(a * 0.5 * 0.5 * 3.0)
     assert dr.streak_opacity(0.002, v, 0.002, 0.0, 1.0, 5.0) == 1.0
+    # Conventional (paper Fig. 5b): no time coverage, alpha = r (D / width) scale.
+    assert dr.streak_opacity(0.002, v, 0.004, 1 / 60, 0.5, 3.0, coverage=False) == \
+        pytest.approx(0.5 * 0.5 * 3.0)
+    assert dr.streak_opacity(0.002, v, 0.002, 1 / 60, 0.5, coverage=False) == 0.5
+    assert dr.streak_opacity(0.002, v, 0.002, 1 / 60, 0.5, 4.0, coverage=False) == 1.0
 
 
 def test_streak_quad_geometry():
@@ -311,8 +316,17 @@ def test_light_modes():
     K = dr.streak_layer(conv, c, 1.0, 0.02, sample_E=amap.sample)
     assert np.all(K["E_R"] == 8000.0) and K["light_source"] == "constant"
     speed = np.linalg.norm(K["velocities"], axis=1)
+    # r = 0.5 whatever drop_reflectance says, and no Garg & Nayar time coverage: 0.5 D / width
+    # (no drop budget binds here: scale 1), against the physical a r D / width.
+    assert K["budget_scale"] == 1.0
+    np.testing.assert_allclose(K["opacity"], 0.5 * K["diameters"] / K["widths"], rtol=1e-12)
     np.testing.assert_allclose(K["opacity"], dr.streak_opacity(
-        K["diameters"], speed, K["widths"], 0.02, 0.5))
+        K["diameters"], speed, K["widths"], 0.02, 0.5, coverage=False))
+    assert K["opacity"].max() == pytest.approx(0.5)   # drops wider than a pixel: exactly r
+    np.testing.assert_allclose(L["opacity"], np.minimum(1, 0.3 * dr.time_coverage(
+        L["diameters"], np.linalg.norm(L["velocities"], axis=1), 0.02)
+        * L["diameters"] / L["widths"]), rtol=1e-12)
+    assert L["opacity"].max() < 0.3 * 0.2      # D / (v T) < 0.2 for every drop at T = 0.02 s
     np.testing.assert_array_equal(K["ids"], L["ids"])
 
 
