@@ -8,8 +8,11 @@ Lambertian plane under it has radiance 10000 / 110 / pi = 28.9.
 
 The picture is exposed once, with the fixed EXPOSURE_EV (the scene's colour-management exposure,
 set by world.setup_sky_world and restored by world.restore_world): 28.9 * 2^-5 = 0.90, so a white
-plane under a 10 klx sky is near white on screen. The exposure never follows the rain rate or the
-sky illuminance, so a darker sky or heavier rain really renders darker.
+plane under 10 klx of open-sky light is near white on screen. The world is attenuated by the rain
+layer like the map (world.py, sky.sky_transmittance): with the 'PHYSICAL' method the plane is lit
+by sky.open_sky_illuminance(ground_level), e.g. 0.46 E without rain, 0.22 E at 4 mm/h. The
+exposure never follows the rain rate or the sky illuminance, so a darker sky or heavier rain
+really renders darker (a scene may pick its own fixed exposure once, as the demo does).
 
 Colour-management exposure does not change the linear pixels of an OPEN_EXR render (checked in
 tests/blender/test_world.py), so measured EXR values are radiances in these units.
