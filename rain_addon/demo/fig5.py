@@ -5,16 +5,26 @@ white light on every streak, r = 0.5, no haze), (c) the proposed method in heavy
 proposed method at the paper's 4 mm/h. Everything goes through rain_addon.api and Scene.rain;
 this module only sets the scene up, renders with Cycles on the CPU, and measures.
 
+Light and exposure: the world is the same light as the map (blender/world.py): the open
+street of (a) (no rain, the default 0.26/km aerosol) is lit by 0.46 E, (d) (4 mm/h) by 0.22 E,
+(c) (50 mm/h) by 0.05 E, while (b), the paper's earlier method with no rain model, has the
+unattenuated sky E. All four images share ONE film exposure, DEMO_EXPOSURE_EV, a photographer's
+choice made once for (a): never per image or rain rate, so heavier rain really renders darker
+(and (b), lit by the full sky, comes out a stop brighter than (a)).
+
 Written to out_dir: fig5_a..d.png, fig5_contact_sheet.png (2x2 with captions),
 fig5_c_streak_light.png (a diagnostic: every streak of (c)'s frame 1 as a line coloured by its
-E_R, since the composited streaks are faint), animation_c/c_0001.png... (frames of (c)),
+E_R over (a)'s darkened picture of the same frame, since (c)'s composited streaks are faint:
+time coverage D / (v T) ~ 1.5% at 1/48 s), animation_c/c_0001.png... (frames of (c)),
 summary.json and summary.txt (bake time and error estimate per bake, drops per frame, per-frame
 wall and CPU seconds of background, haze and streaks, and the measured checks: mean luminance,
-the far building's window contrast and the sky above it, E_R by the arcade and in the open).
+the far building's window and RMS contrast and the sky above it, E_R by the arcade and in the
+open, and how many of (c)'s pixels the streak layer changes at all).
 
 Order of work: (a) first, with neither haze node nor streak layer (the background's cost);
 then (c)'s map, haze, one haze-only render for the timing, the streak layer, (c) and its
-animation; then (b) and (d) (its own bake). ~75 s at 640x360 on an idle 2-core machine.
+animation; then (b) and (d) (its own bake). ~75 s at 640x360 on an idle 2-core machine
+(~200 s measured on a shared one).
 """
 
 from __future__ import annotations
@@ -50,6 +60,12 @@ HEAVY_RAIN = 50.0
 MODERATE_RAIN = 4.0
 #: Unobstructed overcast sky (lux): the AIJ "normal overcast day".
 SKY_LUX = 15000.0
+#: The demo's one film exposure (view exposure, stops) for all four images, set after
+#: api.setup_sky_world (which sets photometry.EXPOSURE_EV = -5, exposed for a white plane under
+#: the full 10 klx sky). Chosen once for (a): its open street gets 0.46 x 15 klx = 6.9 klx, a
+#: white plane 6900 / (110 pi) = 20 W m^-2 sr^-1, 1.25 after -4 EV, so under AgX the plaster
+#: (albedo 0.55) is a light tone and the asphalt (0.10) a dark one; one stop more than -5 EV.
+DEMO_EXPOSURE_EV = -4.0
 #: Map lattice spacing (m). The streaks' near region is only a few metres deep at these
 #: resolutions (a 6 mm drop covers one pixel at 3.7 m at 640 px), so a fine lattice is cheap
 #: and resolves the eaves of the arcade.
@@ -238,11 +254,25 @@ def _under_cover(P: np.ndarray) -> np.ndarray:
     return arc | sh_
 
 
+def streak_visibility(with_streaks: np.ndarray, without: np.ndarray) -> dict:
+    """How much the streak layer changes a picture: the share of pixels whose 8-bit value
+    changes (by >= 1/255 in any channel), and the mean and largest change of display value, for
+    the left (open street) and right (arcade side) halves and the whole frame."""
+    dv = np.abs(np.asarray(with_streaks, np.float64) - np.asarray(without, np.float64)).max(axis=2)
+    w = dv.shape[1]
+    out = {}
+    for name, part in (("all", dv), ("left", dv[:, : w // 2]), ("right", dv[:, w // 2:])):
+        out[name] = {"changed_frac": float((part >= 0.5 / 255).mean()),
+                     "mean_change": float(part.mean()), "max_change": float(part.max())}
+    return out
+
+
 def streak_light_figure(scene, base: np.ndarray, path: str, frame: int = 1) -> dict:
-    """A diagnostic picture of what the streaks are lit by: (c)'s frame darkened, each streak of
-    the frame drawn as a 1-pixel line from its start to its end over the shutter, coloured by
-    its E_R from blue (the frame's dimmest streak) to yellow (its brightest). The composited
-    streaks are faint (time coverage D / (v T) ~ 1%), this shows where they are dim or bright."""
+    """A diagnostic picture of what the streaks are lit by: a darkened picture of the frame
+    (the demo passes (a), same camera and frame, as (c) itself is dark), each streak of the
+    frame drawn as a 1-pixel line from its start to its end over the shutter, coloured by its
+    E_R from blue (the frame's dimmest streak) to yellow (its brightest). The composited
+    streaks are faint (time coverage D / (v T) ~ 1.5%), this shows where they are dim or bright."""
     from .. import api
     from ..blender.camera import camera_model
     scene.frame_set(frame)
@@ -317,6 +347,7 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
     scene.rain.sky_illuminance = SKY_LUX
     scene.rain.lattice_spacing = LATTICE_SPACING
     api.setup_sky_world(scene)
+    scene.view_settings.exposure = DEMO_EXPOSURE_EV  # one exposure for all four (see above)
     # The overcast sky is smooth and fills half the view: BSDF sampling alone finds it with
     # less noise and time than the world's importance map (measured: 3.0 s against 21.5 s at
     # 640x360, 16 samples). An unbiased choice of sampling only; the world is the add-on's.
@@ -330,6 +361,8 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
     summary = {"quality": asdict(q), "sky_illuminance_lux": SKY_LUX,
                "lattice_spacing_m": LATTICE_SPACING, "triangles": info["triangles"],
                "build_s": t_build, "cases": {}, "far_building_box": box,
+               "exposure_ev": DEMO_EXPOSURE_EV,
+               "view_transform": scene.view_settings.view_transform,
                "sky_box": sky_box(box)}
     cases = {key: {"caption": cap, "settings": dict(st)} for key, cap, st in CASES}
     images = {}
@@ -355,16 +388,20 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
     _apply(scene, cases["c"]["settings"])
     summary["bake"] = cases["c"]["bake"] = _bake(scene)
     api.build_haze(scene)
-    t_haze = None
+    t_haze = haze_only = None
     if q.timing_renders:     # (c)'s haze without the streak layer, for the per-frame costs
         scene.frame_set(1)
-        t_haze = _render(scene, os.path.join(out_dir, "timing_haze_only.png"))
-        os.remove(os.path.join(out_dir, "timing_haze_only.png"))
+        hp = os.path.join(out_dir, "timing_haze_only.png")
+        t_haze = _render(scene, hp)
+        haze_only = load_png(hp)
+        os.remove(hp)
     api.build_streaks(scene)
     _streak_layer_quality(scene)
     render_case("c")
+    if haze_only is not None:
+        summary["streak_visibility_c"] = streak_visibility(images["c"], haze_only)
     summary["streak_light_figure"] = streak_light_figure(
-        scene, images["c"], os.path.join(out_dir, "fig5_c_streak_light.png"))
+        scene, images["a"], os.path.join(out_dir, "fig5_c_streak_light.png"))
     summary["frame_costs"] = _frame_costs(scene, cases, t_haze)
     summary["animation"] = _animation(scene, out_dir, q)
     render_case("b")                      # conventional: no map needed
@@ -405,6 +442,14 @@ def checks(s: dict) -> dict:
             a["far_window_contrast"], 1e-12)
         out["far_window_contrast_d_over_a"] = d["far_window_contrast"] / max(
             a["far_window_contrast"], 1e-12)
+        # RMS contrast (std / mean): the fading by the haze alone, not the darker light
+        out["far_rms_contrast_c_over_a"] = c["far_rms_contrast"] / max(
+            a["far_rms_contrast"], 1e-12)
+        out["far_rms_contrast_d_over_a"] = d["far_rms_contrast"] / max(
+            a["far_rms_contrast"], 1e-12)
+    for k in "bcd":
+        out[f"mean_luminance_{k}_over_a"] = s["cases"][k]["mean_luminance"] / max(
+            a["mean_luminance"], 1e-12)
     dc = c.get("drops_frame1", {})
     out["drops_under_cover_c"] = dc.get("drops_under_cover")
     if "E_R_near_arcade_lux" in dc and "E_R_open_lux" in dc:
@@ -442,8 +487,8 @@ def _probe_lux(scene, probes: dict) -> dict:
 
 def _open_sky_lux(scene, z: float = 1.6) -> float:
     """E_h (lux) of the open, unobstructed sky at height z with the scene's rain and aerosol:
-    what the map and the streaks take as the open sky (the world lights Cycles with
-    sky_illuminance whatever the rain)."""
+    what the map, the streaks and (for the PHYSICAL method) the world take as the open sky;
+    the CONVENTIONAL world lights Cycles with the full sky_illuminance."""
     from .. import api
     from ..physics.sky import open_sky_illuminance
     return float(open_sky_illuminance(np.array([z]), api.params_from_scene(scene))[0])
@@ -541,7 +586,15 @@ def format_summary(s: dict) -> str:
         L.append(f"animation of (c): frames {a['frames'][0]}-{a['frames'][1]}, "
                  f"{np.mean(ft) if ft else nan:.2f} s per frame, drops per frame "
                  f"{min(n) if n else 0}-{max(n) if n else 0}")
-    L.append("open-sky E_h at 1.6 m (map and streaks) / sky_illuminance (world): "
+    L.append(f"one film exposure for all four: {s.get('exposure_ev', nan):+g} EV "
+             f"({s.get('view_transform', '?')})")
+    sv = s.get("streak_visibility_c")
+    if sv:
+        L.append("streak layer in (c), pixels it changes in the 8-bit PNG (left/open, "
+                 "right/arcade side): " + ", ".join(
+                     f"{k} {100 * sv[k]['changed_frac']:.1f}% (max {255 * sv[k]['max_change']:.0f}"
+                     "/255)" for k in ("all", "left", "right")))
+    L.append("open-sky E_h at 1.6 m (world of PHYSICAL, map, streaks) / sky_illuminance: "
              + ", ".join(f"({k}) {c['open_sky_lux'] / s['sky_illuminance_lux']:.3f}"
                          for k, c in s["cases"].items() if "open_sky_lux" in c))
     ch = s.get("checks", {})
