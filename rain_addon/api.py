@@ -36,7 +36,7 @@ def params_from_scene(scene=None) -> RainParams:
     """Scene.rain as a validated RainParams (raises RainError on NaN or out-of-range values)."""
     s = _scene(scene).rain
     return RainParams(
-        rain_rate=s.rain_rate, sky_illuminance=s.sky_illuminance,
+        rain_rate=s.rain_rate, sky_illuminance=s.sky_illuminance, sky_reference=s.sky_reference,
         aerosol_extinction=s.aerosol_extinction, extinction_model=s.extinction_model,
         extinction_a=s.extinction_a, extinction_b=s.extinction_b,
         extinction_linear=s.extinction_linear, cloud_base_model=s.cloud_base_model,

@@ -31,6 +31,13 @@ class RainSettings(bpy.types.PropertyGroup):
         "E_soc: horizontal illuminance of the unobstructed overcast sky, in lux. Sets the "
         "brightness of the whole picture: 2000 very dark, 5000 dark, 15000 normal overcast day",
         10000.0, min=0.0, max=200000.0, soft_min=500.0, soft_max=30000.0, step=10000, precision=0)
+    sky_reference: EnumProperty(
+        name="Measured At", description="Where the sky illuminance is measured",
+        items=[("GROUND", "Dry Ground", "What open ground receives on a dry overcast day (a lux "
+                "meter, the presets); rain then dims it"),
+               ("CLOUD_BASE", "Cloud Base", "The sky on the cloud/rain boundary (the paper read "
+                "literally): even a dry day's ground gets less, through the aerosol")],
+        default="GROUND", update=_changed)
     ground_albedo: _f(
         "Ground Albedo", "Reflectance of the ground the world shows below the horizon: a brighter "
         "ground brightens what the scene reflects from below",

@@ -73,7 +73,7 @@ def open_sky_label(p) -> str:
 #: RainSettings later and not placed in a section shows up here, so no setting is unreachable.
 _MAP_PANEL_EXTRA = True
 _PLACED = {
-    "sky_illuminance", "ground_albedo", "cloud_base_model", "cloud_base_height", "ground_level",
+    "sky_illuminance", "sky_reference", "ground_albedo", "cloud_base_model", "cloud_base_height", "ground_level",
     "rain_rate", "aerosol_extinction", "extinction_model", "extinction_a", "extinction_b",
     "extinction_linear", "wind", "use_haze", "use_streaks", "method", "streak_light",
     "drop_reflectance", "drop_k", "drop_min_diameter", "drop_max_diameter", "drop_budget",
@@ -138,6 +138,7 @@ class RAIN_PT_sky(_RainPanel, bpy.types.Panel):
         layout.menu("RAIN_MT_sky_presets", text="Overcast Sky Presets", icon="PRESET")
         col = layout.column()
         col.prop(s, "sky_illuminance")
+        col.prop(s, "sky_reference")
         col.prop(s, "ground_albedo")
         col.separator()
         col.prop(s, "cloud_base_model")

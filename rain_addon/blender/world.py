@@ -67,11 +67,14 @@ def sky_values(p) -> tuple[float, float, float]:
 
     'PHYSICAL': L_h = 3 E / (7 pi 110), sigma H = extinction_per_m * cloud_base_height (the sky
     shows L_h (1 + 2 z) exp(-sigma H / max(z, 1e-6))), L_ground = albedo E_open / (pi 110) with
-    E_open = open_sky_illuminance(ground_level). 'CONVENTIONAL': sigma H = 0, E_open = E.
+    E_open = open_sky_illuminance(ground_level) and L_h from the boundary sky E_cloud
+    (sky.cloud_base_illuminance). 'CONVENTIONAL': sigma H = 0, E_open = E.
     """
-    L_h, L_g = sky_radiances(p.sky_illuminance, p.ground_albedo)
     if p.method == "CONVENTIONAL":
+        L_h, L_g = sky_radiances(p.sky_illuminance, p.ground_albedo)
         return L_h, 0.0, L_g
+    # The boundary sky (E_cloud, see sky.cloud_base_illuminance) seen through the rain layer.
+    L_h, _ = sky_radiances(sky.cloud_base_illuminance(p), p.ground_albedo)
     depth = float(sky.extinction_per_m(p) * sky.cloud_base_height(p))
     E_open = float(sky.open_sky_illuminance(p.ground_level, p)[0])
     return L_h, depth, float(photometry.lambertian_radiance(E_open, p.ground_albedo))

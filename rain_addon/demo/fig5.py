@@ -5,12 +5,12 @@ white light on every streak, r = 0.5, no haze), (c) the proposed method in heavy
 proposed method at the paper's 4 mm/h. Everything goes through rain_addon.api and Scene.rain;
 this module only sets the scene up, renders with Cycles on the CPU, and measures.
 
-Light and exposure: the world is the same light as the map (blender/world.py): the open
-street of (a) (no rain, the default 0.26/km aerosol) is lit by 0.46 E, (d) (4 mm/h) by 0.22 E,
-(c) (50 mm/h) by 0.05 E, while (b), the paper's earlier method with no rain model, has the
-unattenuated sky E. All four images share ONE film exposure, DEMO_EXPOSURE_EV, a photographer's
-choice made once for (a): never per image or rain rate, so heavier rain really renders darker
-(and (b), lit by the full sky, comes out a stop brighter than (a)).
+Light and exposure: the world is the same light as the map (blender/world.py). E_soc is what
+the open ground gets on a dry day (sky_reference 'GROUND'), so the open street of (a) (no rain)
+is lit by E, (d) (4 mm/h) by 0.48 E, (c) (50 mm/h) by 0.11 E, and (b), the paper's earlier
+method with no rain model, by E too. All four images share ONE film exposure, DEMO_EXPOSURE_EV,
+the add-on's fixed exposure: never per image or rain rate, so heavier rain really renders
+darker.
 
 Written to out_dir: fig5_a..d.png, fig5_contact_sheet.png (2x2 with captions),
 fig5_c_streak_light.png (a diagnostic: every streak of (c)'s frame 1 as a line coloured by its
@@ -60,12 +60,11 @@ HEAVY_RAIN = 50.0
 MODERATE_RAIN = 4.0
 #: Unobstructed overcast sky (lux): the AIJ "normal overcast day".
 SKY_LUX = 15000.0
-#: The demo's one film exposure (view exposure, stops) for all four images, set after
-#: api.setup_sky_world (which sets photometry.EXPOSURE_EV = -5, exposed for a white plane under
-#: the full 10 klx sky). Chosen once for (a): its open street gets 0.46 x 15 klx = 6.9 klx, a
-#: white plane 6900 / (110 pi) = 20 W m^-2 sr^-1, 1.25 after -4 EV, so under AgX the plaster
-#: (albedo 0.55) is a light tone and the asphalt (0.10) a dark one; one stop more than -5 EV.
-DEMO_EXPOSURE_EV = -4.0
+#: The demo's one film exposure (view exposure, stops) for all four images: the add-on's fixed
+#: photometry.EXPOSURE_EV = -5 that api.setup_sky_world sets. (a)'s open street gets 15 klx, a
+#: white plane 15000 / (110 pi) = 43 W m^-2 sr^-1, 1.36 after -5 EV, so under AgX the plaster
+#: (albedo 0.55) is a light tone and the asphalt (0.10) a dark one.
+DEMO_EXPOSURE_EV = -5.0
 #: Map lattice spacing (m). The streaks' near region is only a few metres deep at these
 #: resolutions (a 6 mm drop covers one pixel at 3.7 m at 640 px), so a fine lattice is cheap
 #: and resolves the eaves of the arcade.

@@ -19,6 +19,7 @@ class RainParams:
 
     rain_rate: float = 4.0                 # R, mm/h
     sky_illuminance: float = 10000.0       # E_soc, lux, unobstructed overcast sky
+    sky_reference: str = "GROUND"          # E_soc at the dry ground ('GROUND') or the cloud base
     aerosol_extinction: float = 0.26       # sigma_par, 1/km (15 km Koschmieder visibility)
     extinction_model: str = "POWER"        # 'POWER': a*R^b (Weber 2015); 'LINEAR': sigma_rain*R (paper)
     extinction_a: float = 0.312            # 1/km
@@ -56,8 +57,8 @@ class RainParams:
 
 #: The fields an ambient-light map depends on.
 MAP_FIELDS = (
-    "rain_rate", "sky_illuminance", "aerosol_extinction", "extinction_model", "extinction_a",
-    "extinction_b", "extinction_linear", "cloud_base_model", "cloud_base_height", "ground_level",
+    "rain_rate", "sky_illuminance", "sky_reference", "aerosol_extinction", "extinction_model",
+    "extinction_a", "extinction_b", "extinction_linear", "cloud_base_model", "cloud_base_height", "ground_level",
     "lattice_spacing", "direction_count", "seed", "map_mode",
 )
 
@@ -84,6 +85,7 @@ _LIMITS = {
 }
 
 _CHOICES = {
+    "sky_reference": ("GROUND", "CLOUD_BASE"),
     "extinction_model": ("POWER", "LINEAR"),
     "cloud_base_model": ("POWER", "FIXED"),
     "streak_light": ("PER_DROP", "CENTER"),

@@ -7,6 +7,7 @@ unless a name ends in ``_km``. Sources: CIE S 011/E:2003 (overcast sky); Weber e
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -109,23 +110,48 @@ def sky_transmittance(dir_z, p: RainParams, z=None) -> np.ndarray:
     return np.array(np.broadcast_to(out, shape))
 
 
-def open_sky_illuminance(z, p: RainParams, n_quad: int = 256) -> np.ndarray:
-    """E_h (lux) of an unobstructed point at height z: the attenuated sky integrated in closed form
-    over azimuth and by Gauss-Legendre over the zenith angle (exactly E when sigma = 0).
-
-    Used where no ray can hit anything ("no rays where the answer is known").
-    """
+def _open_fraction(z, p: RainParams, n_quad: int = 256) -> np.ndarray:
+    """E_open / E_cloud: the fraction of the boundary sky's illuminance an unobstructed point at
+    height z receives through the rain layer (1 exactly when sigma = 0)."""
     z = np.atleast_1d(np.asarray(z, dtype=np.float64))
     sigma = extinction_per_m(p)
-    E = p.sky_illuminance
     if sigma <= 0.0:
-        return np.full(z.shape, float(E))
+        return np.ones(z.shape)
     H_abs = p.ground_level + cloud_base_height(p)
     # E = int_0^1 L(mu) tau(mu) mu dmu * 2 pi, mu = cos(zenith) = sin(altitude)
     mu, w = _gauss_legendre_01(n_quad)
-    L = overcast_luminance(mu, E)
+    L = overcast_luminance(mu, 1.0)
     tau = transmittance(z[:, None], mu[None, :], sigma, H_abs)
     return 2.0 * np.pi * (tau * (L * mu * w)[None, :]).sum(axis=1)
+
+
+def cloud_base_illuminance(p: RainParams) -> float:
+    """E_cloud (lux): the illuminance of the CIE sky on the cloud/rain boundary, whose luminance
+    L_z = 9 E_cloud / (7 pi) the rain layer then attenuates.
+
+    ``sky_reference`` says what the user's sky_illuminance E_soc means:
+    'GROUND' (default): the horizontal illuminance an unobstructed surface at ground level gets
+    on a dry overcast day (rain_rate 0, aerosol only): a lux-meter reading, what design values
+    and the presets give. The boundary sky is scaled so that the dry open ground receives exactly
+    E_soc, and rain then dims it (at the default aerosol: 0.48 E_soc at 4 mm/h, 0.11 at 50).
+    'CLOUD_BASE': E_soc is the boundary sky itself (the paper read literally): even a dry day's
+    ground then gets less than E_soc (0.46 E_soc at the default aerosol and 2 km cloud base).
+    """
+    E = float(p.sky_illuminance)
+    if p.sky_reference == "CLOUD_BASE" or E == 0.0:
+        return E
+    dry = dataclasses.replace(p, rain_rate=0.0)
+    return E / float(_open_fraction(p.ground_level, dry)[0])
+
+
+def open_sky_illuminance(z, p: RainParams, n_quad: int = 256) -> np.ndarray:
+    """E_h (lux) of an unobstructed point at height z: the attenuated sky integrated in closed form
+    over azimuth and by Gauss-Legendre over the zenith angle (exactly E_soc when sigma = 0, and
+    at ground level on a dry day with sky_reference 'GROUND').
+
+    Used where no ray can hit anything ("no rays where the answer is known").
+    """
+    return cloud_base_illuminance(p) * _open_fraction(z, p, n_quad)
 
 
 @functools.lru_cache(maxsize=8)

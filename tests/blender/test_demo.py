@@ -202,17 +202,15 @@ def test_quick_demo_end_to_end(addon, tmp_path):
     c, d, a, b = (s["cases"][k] for k in "cdab")
     # One film exposure for all four (a photographer's choice for (a)), never per rain rate.
     assert s["exposure_ev"] == fig5.DEMO_EXPOSURE_EV
-    # The world is the map's light: the open street gets 0.460 E in (a) (no rain, 0.26/km
-    # aerosol), 0.222 E in (d) and 0.049 E in (c); the conventional (b) has the full sky E.
+    # The world is the map's light: E_soc is the dry open ground's light, so the open street
+    # gets E in (a) (no rain), 0.222/0.460 = 0.482 E in (d) and 0.049/0.460 = 0.106 E in (c);
+    # the conventional (b) has the full sky E too, plus its bright streaks.
     o = {k: s["cases"][k]["open_sky_lux"] / fig5.SKY_LUX for k in "acd"}
-    np.testing.assert_allclose([o["a"], o["d"], o["c"]], [0.460, 0.222, 0.049], atol=1e-3)
-    assert c["mean_luminance"] < d["mean_luminance"] < a["mean_luminance"] < b["mean_luminance"]
-    # Light ratios 0.222 / 0.460 = 0.48 and 0.049 / 0.460 = 0.11 (plus the airlight; the AgX
-    # curve bends them: measured 0.49 and 0.09 here, 0.45 and 0.08 at 640x360); (b)'s light is
-    # 1 / 0.46 = 2.2 times (a)'s (measured 2.0 here, 2.5 at 640x360 with the streaks).
+    np.testing.assert_allclose([o["a"], o["d"], o["c"]], [1.0, 0.482, 0.106], atol=2e-3)
+    assert c["mean_luminance"] < d["mean_luminance"] < a["mean_luminance"] <= b["mean_luminance"]
+    # Light ratios 0.48 and 0.11 (plus the airlight; the AgX curve bends them).
     assert 0.3 < d["mean_luminance"] / a["mean_luminance"] < 0.7
     assert c["mean_luminance"] / a["mean_luminance"] < 0.2
-    assert b["mean_luminance"] > 1.5 * a["mean_luminance"]
     # The far building (250 m): haze scales its window contrast by e^(-sigma d), 0.32 at 50 mm/h
     # and 0.77 at 4 mm/h (power law + 0.26/km aerosol), and the darker light scales it too;
     # its RMS contrast (std / mean) drops by the haze alone: about T / (T + (1 - T) A / I0),

@@ -139,8 +139,9 @@ def test_every_setting_is_drawn_with_a_unit_and_tooltip(scene):
     assert f"Extinction {sigma:.3f} /km, visibility {3.912 / sigma:,.1f} km" in \
         logs["Rain"]["labels"]
     assert f"Cloud base {1500 * 4.0 ** -0.28:,.0f} m above ground" in logs["Sky"]["labels"]
-    # the open sky at street level under 4 mm/h: 0.2211 of the default 10 klx (test_sky.py)
-    assert "Open sky at ground: 2,211 lux" in logs["Sky"]["labels"]
+    # the open sky at street level under 4 mm/h: 0.2211 / 0.4604 of the dry day's 10 klx
+    # (test_sky.py: E_soc is measured on dry ground by default)
+    assert "Open sky at ground: 4,803 lux" in logs["Sky"]["labels"]
 
 
 def test_menus_draw_every_preset(scene):

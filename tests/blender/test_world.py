@@ -30,7 +30,8 @@ def _expected(scene):
     if p.method == "CONVENTIONAL":
         return 3 * E / (7 * np.pi) / 110, 0.0, p.ground_albedo * E / np.pi / 110
     E_open = sky.open_sky_illuminance(p.ground_level, p)[0]
-    return (3 * E / (7 * np.pi) / 110, sky.extinction_per_m(p) * sky.cloud_base_height(p),
+    Ec = sky.cloud_base_illuminance(p)  # the boundary sky the rain layer dims
+    return (3 * Ec / (7 * np.pi) / 110, sky.extinction_per_m(p) * sky.cloud_base_height(p),
             p.ground_albedo * E_open / np.pi / 110)
 
 
@@ -47,12 +48,15 @@ def test_values_and_scale(scene):
     w = api.setup_sky_world(scene)
     assert w.name == wo.WORLD_NAME and scene.world == w
     L_h, L_g = _nodes(scene)
-    assert L_h == pytest.approx(3 * 7000 / (7 * np.pi) / 110, rel=1e-6)
+    # E_soc is the dry ground's light: the boundary sky is E_soc / 0.4604 (aerosol, 2 km base)
+    Ec = sky.cloud_base_illuminance(api.params_from_scene(scene))
+    assert Ec == pytest.approx(7000 / 0.4604, rel=1e-3)
+    assert L_h == pytest.approx(3 * Ec / (7 * np.pi) / 110, rel=1e-6)
     # 4 mm/h (default): sigma = (0.26 + 0.312 * 4^0.67) / 1000 per m, H = 1500 * 4^-0.28 m
     sigma = (0.26 + 0.312 * 4 ** 0.67) / 1000
     assert _depth(scene) == pytest.approx(sigma * 1500 * 4 ** -0.28, rel=1e-6)  # float32
-    # the ground is lit by the attenuated open sky: 0.221 E at 4 mm/h
-    assert L_g == pytest.approx(0.3 * 0.2211 * 7000 / np.pi / 110, rel=1e-3)
+    # the ground is lit by the attenuated open sky: 0.2211 / 0.4604 of E_soc at 4 mm/h
+    assert L_g == pytest.approx(0.3 * 0.2211 / 0.4604 * 7000 / np.pi / 110, rel=2e-3)
     assert scene.view_settings.exposure == ph.EXPOSURE_EV
 
 
@@ -62,8 +66,6 @@ def test_settings_update_without_rebuild(scene):
     ptrs = sorted(n.as_pointer() for n in nt.nodes)
     scene.rain.sky_illuminance = 2000.0
     scene.rain.ground_albedo = 0.1
-    L_h, L_g = _nodes(scene)
-    assert L_h == pytest.approx(3 * 2000 / (7 * np.pi) / 110, rel=1e-6)
     _check(scene)
     # every setting of the rain layer reaches the world's light
     steps = [("rain_rate", 50.0), ("aerosol_extinction", 1.5), ("extinction_model", "LINEAR"),
@@ -205,11 +207,12 @@ def test_white_plane_radiance_is_open_sky_E_over_110_pi(scene, tmp_path):
     expected = E / 110 / np.pi  # no extinction: the whole sky, E / (110 pi)
     assert px[..., :3].mean() == pytest.approx(expected, rel=0.02)
     assert px[..., :3].mean() == pytest.approx(float(ph.lambertian_radiance(E)), rel=0.02)
-    # 50 mm/h: the rain layer leaves 0.049 E on the ground, and the world gives that light
+    # 50 mm/h: the rain layer leaves 0.0488 / 0.4604 of the dry day's E on the ground, and the
+    # world gives that light
     scene.rain.rain_rate = 50.0
     scene.rain.aerosol_extinction = 0.26
     E_open = float(sky.open_sky_illuminance(0.0, api.params_from_scene(scene))[0])
-    assert E_open / E == pytest.approx(0.0488, abs=5e-4)
+    assert E_open / E == pytest.approx(0.0488 / 0.4604, rel=0.01)
     px2 = _render(scene, tmp_path / "plane2.exr")
     assert np.isfinite(px2).all()
     assert px2[..., :3].mean() == pytest.approx(E_open / 110 / np.pi, rel=0.02)
@@ -229,7 +232,7 @@ def test_sky_direction_zenith_horizon_and_ground(scene, tmp_path):
     cam = _cycles(scene, 9, 9, 1)
     api.setup_sky_world(scene)
     p = api.params_from_scene(scene)
-    L_h = 3 * E / (7 * np.pi) / 110
+    L_h = 3 * sky.cloud_base_illuminance(p) / (7 * np.pi) / 110
     E_open = sky.open_sky_illuminance(0.0, p)[0]
     cam.rotation_euler = (np.pi, 0.0, 0.0)  # looking up
     cam.data.angle = np.radians(1.0)

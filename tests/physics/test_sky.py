@@ -72,7 +72,7 @@ def test_open_sky_with_rain_matches_independent_integral():
     n = 200_000
     th = (np.arange(n) + 0.5) * (np.pi / 2) / n
     mu = np.cos(th)
-    L = sky.overcast_luminance(mu, p.sky_illuminance)
+    L = sky.overcast_luminance(mu, sky.cloud_base_illuminance(p))
     ref = 2 * np.pi * np.sum(L * np.exp(-sigma * H / mu) * mu * np.sin(th)) * (np.pi / 2) / n
     got = sky.open_sky_illuminance(0.0, p)[0]
     assert got == pytest.approx(ref, rel=1e-6)
@@ -97,9 +97,29 @@ def test_sky_transmittance_per_direction_is_the_maps_tau_and_integrates_to_open_
     dry = RainParams(rain_rate=0.0, aerosol_extinction=0.0)
     assert np.all(sky.sky_transmittance(np.array([0.0, 1e-9, 0.7]), dry) == 1.0)
     for q in (p, RainParams(rain_rate=4.0), RainParams(rain_rate=0.0)):
-        got = hemisphere_integral(lambda m: sky.overcast_luminance(m, q.sky_illuminance)
+        Ec = sky.cloud_base_illuminance(q)
+        got = hemisphere_integral(lambda m: sky.overcast_luminance(m, Ec)
                                   * sky.sky_transmittance(m, q))
         assert got == pytest.approx(sky.open_sky_illuminance(q.ground_level, q)[0], rel=1e-6)
-    # the documented open-sky fractions at the ground: 0.46, 0.22, 0.05 of E
-    fr = [sky.open_sky_illuminance(0.0, RainParams(rain_rate=R))[0] / 10000 for R in (0, 4, 50)]
+    # the documented open-sky fractions at the ground: 0.46, 0.22, 0.05 of the boundary sky
+    fr = [sky.open_sky_illuminance(0.0, RainParams(rain_rate=R, sky_reference="CLOUD_BASE"))[0]
+          / 10000 for R in (0, 4, 50)]
     np.testing.assert_allclose(fr, [0.46, 0.22, 0.05], atol=0.006)
+
+
+def test_sky_reference_ground_means_the_dry_open_ground_gets_E():
+    """'GROUND' (default): a lux-meter reading on a dry day; rain dims it by the ratio of the
+    attenuated to the dry sky. 'CLOUD_BASE': the boundary sky itself."""
+    dry = RainParams(rain_rate=0.0, sky_illuminance=15000.0)
+    assert sky.open_sky_illuminance(0.0, dry)[0] == pytest.approx(15000.0, rel=1e-12)
+    lit = RainParams(rain_rate=0.0, sky_illuminance=15000.0, sky_reference="CLOUD_BASE")
+    ratio = sky.open_sky_illuminance(0.0, lit)[0] / 15000.0
+    assert 0.4 < ratio < 0.5  # the aerosol over a 2 km base takes half
+    assert sky.cloud_base_illuminance(dry) == pytest.approx(15000.0 / ratio, rel=1e-12)
+    wet = RainParams(rain_rate=50.0, sky_illuminance=15000.0)
+    wet_lit = RainParams(rain_rate=50.0, sky_illuminance=15000.0, sky_reference="CLOUD_BASE")
+    assert sky.open_sky_illuminance(0.0, wet)[0] == pytest.approx(
+        sky.open_sky_illuminance(0.0, wet_lit)[0] / ratio, rel=1e-12)
+    # no extinction at all: both readings coincide, tau = 1
+    clear = RainParams(rain_rate=0.0, aerosol_extinction=0.0, sky_illuminance=15000.0)
+    assert sky.cloud_base_illuminance(clear) == 15000.0
