@@ -83,9 +83,13 @@ def street_points(n: int, bounds, boxes: np.ndarray, seed: int = 1) -> np.ndarra
     rng = np.random.default_rng([0x57, seed])
     lo, hi = (np.asarray(b, float) for b in bounds)
     out = []
-    while sum(len(o) for o in out) < n:
+    for _ in range(50):
         Q = lo + rng.random((2 * n, 3)) * (hi - lo)
         out.append(Q[~inside_boxes(Q, boxes)])
+        if sum(len(o) for o in out) >= n:
+            break
+    else:
+        raise ValueError("the bounds are (almost) all inside buildings")
     return np.concatenate(out)[:n]
 
 

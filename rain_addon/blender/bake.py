@@ -75,6 +75,8 @@ def bake_iter(scene, p: RainParams, bounds=None, spacing=None, directions=None):
         inside = blocked.all(axis=1) & (back.sum(axis=1) > 0.5 * M)
         valid[s:e] = ~inside
         yield e / n * 0.95, f"{e:,}/{n:,} points"
+    # ... and sideways: a point under a lone single-sided roof is not inside.
+    valid = ~confirm_inside(occ, P, ~valid)
     amap = AmbientMap(origin=origin, spacing=sp, E=E.reshape(shape), valid=valid.reshape(shape))
     # Check the interpolation at random points against direct casts: a measured error.
     rng = np.random.default_rng([p.seed, 7])
@@ -82,7 +84,7 @@ def bake_iter(scene, p: RainParams, bounds=None, spacing=None, directions=None):
     bq, backq = occ.visibility(Q, dirs)
     Eq, _ = illuminance(Q[:, 2], dirs, bq, p)
     Ei = amap.sample(Q)
-    ok = ~(bq.all(axis=1) & (backq.sum(axis=1) > 0.5 * M))  # no drops inside geometry
+    ok = ~confirm_inside(occ, Q, bq.all(axis=1) & (backq.sum(axis=1) > 0.5 * M))
     Es = max(p.sky_illuminance, 1e-12)
     interp_rms = float(np.sqrt(np.mean(((Ei - Eq)[ok] / Es) ** 2))) if ok.any() else 0.0
     qmc_rms = float(np.sqrt(np.nanmean((err[valid] / Es) ** 2))) if valid.any() else 0.0
@@ -104,6 +106,24 @@ def bake_iter(scene, p: RainParams, bounds=None, spacing=None, directions=None):
     }
     yield 1.0, "done"
     return amap
+
+
+#: Horizontal directions that confirm a point is inside closed geometry (horizontal: a floor
+#: coplanar with the ground would make downward rays ambiguous).
+_SIDE = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0],
+                  [0.6, 0.8, 0.0], [-0.6, -0.8, 0.0]])
+
+
+def confirm_inside(occ: Occluder, P: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """Of the points whose sky rays call them inside (all blocked, most from behind), those
+    whose horizontal rays are blocked, most from behind, too. A point under a lone single-sided
+    roof (normal up) sees only its back face above, but open sides: not inside."""
+    out = np.asarray(candidates, bool).copy()
+    idx = np.nonzero(out)[0]
+    if len(idx) and occ.bvh is not None:
+        b, bk = occ.visibility(np.asarray(P, np.float64)[idx], _SIDE)
+        out[idx] = b.all(axis=1) & (bk.sum(axis=1) > 0.5 * len(_SIDE))
+    return out
 
 
 #: Rays per second and core assumed when estimating a bake's time (measured: ~0.7-1.1 M/s).

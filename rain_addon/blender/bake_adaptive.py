@@ -16,13 +16,13 @@ import time
 
 import numpy as np
 
-from ..physics.adaptive_map import AdaptiveMap, refine_iter
+from ..physics.adaptive_map import AdaptiveMap, check_size, refine_iter
 from ..physics.directions import overcast_directions
 from ..physics.errors import RainError
 from ..physics.illuminance import illuminance
 from ..physics.params import MAP_FIELDS, RainParams
 from ..physics.sky import open_sky_illuminance
-from .bake import CHECK_POINTS, RAYS_PER_SECOND_PER_CORE, near_region_bounds
+from .bake import CHECK_POINTS, RAYS_PER_SECOND_PER_CORE, confirm_inside, near_region_bounds
 from .geometry import Occluder, geometry_digest, scene_triangles
 
 #: Defaults relative to the lattice spacing h: root cells 2h, finest cells h/8.
@@ -75,8 +75,15 @@ def evaluate(occ: Occluder, P: np.ndarray, dirs: np.ndarray, p: RainParams, work
         blocked[np.ix_(go, rest)] = b2
         back[np.ix_(go, rest)] = bk2
         rays[todo[go]] += (occ.rays_cast - n0) / len(go)
-    blocked[pre] = True  # inside: the rest of its rays would all be blocked too
-    inside = pre | (blocked.all(axis=1) & (back.sum(axis=1) > 0.5 * M))
+    inside = confirm_inside(occ, Pt, pre | (blocked.all(axis=1) & (back.sum(axis=1) > 0.5 * M)))
+    if np.any(pre & ~inside):  # under a lone roof after all: cast the rest of its rays
+        redo = np.nonzero(pre & ~inside)[0]
+        n0 = occ.rays_cast
+        b2, bk2 = occ.visibility(Pt[redo], dirs[rest], workers)
+        blocked[np.ix_(redo, rest)] = b2
+        back[np.ix_(redo, rest)] = bk2
+        rays[todo[redo]] += (occ.rays_cast - n0) / len(redo)
+    blocked[inside] = True  # inside: the rest of its rays would all be blocked too
     Et, et = illuminance(Pt[:, 2], dirs, blocked, p, E[todo])
     E[todo] = Et
     err[todo] = np.nan_to_num(et)
@@ -122,14 +129,14 @@ def _rays(occ, P, D, chunk=4096):
 def uniform_cost(occ, lo, hi, spacing: float, dirs, sample: int = 512, seed: int = 0) -> float:
     """Rays a uniform lattice of this spacing over [lo, hi] would cast (estimated from a random
     subset of its points): the adaptive bake's default budget."""
-    from ..physics.ambient_map import lattice_points, lattice_shape
+    from ..physics.ambient_map import lattice_shape
     shape = lattice_shape(lo, hi, spacing)
-    n = int(np.prod(shape))
-    rng = np.random.default_rng(seed)
-    idx = rng.choice(n, size=min(n, sample), replace=False)
-    P = lattice_points(np.asarray(lo, float), np.full(3, spacing), shape)[idx]
+    n = float(np.prod(np.asarray(shape, np.float64)))
     if occ.bvh is None:
         return 0.0
+    rng = np.random.default_rng(seed)
+    ijk = np.stack([rng.integers(0, k, sample) for k in shape], axis=1)
+    P = np.asarray(lo, float) + spacing * ijk
     return float(_rays(occ, P, dirs).mean() * n)
 
 
@@ -157,6 +164,7 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
         lo, hi = near_region_bounds(scene, p)
     else:
         lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
+    check_size(lo, hi, root, min_cell, p.max_lattice_points)
     if occluder is None:
         V, T = scene_triangles(scene)
         occ = Occluder(V, T)

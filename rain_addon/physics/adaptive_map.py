@@ -276,13 +276,30 @@ def plan(lo, hi, root: float, min_cell: float):
             raise RainError(f"adaptive map {name} must be a positive length, got {v}")
     if min_cell > root:
         raise RainError("adaptive map minimum cell must not exceed the root cell")
-    dims = np.maximum(np.ceil((hi - lo) / root - 1e-9).astype(np.int64), 1)
-    if float(np.prod(dims.astype(np.float64))) > 1e9:
-        raise RainError(f"the adaptive map would need {np.prod(dims.astype(float)):.3g} root "
-                        "cells: use a larger root cell or smaller bounds")
+    dimsf = np.maximum(np.ceil((hi - lo) / root - 1e-9), 1.0)
+    if float(np.prod(dimsf)) > 1e9:
+        raise RainError(f"the adaptive map would need {np.prod(dimsf):.3g} root cells: use a "
+                        "larger root cell or smaller bounds")
+    dims = dimsf.astype(np.int64)
     rvec = (hi - lo) / dims
     D = max(0, int(np.ceil(np.log2(rvec.max() / min_cell) - 1e-9)))
     return dims, rvec, D, lo
+
+
+def check_size(lo, hi, root: float, min_cell: float, max_points: int) -> None:
+    """Refuse (RainError) bounds whose root lattice alone exceeds max_points."""
+    if np.all(np.isfinite(np.r_[lo, hi])) and np.isfinite(root) and root > 0:
+        ext = np.asarray(hi, np.float64) - np.asarray(lo, np.float64)
+        nf = float(np.prod(np.maximum(np.ceil(ext / root - 1e-9), 1.0) + 1.0))
+        if nf > max_points:
+            raise RainError(f"the adaptive map would start with {nf:,.0f} root points, more "
+                            f"than the limit of {max_points:,}: use a larger root cell or "
+                            "smaller bounds")
+    dims = plan(lo, hi, root, min_cell)[0]
+    n_root = int(np.prod(dims + 1))
+    if n_root > max_points:
+        raise RainError(f"the adaptive map would start with {n_root:,} root points, more than "
+                        f"the limit of {max_points:,}: use a larger root cell or smaller bounds")
 
 
 def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: float = np.inf,
@@ -309,10 +326,7 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
     nf = dims * 2 ** D
     keys = _Keys(nf)
     unit = rvec / 2 ** D
-    n_root = int(np.prod(dims + 1))
-    if n_root > max_points:
-        raise RainError(f"the adaptive map would start with {n_root:,} root points, more than "
-                        f"the limit of {max_points:,}: use a larger root cell or smaller bounds")
+    check_size(lo, hi, root, min_cell, max_points)
     budget = np.inf if budget is None else float(budget)
     spent = 0.0
     last_cost = 1.0  # mean cost of a point at the latest level
