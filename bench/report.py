@@ -43,8 +43,9 @@ from rain_addon.physics.ambient_map import AmbientMap, lattice_points, lattice_s
 from rain_addon.physics.directions import (overcast_directions,  # noqa: E402
                                            uniform_random_directions)
 from rain_addon.physics.illuminance import illuminance  # noqa: E402
-from rain_addon.physics.sky import (cloud_base_height, extinction_per_m,  # noqa: E402
-                                    overcast_luminance, transmittance)
+from rain_addon.physics.sky import (cloud_base_height, cloud_base_illuminance,  # noqa: E402
+                                    extinction_per_m, open_sky_illuminance, overcast_luminance,
+                                    transmittance)
 
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 from city import build_city, reference  # noqa: E402
@@ -87,7 +88,7 @@ def uniform_random_E(occ, P, n, p, seed=0):
     blocked, _ = occ.visibility(P, d)
     tau = transmittance(P[:, 2][:, None], d[None, :, 2], extinction_per_m(p),
                         p.ground_level + cloud_base_height(p))
-    L = overcast_luminance(d[:, 2], p.sky_illuminance)
+    L = overcast_luminance(d[:, 2], cloud_base_illuminance(p))  # the boundary sky
     return (tau * ~blocked * (L * d[:, 2] * w)[None, :]).sum(axis=1)
 
 
@@ -97,9 +98,15 @@ def sampler_E(occ, P, n, p, seed=0):
     return illuminance(P[:, 2], d, blocked, p)[0]
 
 
+def e_ref(p) -> float:
+    """E of the error fractions: the open-sky illuminance at ground level in this rain (what an
+    unobstructed point gets; 'the foot of a long wall = E/2')."""
+    return float(open_sky_illuminance(p.ground_level, p)[0])
+
+
 def per_point(occ, P, Eref, p, counts_u, counts_s, repeats=1):
     """[(method, n, seconds, rms)] of direct casts at P."""
-    Es = p.sky_illuminance
+    Es = e_ref(p)
     rows = []
     for name, fn, counts in (("uniform random", uniform_random_E, counts_u),
                              ("default sampler", sampler_E, counts_s)):
@@ -119,15 +126,18 @@ def time_at(rows, method, target=TARGET_RMS):
     two counts around it, or extrapolation by a power law through the last two (flagged)."""
     r = sorted([(n, t, e) for m, n, t, e in rows if m == method])
     t = np.log([x[1] for x in r])
-    e = np.log([x[2] for x in r])
+    e = np.log([max(x[2], 1e-12) for x in r])
     for i in range(len(r) - 1):
         if e[i] >= np.log(target) >= e[i + 1]:
             f = (np.log(target) - e[i]) / (e[i + 1] - e[i])
             return float(np.exp(t[i] + f * (t[i + 1] - t[i]))), False
-    if e[-1] < np.log(target):  # already below at the smallest count: use the smallest
+    if e[0] < np.log(target):  # already below at the smallest count: an upper bound
         return float(np.exp(t[0])), False
-    k = (t[-1] - t[-2]) / (e[-1] - e[-2]) if e[-1] != e[-2] else np.inf
-    return float(np.exp(t[-1] + k * (np.log(target) - e[-1]))), True
+    # Not reached: extrapolate with a least-squares power law log t = a + k log e.
+    k, a = np.polyfit(e, t, 1)
+    if not k < 0:
+        return float("inf"), True
+    return float(np.exp(a + k * np.log(target))), True
 
 
 # --- Maps -------------------------------------------------------------------------------------
@@ -141,7 +151,7 @@ def uniform_lattice_random_dirs(occ, lo, hi, spacing, n, p):
     blocked, back = occ.visibility(P, d)
     tau = transmittance(P[:, 2][:, None], d[None, :, 2], extinction_per_m(p),
                         p.ground_level + cloud_base_height(p))
-    L = overcast_luminance(d[:, 2], p.sky_illuminance)
+    L = overcast_luminance(d[:, 2], cloud_base_illuminance(p))  # the boundary sky
     E = (tau * ~blocked * (L * d[:, 2] * w)[None, :]).sum(axis=1)
     valid = ~(blocked.all(axis=1) & (back.sum(axis=1) > 0.5 * n))
     m = AmbientMap(origin=np.asarray(lo, float), spacing=np.full(3, spacing),
@@ -159,15 +169,17 @@ def _run(it):
 
 
 def map_rows(sc, occ, lo, hi, P, Eref, p):
-    """[(method, seconds, points, rays, rms, p99, max, estimate)] of the maps at P."""
-    Es = p.sky_illuminance
+    """[(method, seconds, points, rays, rms, p99, max, estimate)] of the maps at P; the bake's
+    own estimate (a fraction of E_soc in .info) converted to a fraction of E_open too."""
+    Es = e_ref(p)
     out = []
 
     def add(name, m):
         e = np.abs(m.sample(P) - Eref) / Es
+        est = m.info.get("error_rms")
         out.append((name, m.info["bake_seconds"], m.info["points"], m.info.get("rays_cast"),
                     float(np.sqrt(np.mean(e ** 2))), float(np.percentile(e, 99)),
-                    float(e.max()), m.info.get("error_rms")))
+                    float(e.max()), None if est is None else est * p.sky_illuminance / Es))
 
     h = p.lattice_spacing
     add(f"uniform {h:g} m, uniform random dirs ({p.direction_count})",
@@ -355,9 +367,9 @@ def main(argv=None):
                "| directions | n | casting time (s) | RMS error (% of E) |",
                "|---|---:|---:|---:|"]
         sec += [f"| {m} | {n} | {t:.3f} | {e * 100:.3f} |" for m, n, t, e in rows]
-        sec += ["", f"Time to 0.5% RMS: uniform random {tu:.3f} s{' (extrapolated)' if xu else ''}"
-                f", default sampler {ts:.3f} s{' (extrapolated)' if xs else ''}: "
-                f"**{tu / ts:.1f}x** faster.", "",
+        sec += ["", f"Time to 0.5% RMS: uniform random {tu:.3g} s{' (extrapolated)' if xu else ''}"
+                f", default sampler {ts:.3g} s{' (extrapolated)' if xs else ''}: "
+                f"**{tu / ts:.3g}x** faster.", "",
                 "Maps, sampled at the same points:", "",
                 "| map | bake (s) | points | rays | RMS | p99 | max | bake's estimate |",
                 "|---|---:|---:|---:|---:|---:|---:|---:|"]
@@ -377,7 +389,8 @@ def main(argv=None):
     md = ["# Speed against error", "",
           f"Written by `bench/report.py{' --quick' if a.quick else ''}` on {os.cpu_count()} CPUs "
           f"in {time.perf_counter() - t_all:.0f} s (bpy {bpy.app.version_string}). Errors are "
-          "fractions of E_soc (the open-sky illuminance setting), measured at random points "
+          "fractions of E = E_open(ground), the illuminance an unobstructed point at ground "
+          "level gets in this rain (default settings: 4 mm/h), measured at random points "
           "outside geometry in each scene's map bounds. Times are wall-clock on a shared "
           "machine: compare them within one run.", "",
           "![RMS error against time per scene](report.png)", "",
@@ -390,7 +403,7 @@ def main(argv=None):
           "RMS, max | adaptive map: time, RMS, max (target <= uniform time, <= 1%, <= 5%) |",
           "|---|---:|---|---|"]
     for (name, tu, xu, ts, xs), (_, un, ad) in zip(speedups, adaptive_summary):
-        md.append(f"| {name} | {tu / ts:.1f}x{' (extrap.)' if xu or xs else ''} | "
+        md.append(f"| {name} | {tu / ts:.3g}x{' (extrap.)' if xu or xs else ''} | "
                   f"{un[1]:.2f} s, {un[4] * 100:.2f}%, {un[6] * 100:.1f}% | "
                   f"{ad[1]:.2f} s, {ad[4] * 100:.2f}%, {ad[6] * 100:.1f}% |")
     md += ["", "## Scenes", ""] + [s + "\n" for s in sections]

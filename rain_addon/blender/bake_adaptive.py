@@ -28,7 +28,7 @@ from .geometry import Occluder, geometry_digest, scene_triangles
 #: Defaults relative to the lattice spacing h: root cells 2h, finest cells h/8.
 ROOT_FACTOR = 2.0
 MIN_FACTOR = 1.0 / 8.0
-#: Split a cell when its coarse-fine difference exceeds this fraction of E_soc.
+#: Split a cell when its coarse-fine difference exceeds this fraction of E_open(ground).
 TOLERANCE = 0.01
 #: Cells larger than FORCE_SIZE * h with a point whose sky is more than FORCE_SHADE blocked are
 #: split whatever their indicator.
@@ -145,10 +145,11 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
               force_shade=None):
     """Generator: yields (fraction done, message) while baking; returns the AdaptiveMap.
 
-    tolerance: fraction of E_soc (default TOLERANCE); root / min_cell: cell sizes in m (default
-    ROOT_FACTOR and MIN_FACTOR times the lattice spacing). budget: rays the bake may cast while
-    refining; 'uniform' (default) is what a uniform lattice at the lattice spacing would cast
-    over the same bounds, None no limit. Nothing is stored here (see bake.store_map).
+    tolerance: fraction of E_open at ground level (default TOLERANCE); root / min_cell: cell
+    sizes in m (default ROOT_FACTOR and MIN_FACTOR times the lattice spacing). budget: rays
+    the bake may cast while refining; 'uniform' (default) is BUDGET times what a uniform
+    lattice at the lattice spacing would cast over the same bounds, None no limit. Nothing is
+    stored here (see bake.store_map).
     """
     t0 = time.perf_counter()
     M = int(p.direction_count if directions is None else directions)
@@ -173,7 +174,8 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
         occ = occluder
         gdig = getattr(occluder, "digest", "")
     dirs = overcast_directions(M, p.seed)
-    Es = max(p.sky_illuminance, 1e-12)
+    # The tolerance is a fraction of E_open at the ground: the largest E the map holds here.
+    Es = max(float(open_sky_illuminance(p.ground_level, p)[0]), 1e-12)
     ucost = uniform_cost(occ, lo, hi, h, dirs)
     seconds = ucost / (RAYS_PER_SECOND_PER_CORE * (os.cpu_count() or 1))
     if seconds > p.max_bake_minutes * 60.0:
