@@ -73,7 +73,8 @@ def open_sky_label(p) -> str:
 #: RainSettings later and not placed in a section shows up here, so no setting is unreachable.
 _MAP_PANEL_EXTRA = True
 _PLACED = {
-    "sky_illuminance", "sky_reference", "ground_albedo", "cloud_base_model", "cloud_base_height", "ground_level",
+    "sky_illuminance", "sky_reference", "ground_albedo", "cloud_base_model", "cloud_base_height",
+    "ground_level", "map_mode",
     "rain_rate", "aerosol_extinction", "extinction_model", "extinction_a", "extinction_b",
     "extinction_linear", "wind", "use_haze", "use_streaks", "method", "streak_light",
     "drop_reflectance", "drop_k", "drop_min_diameter", "drop_max_diameter", "drop_budget",
@@ -263,6 +264,7 @@ class RAIN_PT_map(_RainPanel, bpy.types.Panel):
             col.prop(s, "map_bounds_max")
         else:
             col.prop(s, "map_padding")
+        col.prop(s, "map_mode")
         col.prop(s, "lattice_spacing")
         col.prop(s, "direction_count")
         col.prop(s, "seed")
