@@ -24,6 +24,7 @@ from rain_addon import api  # noqa: E402
 from rain_addon.demo.street import build_street_scene  # noqa: E402
 from rain_addon.physics.directions import overcast_directions  # noqa: E402
 from rain_addon.physics.illuminance import illuminance  # noqa: E402
+from rain_addon.physics.sky import open_sky_illuminance  # noqa: E402
 
 REF_DIRECTIONS = 16384
 
@@ -79,23 +80,29 @@ def main() -> None:
         print(f"{M:>10} {np.sqrt(np.mean(d * d)) * 100:>8.3f} {np.abs(d).max() * 100:>8.3f} "
               f"{dt:>8.3f}")
 
-    print("\ndefault bake of the street (Scene.rain defaults, camera near region over the "
-          "frame range):")
-    t = time.perf_counter()
-    amap = api.bake_ambient_map(scene, progress=lambda f, m: None)
-    dt = time.perf_counter() - t
-    i = amap.info
-    blo, bhi = amap.bounds
-    Q = street_points(scene, occ, 400, blo, bhi, seed=5)
-    bq, _ = occ.visibility(Q, ref_dirs)
-    Eq, _ = illuminance(Q[:, 2], ref_dirs, bq, p)
-    d = (amap.sample(Q) - Eq) / Es
-    print(f"  lattice {amap.shape} = {i['points']:,} points x {i['directions']} directions, "
-          f"{i['rays_cast']:,} rays cast, {dt:.2f} s")
-    print(f"  measured error at {len(Q)} random points: RMS {np.sqrt(np.mean(d * d)) * 100:.3f}% "
-          f"of E, max {np.abs(d).max() * 100:.3f}%")
-    print(f"  the bake's own estimate: {i['error_rms'] * 100:.3f}% (sampling "
-          f"{i['error_sampling_rms'] * 100:.3f}%, interpolation {i['error_interp_rms'] * 100:.3f}%)")
+    E_open = float(open_sky_illuminance(0.0, p)[0])
+    for res in ((640, 360), (1920, 1080)):
+        scene.render.resolution_x, scene.render.resolution_y = res
+        print(f"\ndefault bake of the street at {res[0]}x{res[1]} (Scene.rain defaults: 2 m "
+              "lattice over the camera near region across the frame range):")
+        t = time.perf_counter()
+        amap = api.bake_ambient_map(scene, progress=lambda f, m: None)
+        dt = time.perf_counter() - t
+        i = amap.info
+        blo, bhi = amap.bounds
+        Q = street_points(scene, occ, 400, blo, bhi, seed=5)
+        bq, _ = occ.visibility(Q, ref_dirs)
+        Eq, _ = illuminance(Q[:, 2], ref_dirs, bq, p)
+        d = amap.sample(Q) - Eq
+        rms, mx = np.sqrt(np.mean(d * d)), np.abs(d).max()
+        print(f"  lattice {amap.shape} = {i['points']:,} points x {i['directions']} directions, "
+              f"{i['rays_cast']:,} rays cast, {dt:.2f} s")
+        print(f"  measured error at {len(Q)} random points: RMS {rms / Es * 100:.3f}% of E_soc "
+              f"({rms / E_open * 100:.3f}% of the open-sky E_open = {E_open:.0f} lux), max "
+              f"{mx / Es * 100:.3f}% of E_soc")
+        print(f"  the bake's own estimate: {i['error_rms'] * 100:.3f}% of E_soc (sampling "
+              f"{i['error_sampling_rms'] * 100:.3f}%, interpolation "
+              f"{i['error_interp_rms'] * 100:.3f}%)")
     rain_addon.unregister()
 
 

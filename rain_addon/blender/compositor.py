@@ -43,6 +43,7 @@ import numpy as np
 
 from ..physics import haze as hz
 from ..physics.errors import RainError
+from .nodes import math_node
 
 GROUP_NAME = "Ambient Rain Haze"
 TREE_NAME = "Ambient Rain Compositor"
@@ -90,17 +91,7 @@ def _build_group(ng) -> None:
     gi.location, go.location = (-900, 0), (700, 0)
 
     def math(op, a, b=None, loc=(0, 0), c=None):
-        n = N.new("ShaderNodeMath")
-        n.operation = op
-        n.location = loc
-        for i, v in enumerate((a, b, c)):
-            if v is None:
-                continue
-            if isinstance(v, (int, float)):
-                n.inputs[i].default_value = float(v)
-            else:
-                L.new(v, n.inputs[i])
-        return n.outputs[0]
+        return math_node(ng, op, a, b, c, loc)
 
     gt = math("GREATER_THAN", gi.outputs["Depth"], gi.outputs["Background Depth"], (-700, 100))
     d = math("MULTIPLY_ADD", gt, hz.BACKGROUND_DEPTH, (-550, 100), c=gi.outputs["Depth"])

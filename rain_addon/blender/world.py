@@ -40,6 +40,7 @@ import numpy as np
 
 from ..physics import photometry, sky
 from ..physics.errors import RainError
+from .nodes import math_node
 
 WORLD_NAME = "Ambient Rain Sky"
 OWNED_KEY = "ambient_rain_sky"
@@ -94,16 +95,7 @@ def _build(world) -> None:
     z = sep.outputs["Z"]
 
     def math(op, a, b, c=None):
-        n = N.new("ShaderNodeMath")
-        n.operation = op
-        for i, v in enumerate((a, b, c)):
-            if v is None:
-                continue
-            if isinstance(v, (int, float)):
-                n.inputs[i].default_value = float(v)
-            else:
-                L.new(v, n.inputs[i])
-        return n.outputs[0]
+        return math_node(nt, op, a, b, c)
 
     hv = N.new("ShaderNodeValue")
     hv.name = hv.label = HORIZON_NODE

@@ -1,0 +1,19 @@
+"""Small helpers for building node trees (compositor groups, world shaders)."""
+
+from __future__ import annotations
+
+
+def math_node(tree, op: str, a, b=None, c=None, loc=(0, 0)):
+    """A ShaderNodeMath doing ``op`` on inputs that are sockets (linked) or numbers (set);
+    returns its output socket."""
+    n = tree.nodes.new("ShaderNodeMath")
+    n.operation = op
+    n.location = loc
+    for i, v in enumerate((a, b, c)):
+        if v is None:
+            continue
+        if isinstance(v, (int, float)):
+            n.inputs[i].default_value = float(v)
+        else:
+            tree.links.new(v, n.inputs[i])
+    return n.outputs[0]
