@@ -76,15 +76,20 @@ def bake_iter(scene, p: RainParams, bounds=None, spacing=None, directions=None):
         valid[s:e] = ~inside
         yield e / n * 0.95, f"{e:,}/{n:,} points"
     # ... and sideways: a point under a lone single-sided roof is not inside.
-    valid = ~confirm_inside(occ, P, ~valid)
-    amap = AmbientMap(origin=origin, spacing=sp, E=E.reshape(shape), valid=valid.reshape(shape))
+    valid = ~confirm_inside(occ, P, ~valid, p.ground_level)
+    # Which lattice edges cross geometry (3 short segments a point): interpolation does not
+    # carry light through a roof or wall lying between two lattice points.
+    cut, _ = occ.visibility(P, np.eye(3), max_dist=spacing)
+    amap = AmbientMap(origin=origin, spacing=sp, E=E.reshape(shape), valid=valid.reshape(shape),
+                      links=~cut.reshape(shape + (3,)))
     # Check the interpolation at random points against direct casts: a measured error.
     rng = np.random.default_rng([p.seed, 7])
     Q = lo + rng.random((CHECK_POINTS, 3)) * (np.asarray(hi) - lo)
     bq, backq = occ.visibility(Q, dirs)
     Eq, _ = illuminance(Q[:, 2], dirs, bq, p)
     Ei = amap.sample(Q)
-    ok = ~confirm_inside(occ, Q, bq.all(axis=1) & (backq.sum(axis=1) > 0.5 * M))
+    ok = ~confirm_inside(occ, Q, bq.all(axis=1) & (backq.sum(axis=1) > 0.5 * M),
+                         p.ground_level)
     Es = max(p.sky_illuminance, 1e-12)
     interp_rms = float(np.sqrt(np.mean(((Ei - Eq)[ok] / Es) ** 2))) if ok.any() else 0.0
     qmc_rms = float(np.sqrt(np.nanmean((err[valid] / Es) ** 2))) if valid.any() else 0.0
@@ -112,17 +117,29 @@ def bake_iter(scene, p: RainParams, bounds=None, spacing=None, directions=None):
 #: coplanar with the ground would make downward rays ambiguous).
 _SIDE = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0],
                   [0.6, 0.8, 0.0], [-0.6, -0.8, 0.0]])
+_DOWN = np.array([[0.0, 0.0, -1.0]])
 
 
-def confirm_inside(occ: Occluder, P: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+def confirm_inside(occ: Occluder, P: np.ndarray, candidates: np.ndarray,
+                   ground_level: float | None = None) -> np.ndarray:
     """Of the points whose sky rays call them inside (all blocked, most from behind), those
-    whose horizontal rays are blocked, most from behind, too. A point under a lone single-sided
-    roof (normal up) sees only its back face above, but open sides: not inside."""
+    that are buried: their horizontal rays are blocked, most from behind, too (inside a closed
+    box), or, below ground_level, nothing faces them from below (under a single-sided ground
+    plane, whose back face is all they see above). A point under a lone single-sided roof
+    (normal up) also sees only back faces above, but has open sides: not inside."""
     out = np.asarray(candidates, bool).copy()
     idx = np.nonzero(out)[0]
     if len(idx) and occ.bvh is not None:
-        b, bk = occ.visibility(np.asarray(P, np.float64)[idx], _SIDE)
-        out[idx] = b.all(axis=1) & (bk.sum(axis=1) > 0.5 * len(_SIDE))
+        Pi = np.asarray(P, np.float64)[idx]
+        b, bk = occ.visibility(Pi, _SIDE)
+        boxed = b.all(axis=1) & (bk.sum(axis=1) > 0.5 * len(_SIDE))
+        underground = np.zeros(len(idx), bool)
+        if ground_level is not None:
+            low = Pi[:, 2] < ground_level
+            if low.any():
+                bd, bkd = occ.visibility(Pi[low], _DOWN)
+                underground[low] = ~(bd & ~bkd)[:, 0]
+        out[idx] = boxed | underground
     return out
 
 

@@ -155,7 +155,7 @@ class Occluder:
         t_exit = tmax.min(axis=2)
         return np.where(t_exit > t_enter, t_exit, 0.0)
 
-    def visibility_chunks(self, points, dirs, workers=None, chunk_rays=60_000):
+    def visibility_chunks(self, points, dirs, workers=None, chunk_rays=60_000, max_dist=None):
         """Yield (start, end, blocked, backface) per batch of points: blocked[i, j] is True
         when the ray from point i along dirs[j] hits geometry, backface when it hits a
         triangle from behind. Rays that cannot reach the geometry's box are not cast.
@@ -174,7 +174,7 @@ class Occluder:
         chunks = [(s, min(N, s + per)) for s in range(0, N, per)]
         workers = _worker_count(workers, N * M)
         global _JOB
-        _JOB = (self, Pl, D)
+        _JOB = (self, Pl, D, max_dist)
         pool = None
         try:
             if workers <= 1:
@@ -191,13 +191,13 @@ class Occluder:
                 pool.join()
             _JOB = None
 
-    def visibility(self, points, dirs, workers=None):
+    def visibility(self, points, dirs, workers=None, max_dist=None):
         """(blocked, backface) flags, both (N, M), for all rays at once."""
         P = np.asarray(points, np.float64).reshape(-1, 3)
         N, M = len(P), len(np.asarray(dirs).reshape(-1, 3))
         blocked = np.zeros((N, M), bool)
         back = np.zeros((N, M), bool)
-        for s, e, b, bf in self.visibility_chunks(P, dirs, workers):
+        for s, e, b, bf in self.visibility_chunks(P, dirs, workers, max_dist=max_dist):
             blocked[s:e] = b
             back[s:e] = bf
         return blocked, back
@@ -219,10 +219,12 @@ def _cast_chunk(span):
     """Cast the rays of points [s, e): the one per-ray Python loop of the add-on."""
     from mathutils import Vector
 
-    occ, Pl, D = _JOB
+    occ, Pl, D, max_dist = _JOB
     s, e = span
     P = Pl[s:e]
     dist = occ.candidate_distances(P, D)
+    if max_dist is not None:  # segments, not rays
+        dist = np.minimum(dist, max_dist)
     blocked = np.zeros(dist.shape, bool)
     back = np.zeros(dist.shape, bool)
     dirs_v = [Vector(d) for d in D]

@@ -44,6 +44,11 @@ class AmbientMap:
     E: np.ndarray                 # (nx, ny, nz) lux
     valid: np.ndarray             # (nx, ny, nz) bool; False inside closed geometry
     info: dict = dataclasses.field(default_factory=dict)  # bake time, error estimate, hashes
+    #: (nx, ny, nz, 3) bool or None: links[i, j, k, a] is True when the segment from the point to
+    #: its +a neighbour crosses no geometry. Interpolation then uses only the corners connected
+    #: to the query's nearest valid corner through open cell edges, so light does not leak
+    #: through a roof or wall lying between lattice points.
+    links: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -72,20 +77,32 @@ class AmbientMap:
         Vf = self.valid.ravel()
         sy, sz = shape[1] * shape[2], shape[2]
         base = i0[:, 0] * sy + i0[:, 1] * sz + i0[:, 2]
-        num = np.zeros(len(P))
-        den = np.zeros(len(P))
-        for dx in (0, 1):
-            wx = t[:, 0] if dx else 1.0 - t[:, 0]
-            for dy in (0, 1):
-                wy = t[:, 1] if dy else 1.0 - t[:, 1]
-                for dz in (0, 1):
-                    wz = t[:, 2] if dz else 1.0 - t[:, 2]
-                    idx = base + dx * sy + dy * sz + dz
-                    w = wx * wy * wz * Vf[idx]
-                    num += w * Ef[idx]
-                    den += w
-        out = np.divide(num, den, out=np.zeros_like(num), where=den > 1e-12)
-        return out
+        idx = np.empty((len(P), 8), np.int64)
+        w = np.empty((len(P), 8))
+        for c, (dx, dy, dz) in enumerate(_CORNERS):
+            idx[:, c] = base + dx * sy + dy * sz + dz
+            w[:, c] = ((t[:, 0] if dx else 1.0 - t[:, 0]) * (t[:, 1] if dy else 1.0 - t[:, 1])
+                       * (t[:, 2] if dz else 1.0 - t[:, 2]))
+        w *= Vf[idx]
+        if self.links is not None:
+            w *= self._connected(idx, w)
+        num = (w * Ef[idx]).sum(axis=1)
+        den = w.sum(axis=1)
+        return np.divide(num, den, out=np.zeros_like(num), where=den > 1e-12)
+
+    def _connected(self, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """(N, 8) mask of the cell corners reachable from each query's heaviest valid corner
+        through the cell's unobstructed edges (the cube graph has diameter 3)."""
+        Lf = self.links.reshape(-1, 3)
+        reach = np.zeros(w.shape, bool)
+        reach[np.arange(len(w)), np.argmax(w, axis=1)] = True
+        open_edges = [(a, b, Lf[idx[:, a], axis]) for a, b, axis in _EDGES]
+        for _ in range(3):
+            for a, b, ok in open_edges:
+                r = (reach[:, a] | reach[:, b]) & ok
+                reach[:, a] |= r
+                reach[:, b] |= r
+        return reach
 
     # Storage as plain arrays (an ID-property group inside the .blend)
     def to_dict(self) -> dict:
@@ -97,6 +114,8 @@ class AmbientMap:
             "E": np.ascontiguousarray(self.E, np.float32).ravel(),
             "valid": np.ascontiguousarray(self.valid, np.int32).ravel(),
             "info": dict(self.info),
+            **({} if self.links is None else
+               {"links": np.ascontiguousarray(self.links, np.int32).ravel()}),
         }
 
     @classmethod
@@ -108,7 +127,15 @@ class AmbientMap:
             E=np.array(d["E"], dtype=np.float64).reshape(shape),
             valid=np.array(d["valid"]).astype(bool).reshape(shape),
             info={k: _plain(v) for k, v in dict(d.get("info", {})).items()},
+            links=(np.array(d["links"]).astype(bool).reshape(shape + (3,))
+                   if "links" in d else None),
         )
+
+
+#: Cell corners (dx, dy, dz) and the 12 cell edges (corner a, corner b = a + axis, axis).
+_CORNERS = [(dx, dy, dz) for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]
+_EDGES = [(a, _CORNERS.index(tuple(c + (i == ax) for i, c in enumerate(_CORNERS[a]))), ax)
+          for a in range(8) for ax in range(3) if _CORNERS[a][ax] == 0]
 
 
 def _plain(v):

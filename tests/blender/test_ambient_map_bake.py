@@ -160,3 +160,34 @@ def test_bake_over_the_time_limit_is_refused(scene):
         api.bake_ambient_map(scene, bounds=((-6, -6, 0.5), (6, 6, 4.5)), spacing=0.5,
                              directions=1024)
     assert api.ambient_map(scene) is None
+
+
+def test_light_does_not_leak_through_a_slab_between_lattice_points(scene):
+    """A 0.2 m roof slab between two lattice levels: a point just under it interpolates only
+    the corners below (dark), a point just above only those above (open sky)."""
+    no_extinction(scene)
+    box(scene, "slab", (-20, -20, 2.9), (20, 20, 3.1))
+    amap = api.bake_ambient_map(scene, bounds=((-2, -2, 0.5), (2, 2, 5.5)), spacing=1.0,
+                                directions=64)
+    assert amap.links is not None and not amap.links[:, :, 2, 2].any()  # z 2.5 -> 3.5 cut
+    q = np.array([[0.3, -0.2, 2.8], [0.3, -0.2, 3.2]])
+    below, above = amap.sample(q)
+    direct = api.sky_illuminance(q, scene, directions=64)
+    assert below == pytest.approx(direct[0], abs=1e-6 * E) and below < 0.05 * E
+    assert above == pytest.approx(direct[1], rel=1e-6) and above == pytest.approx(E)
+    # without the links the slab would mix 70% of the sky into the point under it
+    from rain_addon.physics.ambient_map import AmbientMap
+    leaky = AmbientMap(amap.origin, amap.spacing, amap.E, amap.valid)
+    assert leaky.sample(q[:1])[0] > 0.25 * E
+
+
+def test_ground_corners_do_not_darken_drops_near_the_ground(scene):
+    """Lattice points below a single-sided ground plane see only its back face: buried, so a
+    point 5 cm above the ground is not pulled towards 0."""
+    no_extinction(scene)
+    from .scenes import plane
+    plane(scene, "ground", (-50, -50), (50, 50), 0.0)
+    amap = api.bake_ambient_map(scene, bounds=((-2, -2, -0.5), (2, 2, 1.5)), spacing=1.0,
+                                directions=64)
+    assert not amap.valid[:, :, 0].any() and amap.valid[:, :, 1:].all()
+    assert amap.sample(np.array([[0.2, 0.1, 0.05]]))[0] == pytest.approx(E)
