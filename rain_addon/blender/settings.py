@@ -100,7 +100,7 @@ class RainSettings(bpy.types.PropertyGroup):
                     unit="LENGTH", min=0.0, max=1000.0)
     lattice_spacing: _f(
         "Lattice Spacing", "Distance between map points. Smaller follows walls and eaves more "
-        "closely but bakes longer", 2.0, unit="LENGTH", min=0.0, max=10000.0, soft_min=0.1)
+        "closely but bakes longer", 0.5, unit="LENGTH", min=0.0, max=10000.0, soft_min=0.1)
     map_mode: EnumProperty(
         name="Map Type", description="How the ambient-light map places its points",
         items=[("UNIFORM", "Uniform Lattice", "A regular lattice at the lattice spacing"),

@@ -30,7 +30,7 @@ class RainParams:
     ground_level: float = 0.0              # m, world z of the ground the cloud base is measured from
     ground_albedo: float = 0.2             # world below the horizon (see blender/world.py)
     wind: tuple[float, float] = (0.0, 0.0)  # m/s, horizontal wind (paper's assumption 1)
-    lattice_spacing: float = 2.0           # m
+    lattice_spacing: float = 0.5           # m (the near region is only metres deep)
     map_mode: str = "UNIFORM"              # 'UNIFORM' lattice or 'ADAPTIVE' octree (bake_adaptive)
     direction_count: int = 384             # rays per point: <= ~0.6% of E worst case at walls
     seed: int = 0

@@ -56,7 +56,8 @@ def test_interpolation_next_to_wall_is_not_darkened_by_buried_corners(scene):
 def test_map_survives_save_and_reload(scene, tmp_path):
     courtyard(scene)
     scene.rain.direction_count = 64
-    amap = api.bake_ambient_map(scene, bounds=((-6, -6, 0.5), (6, 6, 4.5)), spacing=2.0)
+    scene.rain.lattice_spacing = 2.0
+    amap = api.bake_ambient_map(scene, bounds=((-6, -6, 0.5), (6, 6, 4.5)))
     q = np.random.default_rng(1).random((50, 3)) * 12 - 6
     before = amap.sample(q)
     path = str(tmp_path / "rain.blend")
