@@ -83,8 +83,9 @@ def main() -> None:
     E_open = float(open_sky_illuminance(0.0, p)[0])
     for res in ((640, 360), (1920, 1080)):
         scene.render.resolution_x, scene.render.resolution_y = res
-        print(f"\ndefault bake of the street at {res[0]}x{res[1]} (Scene.rain defaults: 2 m "
-              "lattice over the camera near region across the frame range):")
+        print(f"\ndefault bake of the street at {res[0]}x{res[1]} (Scene.rain defaults: "
+              f"{scene.rain.lattice_spacing:g} m lattice over the camera near region across the "
+              "frame range):")
         t = time.perf_counter()
         amap = api.bake_ambient_map(scene, progress=lambda f, m: None)
         dt = time.perf_counter() - t
