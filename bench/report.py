@@ -339,6 +339,7 @@ def main(argv=None):
     for name, build in scene_builders():
         sc = fresh_scene()
         lo, hi = (np.asarray(b, float) for b in build(sc))
+        sc.rain.lattice_spacing = 2.0  # the 2 m lattice (the add-on's default is 0.5 m)
         p = api.params_from_scene(sc)
         V, T = scene_triangles(sc)
         occ = Occluder(V, T)
