@@ -66,19 +66,72 @@ class AmbientMap:
 
         Invalid corners get weight zero and the rest are renormalised; where all eight corners
         are invalid the point is inside geometry and gets 0.
+
+        Points whose cell has eight valid corners (and, with ``links``, twelve open edges) take
+        a separable trilinear path (z, then y, then x: the same value to float rounding, since
+        the weights sum to one); only the others go through the renormalised, connectivity-
+        masked interpolation.
         """
-        P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        P = np.asarray(points, np.float64).reshape(-1, 3)
         shape = np.array(self.shape)
-        f = (P - self.origin) / self.spacing
-        f = np.clip(f, 0.0, shape - 1)
-        i0 = np.minimum(np.floor(f).astype(np.int64), shape - 2)
-        t = f - i0
-        Ef = self.E.ravel()
-        Vf = self.valid.ravel()
-        sy, sz = shape[1] * shape[2], shape[2]
-        base = i0[:, 0] * sy + i0[:, 1] * sz + i0[:, 2]
-        idx = np.empty((len(P), 8), np.int64)
-        w = np.empty((len(P), 8))
+        # (3, N) rows: per-axis arithmetic on contiguous arrays.
+        f = np.empty((3, len(P)))
+        origin = np.asarray(self.origin, np.float64)
+        spacing = np.asarray(self.spacing, np.float64)
+        for a in range(3):
+            np.subtract(P[:, a], origin[a], out=f[a])
+            f[a] /= spacing[a]
+            np.clip(f[a], 0.0, shape[a] - 1, out=f[a])
+        i0 = np.floor(f).astype(np.int64)
+        for a in range(3):
+            np.minimum(i0[a], shape[a] - 2, out=i0[a])
+        f -= i0                                   # t, the position in the cell
+        sy, sz = int(shape[1] * shape[2]), int(shape[2])
+        base = i0[0] * sy
+        base += i0[1] * sz
+        base += i0[2]
+        Ef = np.ascontiguousarray(self.E, np.float64).ravel()
+        simple = self._simple_cells()
+        if simple is None:
+            return _trilinear(Ef, base, f, sy, sz)
+        ok = np.take(simple, base)
+        out = np.empty(len(P))
+        s = np.nonzero(ok)[0]
+        if len(s) == len(P):
+            return _trilinear(Ef, base, f, sy, sz)
+        out[s] = _trilinear(Ef, base[s], f[:, s], sy, sz)
+        h = np.nonzero(~ok)[0]
+        if len(h):
+            out[h] = self._sample_masked(Ef, base[h], f[:, h].T, sy, sz)
+        return out
+
+    def _simple_cells(self) -> np.ndarray | None:
+        """Flat (nx*ny*nz,) bool: the cell whose low corner is this point has eight valid
+        corners and (with links) twelve open edges; None when every cell is such a cell."""
+        V = np.asarray(self.valid, bool)
+        all_valid = bool(V.all())
+        if all_valid and (self.links is None or bool(np.all(self.links))):
+            return None
+        nx, ny, nz = self.shape
+        ok = np.zeros((nx, ny, nz), bool)
+        core = ok[:-1, :-1, :-1]
+        core[...] = True
+        if not all_valid:
+            for dx, dy, dz in _CORNERS:
+                core &= V[dx:nx - 1 + dx, dy:ny - 1 + dy, dz:nz - 1 + dz]
+        if self.links is not None:
+            Lk = np.asarray(self.links, bool)
+            for a, _b, axis in _EDGES:
+                dx, dy, dz = _CORNERS[a]
+                core &= Lk[dx:nx - 1 + dx, dy:ny - 1 + dy, dz:nz - 1 + dz, axis]
+        return ok.ravel()
+
+    def _sample_masked(self, Ef, base, t, sy, sz) -> np.ndarray:
+        """Renormalised trilinear interpolation over the valid (and, with links, connected)
+        corners of each point's cell: base (N,) flat low corner, t (N, 3) in-cell position."""
+        Vf = np.asarray(self.valid, bool).ravel()
+        idx = np.empty((len(base), 8), np.int64)
+        w = np.empty((len(base), 8))
         for c, (dx, dy, dz) in enumerate(_CORNERS):
             idx[:, c] = base + dx * sy + dy * sz + dz
             w[:, c] = ((t[:, 0] if dx else 1.0 - t[:, 0]) * (t[:, 1] if dy else 1.0 - t[:, 1])
@@ -92,17 +145,14 @@ class AmbientMap:
 
     def _connected(self, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
         """(N, 8) mask of the cell corners reachable from each query's heaviest valid corner
-        through the cell's unobstructed edges (the cube graph has diameter 3)."""
+        through the cell's unobstructed edges (the cube graph has diameter 3): the cell's
+        12 open-edge bits index a table of _reach_table's propagation."""
         Lf = self.links.reshape(-1, 3)
-        reach = np.zeros(w.shape, bool)
-        reach[np.arange(len(w)), np.argmax(w, axis=1)] = True
-        open_edges = [(a, b, Lf[idx[:, a], axis]) for a, b, axis in _EDGES]
-        for _ in range(3):
-            for a, b, ok in open_edges:
-                r = (reach[:, a] | reach[:, b]) & ok
-                reach[:, a] |= r
-                reach[:, b] |= r
-        return reach
+        code = np.zeros(len(w), np.int64)
+        for e, (a, _b, axis) in enumerate(_EDGES):
+            code |= Lf[idx[:, a], axis].astype(np.int64) << e
+        bits = _reach_table()[np.argmax(w, axis=1), code]
+        return ((bits[:, None] >> np.arange(8, dtype=np.uint8)) & 1).astype(bool)
 
     # Storage as plain arrays (an ID-property group inside the .blend)
     def to_dict(self) -> dict:
@@ -136,6 +186,60 @@ class AmbientMap:
 _CORNERS = [(dx, dy, dz) for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]
 _EDGES = [(a, _CORNERS.index(tuple(c + (i == ax) for i, c in enumerate(_CORNERS[a]))), ax)
           for a in range(8) for ax in range(3) if _CORNERS[a][ax] == 0]
+
+
+_REACH: list = []
+
+
+def _reach_table() -> np.ndarray:
+    """(8, 4096) uint8: bit c set when corner c is reached from start corner s with the
+    open-edge mask m (bit e: edge _EDGES[e] open), by three passes over the 12 edges, each
+    spreading reach along open edges in order (the reference procedure, run once on every
+    start and mask)."""
+    if not _REACH:
+        s = np.repeat(np.arange(8), 4096)
+        m = np.tile(np.arange(4096), 8)
+        reach = np.zeros((len(s), 8), bool)
+        reach[np.arange(len(s)), s] = True
+        ok = [((m >> e) & 1).astype(bool) for e in range(len(_EDGES))]
+        for _ in range(3):
+            for e, (a, b, _axis) in enumerate(_EDGES):
+                r = (reach[:, a] | reach[:, b]) & ok[e]
+                reach[:, a] |= r
+                reach[:, b] |= r
+        bits = (reach.astype(np.uint8) << np.arange(8, dtype=np.uint8)).sum(axis=1)
+        _REACH.append(bits.astype(np.uint8).reshape(8, 4096))
+    return _REACH[0]
+
+
+def _trilinear(Ef: np.ndarray, base: np.ndarray, t: np.ndarray, sy: int, sz: int) -> np.ndarray:
+    """Trilinear interpolation of the flat lattice Ef at cells with flat low corner ``base``
+    (N,) and in-cell positions t (3, N), all eight corners valid: along z, then y, then x."""
+    tx, ty, tz = t
+    out = None
+    for dx in (0, 1):
+        ey = None
+        for dy in (0, 1):
+            i = base + (dx * sy + dy * sz)
+            e0 = np.take(Ef, i)
+            i += 1
+            e1 = np.take(Ef, i)
+            e1 -= e0
+            e1 *= tz
+            e1 += e0                     # E at (dx, dy, tz)
+            if ey is None:
+                ey = e1
+            else:
+                e1 -= ey
+                e1 *= ty
+                ey += e1                 # E at (dx, ty, tz)
+        if out is None:
+            out = ey
+        else:
+            ey -= out
+            ey *= tx
+            out += ey                    # E at (tx, ty, tz)
+    return out
 
 
 def _plain(v):

@@ -115,9 +115,20 @@ def splitmix64(x: np.ndarray) -> np.ndarray:
     """The splitmix64 finaliser on uint64 arrays (wrapping arithmetic)."""
     with np.errstate(over="ignore"):
         z = np.asarray(x, np.uint64) + _GOLDEN
-        z = (z ^ (z >> _S30)) * _C1
-        z = (z ^ (z >> _S27)) * _C2
-        return z ^ (z >> _S31)
+        if z.ndim == 0:
+            z = (z ^ (z >> _S30)) * _C1
+            z = (z ^ (z >> _S27)) * _C2
+            return z ^ (z >> _S31)
+        # The same operations in place (two buffers instead of nine temporaries).
+        s = np.right_shift(z, _S30)
+        z ^= s
+        z *= _C1
+        np.right_shift(z, _S27, out=s)
+        z ^= s
+        z *= _C2
+        np.right_shift(z, _S31, out=s)
+        z ^= s
+        return z
 
 
 def _u64(a) -> np.ndarray:
@@ -136,6 +147,15 @@ def cell_hash(seed: int, bin_index, ijk: np.ndarray) -> np.ndarray:
 
 def unit_float(h: np.ndarray, bits: int = 53, shift: int = 11) -> np.ndarray:
     """Uniform [0, 1) from ``bits`` bits of h starting at bit ``shift``."""
+    if bits <= 32:
+        # Through uint32 (the same integers, exactly): numpy converts uint64 to float64
+        # an order of magnitude slower than uint32.
+        v = (h >> np.uint64(shift)).astype(np.uint32) if shift else h.astype(np.uint32)
+        if bits < 32:
+            v &= np.uint32((1 << bits) - 1)
+        out = v.astype(np.float64)
+        out *= 1.0 / (1 << bits)
+        return out
     mask = np.uint64((1 << bits) - 1)
     return ((h >> np.uint64(shift)) & mask).astype(np.float64) * (1.0 / (1 << bits))
 
@@ -246,12 +266,18 @@ def _cells_near(cam: CameraModel, cell, shift, near: float, far, pad, cam_t: np.
     n = hi - lo + 1
     if np.prod(n.astype(np.float64), axis=1).sum() > 5e7:
         raise MemoryError("rain field query too large")
-    grids = [np.indices(tuple(int(v) for v in n[b])).reshape(3, -1).T + lo[b]
+    # The candidate cells as rows (3, M): per-axis arithmetic on contiguous arrays.
+    grids = [np.indices(tuple(int(v) for v in n[b])).reshape(3, -1) + lo[b][:, None]
              for b in range(len(far))]
-    which = np.repeat(np.arange(len(far)), [len(g) for g in grids])
-    g = np.concatenate(grids)
+    which = np.repeat(np.arange(len(far)), [g.shape[1] for g in grids])
+    G = np.concatenate(grids, axis=1)
     sc = cell[which]
-    c = _apply_rows(((g + 0.5) * sc[:, None] + shift[which]).T.copy(), cam_t, RinvT)
+    X = np.empty(G.shape)
+    for j in range(3):                     # (g + 0.5) * cell + shift, cell centres
+        np.add(G[j], 0.5, out=X[j])
+        X[j] *= sc
+        X[j] += np.take(shift[:, j], which)
+    c = _apply_rows(X, cam_t, RinvT)
     depth = -c[2]
     r = 0.5 * np.sqrt(3.0) * sc + pad[which]
     ok = (depth >= near - r) & (depth <= far[which] + r)
@@ -259,7 +285,8 @@ def _cells_near(cam: CameraModel, cell, shift, near: float, far, pad, cam_t: np.
     ok &= (x0 * depth - c[0]) <= r * np.hypot(1.0, x0)
     ok &= (c[1] - y1 * depth) <= r * np.hypot(1.0, y1)
     ok &= (y0 * depth - c[1]) <= r * np.hypot(1.0, y0)
-    return g[ok], which[ok]
+    sel = np.nonzero(ok)[0]
+    return np.ascontiguousarray(np.take(G, sel, axis=1).T), np.take(which, sel)
 
 
 def _expand(ch: np.ndarray, lam: np.ndarray, keep: float = 1.0):
@@ -296,21 +323,27 @@ def _budget_uniform(hd: np.ndarray, k: np.ndarray, lam: np.ndarray) -> np.ndarra
 
 
 def _cell_drops(p, bins: FieldBins, cells: np.ndarray, cell_bins: np.ndarray, t: float,
-                keep: float = 1.0):
+                keep: float = 1.0, filter_keep: bool = True):
     """Every drop of the given cells at time t: positions (3, N) (one contiguous row per
     axis), ids, bins, diameter hashes and (k, cell row, cell lam) for the budget uniforms
     (computed later, for the drops that survive the culling); with keep < 1 only the drops
-    whose budget uniform is below it."""
+    whose budget uniform is below it (with filter_keep False that test is left to the caller,
+    who applies it to fewer drops after culling: only the indices k < ceil(keep lam) are
+    made here)."""
     cb = np.asarray(cell_bins, np.int64)
     ch = cell_hash(p.seed, cb, cells)
     s_c = bins.cell[cb]
     lam_c = bins.density[cb] * s_c ** 3
     row, ids, k = _expand(ch, lam_c, keep)
     hd = splitmix64(ids ^ _D_SALT)
-    if keep < 1.0:
+    if keep < 1.0 and filter_keep:
         sel = np.nonzero(_budget_uniform(hd, k, np.take(lam_c, row)) < keep)[0]
         row, ids, hd, k = (np.take(a, sel) for a in (row, ids, hd, k))
-    base = (cells * s_c[:, None] + bins.velocity[cb] * t).T.copy()
+    # cells * s + v t, one contiguous row per axis.
+    base = np.empty((3, len(cells)))
+    for j in range(3):
+        np.multiply(cells[:, j], s_c, out=base[j])
+        base[j] += np.take(bins.velocity[:, j], cb) * t
     # 3 x 21 bits of one hash place the drop in its cell (cell / 2^21: micrometres).
     hp = splitmix64(ids)
     sr = np.take(s_c, row)
@@ -356,8 +389,8 @@ def _diameters(bins: FieldBins, hd: np.ndarray, b: np.ndarray) -> np.ndarray:
     ea = np.exp(-bins.lam * bins.edges[:-1])
     diff = ea - np.exp(-bins.lam * bins.edges[1:])
     D = unit_float(hd, 32, 0)
-    D *= -diff[b]
-    D += ea[b]
+    D *= np.take(-diff, b)
+    D += np.take(ea, b)
     np.log(D, out=D)
     D *= -1.0 / (1000.0 * bins.lam)       # = sample_diameter(u, lam, d0, d1) / 1000
     return D
@@ -453,15 +486,19 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
         out = _empty()
         u_keep = np.zeros(0)
     else:
-        X, ids, b, hd, (k, row, lam_c) = _cell_drops(p, bins, cells, cb, t, keep)
+        X, ids, b, hd, (k, row, lam_c) = _cell_drops(p, bins, cells, cb, t, keep,
+                                                     filter_keep=False)
         t2 = clock()
         c = _apply_rows(X, cam_t, RinvT)
-        depth = -c[2]
+        depth = c[2]
+        np.negative(depth, out=depth)
         D = _diameters(bins, hd, b)
         x0, x1, y0, y1 = cam.frame
         pa = cam.pixel_angle
         # depth <= visible_distance(D) = D / pixel angle, and clip_end.
-        ok = (depth >= near) & (depth * pa <= D) & (depth <= cam.clip_end)
+        ok = depth >= near
+        ok &= depth * pa <= D
+        ok &= depth <= cam.clip_end
         # Inside the image rectangle grown by the streak's half length (0.5 v T + D) and a
         # pixel: |x - xc z| <= xh z + half + pa z, written without a division.
         half = (0.5 * exposure * speeds)[b]
@@ -469,16 +506,25 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
         for col, lo_, hi_ in ((0, x0, x1), (1, y0, y1)):
             w = (0.5 * (hi_ - lo_) + pa) * depth
             w += half
-            ok &= np.abs(c[col] - (0.5 * (lo_ + hi_)) * depth) <= w
+            xc = (0.5 * (lo_ + hi_)) * depth
+            np.subtract(c[col], xc, out=xc)
+            np.abs(xc, out=xc)
+            ok &= xc <= w
         idx = np.nonzero(ok)[0]
-        P = np.stack([np.take(X[0], idx), np.take(X[1], idx), np.take(X[2], idx)], axis=1)
-        if shadow is not None and len(idx):
-            keep_s = shadow.is_open(P, np.take(b, idx))
-            if not keep_s.all():
-                idx, P = idx[keep_s], P[keep_s]
-        n_in = len(idx)
+        # The budget uniforms of the drops in view; with a thinned field only those below
+        # the thinning level exist (the test _cell_drops leaves to here: the same drops).
         u = _budget_uniform(np.take(hd, idx), np.take(k, idx),
                             np.take(lam_c, np.take(row, idx)))
+        if keep < 1.0:
+            sel = np.nonzero(u < keep)[0]
+            if len(sel) < len(idx):
+                idx, u = np.take(idx, sel), np.take(u, sel)
+        if shadow is not None and len(idx):
+            keep_s = shadow.is_open(np.take(X, idx, axis=1).T, np.take(b, idx))
+            if not keep_s.all():
+                sel = np.nonzero(keep_s)[0]
+                idx, u = np.take(idx, sel), np.take(u, sel)
+        n_in = len(idx)
         # Drops before the budget: counted, or estimated from the thinned field.
         total = n_in if keep >= 1.0 else n_in / keep
         if budget is not None and n_in > budget:
@@ -486,11 +532,15 @@ def field_drops(p, cam: CameraModel, t: float, exposure: float = 0.0, shadow=Non
             sel = np.nonzero(u <= np.partition(u, budget - 1)[budget - 1])[0]
             if len(sel) > budget:              # ties at the threshold (32-bit uniforms)
                 sel = np.sort(np.argpartition(u, budget - 1)[:budget])
-            idx, P, u = np.take(idx, sel), np.take(P, sel, axis=0), np.take(u, sel)
+            idx, u = np.take(idx, sel), np.take(u, sel)
         if len(idx) and total > len(idx):
             scale = total / len(idx)
+        P = np.empty((len(idx), 3))
+        for j in range(3):
+            np.take(X[j], idx, out=P[:, j])
         b = np.take(b, idx)
-        out = dict(positions=P, velocities=bins.velocity[b], diameters=np.take(D, idx),
+        out = dict(positions=P, velocities=np.take(bins.velocity, b, axis=0),
+                   diameters=np.take(D, idx),
                    ids=np.take(ids, idx), bins=b.astype(np.int32), depth=np.take(depth, idx))
         u_keep = u
     out["u_keep"] = u_keep
@@ -554,35 +604,52 @@ def streak_quads(cam: CameraModel, positions, velocities, diameters, widths,
     The quad's side is fall x view (normalised), so it faces the camera around the streak's
     axis; looking straight along the fall line the camera's x axis is used instead.
     ``out``, a float32 (M >= N, 4, 3) array, receives the corners in its first N rows."""
+    # Computed per axis on contiguous (3, N) float32 rows (the same float32 operations, in
+    # the same order, as on (N, 3) arrays: numpy loops over 3-wide rows are slow).
     o = np.asarray(origin, np.float64)
-    P = (np.asarray(positions, np.float64) - o).astype(np.float32)
-    V = np.asarray(velocities, np.float32)
+    Pin = np.asarray(positions, np.float64).reshape(-1, 3)
+    Vin = np.asarray(velocities)
+    N = len(Pin)
+    P = np.empty((3, N), np.float32)
+    V = np.empty((3, N), np.float32)
+    for j in range(3):
+        np.subtract(Pin[:, j], o[j], out=P[j], casting="unsafe")   # float64, then rounded
+        V[j] = Vin[:, j]
     D = np.asarray(diameters, np.float32)
-    speed = np.sqrt(np.einsum("ij,ij->i", V, V))
+    speed = V[0] * V[0]
+    speed += V[1] * V[1]
+    speed += V[2] * V[2]
+    np.sqrt(speed, out=speed)
     moving = speed > 0
-    fall = V / np.where(moving, speed, 1.0)[:, None]
+    fall = V / np.where(moving, speed, 1.0)
     if not moving.all():
-        fall[~moving] = (0.0, 0.0, -1.0)
-    view = P - (np.asarray(cam.position, np.float64) - o).astype(np.float32)
+        fall[:, ~moving] = np.array([[0.0], [0.0], [-1.0]], np.float32)
+    c = (np.asarray(cam.position, np.float64) - o).astype(np.float32)
+    view = P - c[:, None]
     side = np.empty_like(P)
-    side[:, 0] = fall[:, 1] * view[:, 2] - fall[:, 2] * view[:, 1]
-    side[:, 1] = fall[:, 2] * view[:, 0] - fall[:, 0] * view[:, 2]
-    side[:, 2] = fall[:, 0] * view[:, 1] - fall[:, 1] * view[:, 0]
-    n = np.sqrt(np.einsum("ij,ij->i", side, side))
+    np.subtract(fall[1] * view[2], fall[2] * view[1], out=side[0])
+    np.subtract(fall[2] * view[0], fall[0] * view[2], out=side[1])
+    np.subtract(fall[0] * view[1], fall[1] * view[0], out=side[2])
+    n = side[0] * side[0]
+    n += side[1] * side[1]
+    n += side[2] * side[2]
+    np.sqrt(n, out=n)
     bad = n < 1e-12
     if bad.any():
         cam_x = np.asarray(cam.matrix, np.float64)[:3, 0]
-        side[bad] = cam_x / np.linalg.norm(cam_x)
+        side[:, bad] = (cam_x / np.linalg.norm(cam_x)).astype(np.float32)[:, None]
         n[bad] = 1.0
-    side *= (0.5 * np.asarray(widths, np.float32) / n)[:, None]
-    fall *= (0.5 * float(exposure) * speed + 0.5 * D)[:, None]
-    Q = np.empty((len(P), 4, 3), np.float32) if out is None else out[:len(P)]
-    a = P - fall
-    b = P + fall
-    np.subtract(a, side, out=Q[:, 0])
-    np.add(a, side, out=Q[:, 1])
-    np.add(b, side, out=Q[:, 2])
-    np.subtract(b, side, out=Q[:, 3])
+    side *= 0.5 * np.asarray(widths, np.float32) / n
+    fall *= 0.5 * float(exposure) * speed + 0.5 * D
+    Q = np.empty((N, 4, 3), np.float32) if out is None else out[:N]
+    QT = Q.transpose(1, 2, 0)                 # (corner, axis, N) view of the output
+    for j in range(3):
+        a = P[j] - fall[j]
+        b = P[j] + fall[j]
+        np.subtract(a, side[j], out=QT[0, j])
+        np.add(a, side[j], out=QT[1, j])
+        np.add(b, side[j], out=QT[2, j])
+        np.subtract(b, side[j], out=QT[3, j])
     return Q
 
 
