@@ -19,7 +19,7 @@ from .geometry import Occluder, geometry_digest, scene_triangles
 
 MAP_KEY = "ambient_rain_map"
 #: Random points at which each bake checks its interpolation against direct ray casts.
-CHECK_POINTS = 256
+CHECK_POINTS = 1024
 #: Bytes of working memory a bake may use per lattice point and ray (flags and weights).
 _BYTES_PER_RAY = 24
 
