@@ -161,11 +161,7 @@ def uniform_lattice_random_dirs(occ, lo, hi, spacing, n, p):
 
 
 def _run(it):
-    try:
-        while True:
-            next(it)
-    except StopIteration as stop:
-        return stop.value
+    return api.run_to_end(it)
 
 
 def map_rows(sc, occ, lo, hi, P, Eref, p):

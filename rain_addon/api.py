@@ -106,7 +106,12 @@ def bake_ambient_map(scene=None, bounds=None, spacing=None, directions=None,
     scene = _scene(scene)
     if progress is None and bpy.app.background:
         progress = _print_progress()
-    it = bake_iter(scene, bounds, spacing, directions)
+    return run_to_end(bake_iter(scene, bounds, spacing, directions), progress)
+
+
+def run_to_end(it, progress=None):
+    """Run a (fraction, message) progress generator such as bake_iter to its end, passing each
+    step to ``progress(fraction, message)``; return the generator's result."""
     try:
         while True:
             frac, msg = next(it)

@@ -45,6 +45,25 @@ def camera(scene, location=(0, -10, 1.6), rotation=(np.pi / 2, 0, 0), lens=35.0)
     return cam
 
 
+def load_exr(path) -> np.ndarray:
+    """Pixels (h, w, 4) float32 of an image file, bottom row first; the image is freed."""
+    im = bpy.data.images.load(str(path))
+    try:
+        w, h = im.size
+        a = np.empty(w * h * 4, np.float32)
+        im.pixels.foreach_get(a)
+        return a.reshape(h, w, 4)
+    finally:
+        bpy.data.images.remove(im)
+
+
+def render_exr(scene, path) -> np.ndarray:
+    """Render the scene as set up to ``path`` and read the pixels back."""
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    return load_exr(path)
+
+
 def no_extinction(scene):
     scene.rain.rain_rate = 0.0
     scene.rain.aerosol_extinction = 0.0

@@ -9,18 +9,15 @@ from bench.city import build_city, reference, region_points, street_points
 from . import scenes
 
 
-
 @pytest.fixture(autouse=True)
 def _two_metre_lattice(scene):
     """These cases are posed on the issue's 2 m lattice (the default is finer, 0.5 m)."""
     scene.rain.lattice_spacing = 2.0
 
+
 def _run(it):
-    try:
-        while True:
-            next(it)
-    except StopIteration as stop:
-        return stop.value
+    from rain_addon import api
+    return api.run_to_end(it)
 
 
 def _bake(scene, bounds, **kw):

@@ -20,14 +20,8 @@ def run_cli(args, tmp_path, timeout=300):
 
 
 def read_exr(path):
-    import bpy
-    im = bpy.data.images.load(str(path))
-    try:
-        a = np.empty(im.size[0] * im.size[1] * 4, np.float32)
-        im.pixels.foreach_get(a)
-        return a.reshape(im.size[1], im.size[0], 4)
-    finally:
-        bpy.data.images.remove(im)
+    from .scenes import load_exr  # bpy is imported there; the option tests do without it
+    return load_exr(path)
 
 
 # --- Option parsing (no Blender needed) ----------------------------------------------------

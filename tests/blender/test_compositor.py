@@ -13,6 +13,8 @@ from rain_addon.physics import haze as hz
 from rain_addon.physics.errors import RainError
 from rain_addon.physics.sky import extinction_per_m, open_sky_illuminance
 
+from .scenes import load_exr, render_exr
+
 W, H = 32, 24
 
 
@@ -70,19 +72,7 @@ def _raw_outputs(tree, rl, directory, passes=(("image", "RGBA", "Image"),
     return fo
 
 
-def _load(path):
-    im = bpy.data.images.load(str(path))
-    w, h = im.size
-    a = np.empty(w * h * 4, np.float32)
-    im.pixels.foreach_get(a)
-    bpy.data.images.remove(im)
-    return a.reshape(h, w, 4)
-
-
-def _render(scene, path):
-    scene.render.filepath = str(path)
-    bpy.ops.render.render(write_still=True)
-    return _load(path)
+_load, _render = load_exr, render_exr
 
 
 def _links(tree):

@@ -11,11 +11,11 @@ from . import scenes
 MODES = ("UNIFORM", "ADAPTIVE")
 
 
-
 @pytest.fixture(autouse=True)
 def _two_metre_lattice(scene):
     """These cases are posed on the issue's 2 m lattice (the default is finer, 0.5 m)."""
     scene.rain.lattice_spacing = 2.0
+
 
 def _bake(scene, mode, bounds, **kw):
     from rain_addon import api

@@ -21,7 +21,7 @@ from rain_addon.physics.photometry import LUMINOUS_EFFICACY
 from rain_addon.physics.rainshadow import fall_direction
 from rain_addon.physics.sky import open_sky_illuminance
 
-from .scenes import box, camera, mesh_object, plane
+from .scenes import box, camera, mesh_object, plane, render_exr
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -307,14 +307,7 @@ def render_layer(scene, path, samples=4):
         vl.use = vl.name == streaks.VIEW_LAYER
     r.image_settings.file_format = "OPEN_EXR"
     r.image_settings.color_depth = "32"
-    r.filepath = path
-    bpy.ops.render.render(write_still=True)
-    im = bpy.data.images.load(path)
-    w, h = im.size
-    a = np.empty(w * h * 4, np.float32)
-    im.pixels.foreach_get(a)
-    bpy.data.images.remove(im)
-    return a.reshape(h, w, 4)
+    return render_exr(scene, path)
 
 
 def test_handler_writes_the_frame_with_an_animated_camera(scene):
@@ -571,13 +564,7 @@ def test_composited_over_the_hazed_background(scene):
     r.image_settings.color_depth = "32"
 
     def render(path):
-        r.filepath = path
-        bpy.ops.render.render(write_still=True)
-        im = bpy.data.images.load(path)
-        a = np.empty(64 * 48 * 4, np.float32)
-        im.pixels.foreach_get(a)
-        bpy.data.images.remove(im)
-        return a.reshape(48, 64, 4)
+        return render_exr(scene, path)
 
     full = render("/tmp/rain_test_full.exr")
     S = render_layer(scene, "/tmp/rain_test_layer.exr")

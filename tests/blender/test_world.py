@@ -12,6 +12,8 @@ from rain_addon.physics import photometry as ph
 from rain_addon.physics import sky
 from rain_addon.physics.errors import RainError
 
+from .scenes import render_exr
+
 
 def _nodes(scene):
     nt = scene.world.node_tree
@@ -163,15 +165,7 @@ def _cycles(scene, w, h, samples):
     return cam
 
 
-def _render(scene, path):
-    scene.render.filepath = str(path)
-    bpy.ops.render.render(write_still=True)
-    im = bpy.data.images.load(str(path))
-    w, h = im.size
-    a = np.empty(w * h * 4, np.float32)
-    im.pixels.foreach_get(a)
-    bpy.data.images.remove(im)
-    return a.reshape(h, w, 4)
+_render = render_exr
 
 
 def _white_plane(scene):
