@@ -168,16 +168,37 @@ def store_map(scene, amap: AmbientMap) -> None:
     scene[MAP_KEY] = amap.to_dict()
 
 
+#: The last map read per scene, with the identity of the bake it came from: the streaks read
+#: the map every frame, and an adaptive map builds its fast lookup lattice once per object.
+_LOADED: dict = {}
+
+
+def _bake_identity(d) -> tuple:
+    info = d.get("info", {})
+    return tuple(str(info.get(k)) for k in ("kind", "baked_at", "bake_seconds", "rays_cast",
+                                            "settings_digest", "geometry_digest")) + (
+        str(d.get("kind")), len(d.get("vE", d.get("E", ()))))
+
+
 def load_map(scene) -> AmbientMap | None:
     d = scene.get(MAP_KEY)
     if d is None:
+        _LOADED.pop(scene.as_pointer(), None)
         return None
+    ident = _bake_identity(d)
+    hit = _LOADED.get(scene.as_pointer())
+    if hit is not None and hit[0] == ident:
+        return hit[1]
     if d.get("kind") == "adaptive":
         from ..physics.adaptive_map import AdaptiveMap
-        return AdaptiveMap.from_dict(d)
-    return AmbientMap.from_dict(d)
+        amap = AdaptiveMap.from_dict(d)
+    else:
+        amap = AmbientMap.from_dict(d)
+    _LOADED[scene.as_pointer()] = (ident, amap)
+    return amap
 
 
 def clear_map(scene) -> None:
+    _LOADED.pop(scene.as_pointer(), None)
     if MAP_KEY in scene:
         del scene[MAP_KEY]

@@ -25,17 +25,32 @@ from ..physics.sky import open_sky_illuminance
 from .bake import CHECK_POINTS, RAYS_PER_SECOND_PER_CORE, confirm_inside, near_region_bounds
 from .geometry import Occluder, geometry_digest, scene_triangles
 
-#: Defaults relative to the lattice spacing h: root cells 2h, finest cells h/8.
-ROOT_FACTOR = 2.0
-MIN_FACTOR = 1.0 / 8.0
+#: Defaults relative to the lattice spacing h: root cells h, finest cells h/4. (Measured on the
+#: demo street, bench/bench_map.py: a root of 2h misses the eaves between its test points, and
+#: cells below h/4 cost more rays than the interpolation error they remove.)
+ROOT_FACTOR = 1.0
+MIN_FACTOR = 1.0 / 4.0
 #: Split a cell when its coarse-fine difference exceeds this fraction of E_open(ground).
-TOLERANCE = 0.01
+TOLERANCE = 0.03
 #: Cells larger than FORCE_SIZE * h with a point whose sky is more than FORCE_SHADE blocked are
-#: split whatever their indicator.
-FORCE_SIZE = 1.0
+#: split whatever their indicator. Off by default (a root of h already tests points h/2 apart;
+#: forcing split every cell under the arcade to the finest level for nothing).
+FORCE_SIZE = np.inf
 FORCE_SHADE = 0.3
-#: The default budget: this fraction of the rays of the uniform lattice at the lattice spacing.
-BUDGET = 0.6
+#: The default budget: at most this many times the rays of the uniform lattice at the lattice
+#: spacing (the refinement normally stops on its tolerance first: ~9x on the demo street).
+BUDGET = 16.0
+#: budget="uniform": issue 6's comparison at the cost of the uniform lattice at the lattice
+#: spacing: 60% of its rays for refinement (the root tests and the error check take the rest).
+UNIFORM_BUDGET = 0.6
+
+
+def equal_cost_options(h: float) -> dict:
+    """bake_iter keywords for issue 6's comparison at the cost of the uniform lattice of
+    spacing h: root cells 2h (their 27-point tests are that lattice's points), finest h/8, a 1%
+    tolerance, forced splits of shaded cells larger than h, budget="uniform"."""
+    return {"root": 2.0 * h, "min_cell": h / 8.0, "tolerance": 0.01, "force_size": h,
+            "force_shade": 0.3, "budget": "uniform"}
 #: Ghost values through the surface value on each cut leaf edge (one more point per edge).
 SURFACE = True
 #: Inside-geometry pre-test: every INSIDE_STRIDE-th direction.
@@ -75,7 +90,8 @@ def evaluate(occ: Occluder, P: np.ndarray, dirs: np.ndarray, p: RainParams, work
         blocked[np.ix_(go, rest)] = b2
         back[np.ix_(go, rest)] = bk2
         rays[todo[go]] += (occ.rays_cast - n0) / len(go)
-    inside = confirm_inside(occ, Pt, pre | (blocked.all(axis=1) & (back.sum(axis=1) > 0.5 * M)))
+    inside = confirm_inside(occ, Pt, pre | (blocked.all(axis=1) & (back.sum(axis=1) > 0.5 * M)),
+                            p.ground_level)
     if np.any(pre & ~inside):  # under a lone roof after all: cast the rest of its rays
         redo = np.nonzero(pre & ~inside)[0]
         n0 = occ.rays_cast
@@ -141,14 +157,15 @@ def uniform_cost(occ, lo, hi, spacing: float, dirs, sample: int = 512, seed: int
 
 
 def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None, root=None,
-              min_cell=None, occluder=None, budget="uniform", force_size=None,
+              min_cell=None, occluder=None, budget="default", force_size=None,
               force_shade=None):
     """Generator: yields (fraction done, message) while baking; returns the AdaptiveMap.
 
     tolerance: fraction of E_open at ground level (default TOLERANCE); root / min_cell: cell
     sizes in m (default ROOT_FACTOR and MIN_FACTOR times the lattice spacing). budget: rays
-    the bake may cast while refining; 'uniform' (default) is BUDGET times what a uniform
-    lattice at the lattice spacing would cast over the same bounds, None no limit. Nothing is
+    the bake may cast while refining: 'default' is BUDGET times what a uniform lattice at the
+    lattice spacing would cast over the same bounds, 'uniform' UNIFORM_BUDGET times it (with
+    equal_cost_options: about the cost of that lattice), a number that many rays, None no limit. Nothing is
     stored here (see bake.store_map).
     """
     t0 = time.perf_counter()
@@ -183,8 +200,14 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
                         f"{seconds / 60:.0f} min on this machine, more than the limit of "
                         f"{p.max_bake_minutes:g} min: use a larger lattice spacing, fewer "
                         "directions or smaller bounds")
-    if isinstance(budget, str) and budget == "uniform":
-        budget = BUDGET * ucost
+    if isinstance(budget, str):
+        if budget not in ("default", "uniform"):
+            raise RainError(f"unknown adaptive budget {budget!r}")
+        budget = (BUDGET if budget == "default" else UNIFORM_BUDGET) * ucost
+    # Refinement also stops at the time limit (in rays at the assumed speed): the root lattice
+    # was checked against it above, the rest refines worst cells first until it is spent.
+    limit_rays = p.max_bake_minutes * 60.0 * RAYS_PER_SECOND_PER_CORE * (os.cpu_count() or 1)
+    budget = limit_rays if budget is None else min(float(budget), limit_rays)
     gen = refine_iter(lo, hi, root, min_cell, tol * Es, exact_above=occ.top, surface=SURFACE,
                       max_points=p.max_lattice_points, budget=budget,
                       force_size=float(FORCE_SIZE * h if force_size is None else force_size),

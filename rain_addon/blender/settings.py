@@ -103,10 +103,12 @@ class RainSettings(bpy.types.PropertyGroup):
         "closely but bakes longer", 0.5, unit="LENGTH", min=0.0, max=10000.0, soft_min=0.1)
     map_mode: EnumProperty(
         name="Map Type", description="How the ambient-light map places its points",
-        items=[("UNIFORM", "Uniform Lattice", "A regular lattice at the lattice spacing"),
-               ("ADAPTIVE", "Adaptive", "An octree refined where the light varies (walls, "
-                "edges, overhangs), in about the time of the uniform lattice")],
-        default="UNIFORM", update=_changed)
+        items=[("ADAPTIVE", "Adaptive", "A lattice at the lattice spacing, refined down to a "
+                "quarter of it where the light varies (walls, eaves, overhangs): several times "
+                "more accurate there, for several times the rays"),
+               ("UNIFORM", "Uniform Lattice", "A regular lattice at the lattice spacing (the "
+                "paper's map): fastest, coarse at eaves and walls")],
+        default="ADAPTIVE", update=_changed)
     direction_count: IntProperty(
         name="Directions", description="Sky rays per map point. More rays, less noise near walls",
         default=384, min=0, max=65536, soft_min=16, soft_max=4096, update=_changed)

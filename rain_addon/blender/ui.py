@@ -51,7 +51,11 @@ def status_lines(st: dict) -> list[tuple[str, str]]:
         return [("ERROR", "No map baked: streaks have no sky light")]
     lines = [("CHECKMARK", "Map fresh")] if st["state"] == "fresh" else \
             [("ERROR", "Map stale: " + "; ".join(st["reasons"]))]
-    shape = "x".join(str(int(n)) for n in st.get("shape", ())) or "?"
+    if st.get("kind") == "adaptive":
+        shape = (f"octree, cells {float(st.get('root_cell', 0.0)):g} to "
+                 f"{float(st.get('min_cell', 0.0)):g} m")
+    else:
+        shape = "x".join(str(int(n)) for n in st.get("shape", ())) or "?"
     lines += [
         ("TIME", f"Baked {str(st.get('baked_at', '?')).replace('T', ' ')} "
                  f"in {float(st.get('bake_seconds', 0.0)):.1f} s"),

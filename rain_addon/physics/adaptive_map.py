@@ -113,6 +113,12 @@ def cell_indicator(E27: np.ndarray, valid27: np.ndarray, noise27: np.ndarray | N
     return out
 
 
+#: The finest lattice is resampled for fast queries when it has at most this many points
+#: (8 bytes each), and used for batches of at least DENSE_MIN_QUERIES points.
+DENSE_MAX_POINTS = 4_000_000
+DENSE_MIN_QUERIES = 2048
+
+
 @dataclasses.dataclass
 class AdaptiveMap:
     """E_h (lux) on the leaves of an octree; see the module docstring."""
@@ -139,6 +145,7 @@ class AdaptiveMap:
         self.vvalid = np.asarray(self.vvalid, bool)
         self._keys = _Keys(self.nf)
         self._by_level = None
+        self._dense = None
 
     @property
     def unit(self) -> np.ndarray:
@@ -214,10 +221,23 @@ class AdaptiveMap:
         """Interpolated E (lux) at world points (N, 3), clamped to the region outside it.
 
         Continuous everywhere; inside geometry it holds the ghost values (0 deep inside).
+
+        Leaves are trilinear and aligned to the finest lattice, and a trilinear function
+        restricted to a sub-cell is the trilinear interpolant of its own corner values: so the
+        octree's interpolant, resampled once on the finest lattice (when that has at most
+        DENSE_MAX_POINTS points), is reproduced exactly, to rounding, by plain trilinear
+        interpolation there. Large batches (the streaks' drops, every frame) take that path.
         """
         P = np.asarray(points, np.float64).reshape(-1, 3)
         if len(P) == 0:
             return np.zeros(0)
+        if len(P) >= DENSE_MIN_QUERIES:
+            dense = self._dense_map()
+            if dense is not None:
+                return dense.sample(P)
+        return self._sample_octree(P)
+
+    def _sample_octree(self, P: np.ndarray) -> np.ndarray:
         leaf, f = self.locate(P)
         j = self._corner_index(leaf)
         s = (2 ** (int(self.max_level) - self.leaf_level[leaf])).astype(np.float64)
@@ -227,6 +247,21 @@ class AdaptiveMap:
             ta = t[:, a][:, None]
             w *= np.where(_C8[None, :, a] == 1, ta, 1.0 - ta)
         return (w * self.vE[j]).sum(axis=1)
+
+    def _dense_map(self):
+        """The interpolant resampled on the finest lattice, as a uniform AmbientMap with every
+        point valid (built once per map object), or None when that lattice is too large."""
+        if self._dense is None:
+            from .ambient_map import AmbientMap, lattice_points
+            n = self.nf + 1
+            if float(np.prod(n.astype(np.float64))) > DENSE_MAX_POINTS:
+                self._dense = False
+            else:
+                shape = tuple(int(v) for v in n)
+                E = self._sample_octree(lattice_points(self.origin, self.unit, shape))
+                self._dense = AmbientMap(origin=self.origin.copy(), spacing=self.unit.copy(),
+                                         E=E.reshape(shape), valid=np.ones(shape, bool))
+        return self._dense or None
 
     # Storage as plain arrays (an ID-property group inside the .blend)
     def to_dict(self) -> dict:

@@ -31,7 +31,7 @@ class RainParams:
     ground_albedo: float = 0.2             # world below the horizon (see blender/world.py)
     wind: tuple[float, float] = (0.0, 0.0)  # m/s, horizontal wind (paper's assumption 1)
     lattice_spacing: float = 0.5           # m (the near region is only metres deep)
-    map_mode: str = "UNIFORM"              # 'UNIFORM' lattice or 'ADAPTIVE' octree (bake_adaptive)
+    map_mode: str = "ADAPTIVE"             # 'ADAPTIVE' octree (bake_adaptive) or 'UNIFORM' lattice
     direction_count: int = 384             # rays per point: <= ~0.6% of E worst case at walls
     seed: int = 0
     max_lattice_points: int = 2_000_000

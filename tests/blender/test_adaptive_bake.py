@@ -39,30 +39,43 @@ def _measure(scene, amap, p, Q, directions=2048, of="E_soc"):
 
 
 def test_city_map_beats_the_uniform_lattice_at_its_cost_and_knows_its_error(scene):
-    """At the default budget (that of the uniform lattice) the adaptive map is more accurate
-    than the uniform 2 m lattice on a box city; its own estimate is within 0.5x-3x of the
-    measured RMS. (Measured, default settings, 4 mm/h: uniform 1.45% / 10.2% of E_soc RMS /
-    max, adaptive 1.00% / 9.5%; E_open(ground) = 0.48 E_soc, so 3.0% / 21% against 2.1% / 20%
-    of E: the issue's 1% / 5% target is not reached at this cost; see bench/report.md.)"""
+    """At the uniform lattice's own cost (equal_cost_options) the adaptive map is more accurate
+    than the uniform 2 m lattice on a box city; at the default budget (refining to its
+    tolerance) it is several times more accurate again, for more rays. Its own estimate is within
+    0.5x-3x of the measured RMS both times. (Measured, 4 mm/h, fractions of E_soc; E_open(ground)
+    = 0.48 E_soc: uniform 1.45% / 10.2% RMS / max; equal cost 1.0-1.1% / 9.5%; default 0.33% /
+    2.8% for 7.5x the uniform lattice's rays.)"""
     from rain_addon.blender import bake
     c = build_city(scene, seed=0, blocks=2)
-    amap, p = _bake(scene, c["bounds"])
-    umap = _run(bake.bake_iter(scene, p, bounds=c["bounds"]))
+    umap = _run(bake.bake_iter(scene, api_params(scene), bounds=c["bounds"]))
     Q = street_points(600, c["bounds"], c["boxes"])
-    rms, worst = _measure(scene, amap, p, Q)
-    urms, uworst = _measure(scene, umap, p, Q)
-    print(f"city: adaptive rms {rms:.4f} max {worst:.4f} estimate {amap.info['error_rms']:.4f} "
-          f"rays {amap.info['rays_cast']}; uniform rms {urms:.4f} max {uworst:.4f} "
-          f"rays {umap.info['rays_cast']}")
-    assert amap.info["rays_cast"] <= 1.1 * umap.info["rays_cast"]
-    assert rms < 0.9 * urms and worst < uworst
-    assert 0.5 * rms <= amap.info["error_rms"] <= 3.0 * rms
+    urms, uworst = _measure(scene, umap, api_params(scene), Q)
+    from rain_addon.blender.bake_adaptive import equal_cost_options
+    for budget in ("uniform", "default"):
+        kw = equal_cost_options(2.0) if budget == "uniform" else {}
+        amap, p = _bake(scene, c["bounds"], **kw)
+        rms, worst = _measure(scene, amap, p, Q)
+        print(f"city ({budget} budget): adaptive rms {rms:.4f} max {worst:.4f} estimate "
+              f"{amap.info['error_rms']:.4f} rays {amap.info['rays_cast']}; uniform rms "
+              f"{urms:.4f} max {uworst:.4f} rays {umap.info['rays_cast']}")
+        if budget == "uniform":
+            assert amap.info["rays_cast"] <= 1.1 * umap.info["rays_cast"]
+            assert rms < 0.9 * urms and worst < uworst
+        else:
+            assert amap.info["rays_cast"] <= 16 * 1.1 * umap.info["rays_cast"]
+            assert rms < 0.4 * urms and worst < 0.5 * uworst
+        assert 0.5 * rms <= amap.info["error_rms"] <= 3.0 * rms
+
+
+def api_params(scene):
+    from rain_addon import api
+    return api.params_from_scene(scene)
 
 
 def test_refines_near_edges_and_stays_coarse_in_the_open(scene):
     scenes.box(scene, "Block", (-3, -3, 0), (3, 3, 6))
     bounds = ((-12, -12, 0.0), (12, 12, 8.0))
-    amap, p = _bake(scene, bounds, budget=None)
+    amap, p = _bake(scene, bounds, budget=None, tolerance=0.01, root=4.0, min_cell=0.25)
     size = amap.leaf_sizes()[:, 0]
     edge = amap.locate(np.array([[3.05, 0.0, 5.95], [0.0, -3.05, 5.95]]))[0]
     open_ = amap.locate(np.array([[-11.0, 11.0, 7.5], [11.0, -11.0, 7.5]]))[0]

@@ -9,6 +9,13 @@ from rain_addon.physics.errors import RainError
 
 from .scenes import box, camera, no_extinction
 
+
+@pytest.fixture(autouse=True)
+def _uniform_lattice(scene):
+    """These cases pose the paper's uniform lattice (the add-on's default map is adaptive:
+    tests/blender/test_adaptive_bake.py)."""
+    scene.rain.map_mode = "UNIFORM"
+
 E = 10000.0
 
 

@@ -100,8 +100,7 @@ def test_degenerate_and_single_triangle_meshes(scene, mode):
     # free space, not inside geometry: the map holds their 0, not the open sky above the roof.
     low = P * (1, 1, 0)
     np.testing.assert_allclose(amap.sample(low), 0.0, atol=1e-3 * E)
-    # (between the lattice rows at z = 0 and 2 both maps blend 0 and E: the default adaptive
-    # budget, that of the uniform lattice, is spent before it can split across the roof)
+    # (between the lattice rows at z = 0 and 2 the uniform map blends 0 and E)
     above = amap.sample([[0.0, 0.0, 2.0]])  # above the triangle: the open sky
     np.testing.assert_allclose(above, E, rtol=1e-6)
 
@@ -189,8 +188,8 @@ def test_adaptive_refinement_beyond_the_point_limit_is_refused(scene):
     from rain_addon.physics.errors import RainError
     scenes.box(scene, "Block", (-2, -2, 0), (2, 2, 5))
     scene.rain.map_mode = "ADAPTIVE"
-    scene.rain.max_lattice_points = 100  # the 48 root points fit, their 245 test points not
-    with pytest.raises(RainError, match="more than 100 points"):
+    scene.rain.max_lattice_points = 200  # the 196 root points fit, their test points not
+    with pytest.raises(RainError, match="more than 200 points"):
         api.bake_ambient_map(scene, bounds=((-6, -6, 0), (6, 6, 6)))
     assert MAP_KEY not in scene
 

@@ -165,8 +165,20 @@ def test_buttons_that_cannot_run_say_why(scene):
 
 # --- Bake state at a glance ----------------------------------------------------------------
 
+def test_bake_state_of_the_default_adaptive_map(scene):
+    sc = box_scene(scene)
+    assert sc.rain.map_mode == "ADAPTIVE"
+    amap = bake(sc)
+    st = ui.map_state(sc)
+    assert st["state"] == "fresh"
+    lines = [t for _, t in ui.status_lines(st)]
+    assert (f"{amap.info['points']:,} points (octree, cells 1 to 0.25 m), 64 rays each"
+            in lines[2]), lines
+
+
 def test_bake_state_fresh_stale_and_why(scene):
     sc = box_scene(scene)
+    sc.rain.map_mode = "UNIFORM"
     amap = bake(sc)
     st = ui.map_state(sc)
     assert st["state"] == "fresh" and st["shape"] == (9, 8, 5) == amap.shape
@@ -209,6 +221,7 @@ def test_bake_state_fresh_stale_and_why(scene):
 
 def test_map_preview_colours_lattice_points_and_never_occludes(scene):
     sc = box_scene(scene)
+    sc.rain.map_mode = "UNIFORM"  # lattice points here (an adaptive map shows its vertices)
     amap = bake(sc)
     n_tris = len(scene_triangles(sc)[1])
     assert bpy.ops.rain.map_preview() == {"FINISHED"}
@@ -403,7 +416,7 @@ def test_setup_is_all_or_nothing(scene, monkeypatch, failing):
     assert scene.world == world and scene.compositing_node_group == tree
     kept = api.ambient_map(scene)
     assert kept.info["baked_at"] == old.info["baked_at"]
-    np.testing.assert_array_equal(kept.E, old.E)
+    np.testing.assert_array_equal(kept.sample(old.points()), old.sample(old.points()))
     assert MAP_KEY in scene
 
 

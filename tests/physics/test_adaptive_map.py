@@ -172,3 +172,29 @@ def test_indicator_zero_for_trilinear_cells_and_ignores_noise():
     lin = np.tile(1 + X[:, 0] - X[:, 2], (3, 1))
     np.testing.assert_allclose(cell_indicator(lin, v), 0.0, atol=1e-12)
     assert np.all(cell_indicator(E, np.zeros_like(v)) == 0.0)
+
+
+def test_fast_lookup_lattice_reproduces_the_octree_interpolant():
+    """Large batches go through the interpolant resampled on the finest lattice: the same
+    values as the leaf-by-leaf octree path (a trilinear leaf restricted to a finest cell is
+    that cell's trilinear interpolant), in and outside the region, on mixed cell sizes."""
+    from rain_addon.physics import adaptive_map as am
+    m = drive(refine_iter(LO, HI, 4.0, 0.25, tol=0.005), wall_field, inside_wall)
+    assert len(np.unique(m.leaf_level)) >= 3  # coarse, middle and fine leaves
+    rng = np.random.default_rng(7)
+    lo, hi = np.array(LO) - 1.0, np.array(HI) + 1.0     # also clamped points outside
+    Q = lo + rng.random((3 * am.DENSE_MIN_QUERIES, 3)) * (hi - lo)
+    ref = m._sample_octree(Q)
+    fast = m.sample(Q)
+    assert m._dense_map() is not None
+    np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-12)
+    # Small batches keep the octree path; a finest lattice beyond the limit is never built.
+    np.testing.assert_array_equal(m.sample(Q[:10]), ref[:10])
+    big = AdaptiveMap.from_dict(m.to_dict())
+    old = am.DENSE_MAX_POINTS
+    try:
+        am.DENSE_MAX_POINTS = 10
+        np.testing.assert_allclose(big.sample(Q), ref, rtol=1e-6, atol=1e-6)  # float32 vE
+        assert big._dense is False
+    finally:
+        am.DENSE_MAX_POINTS = old
