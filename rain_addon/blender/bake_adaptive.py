@@ -165,8 +165,9 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     sizes in m (default ROOT_FACTOR and MIN_FACTOR times the lattice spacing). budget: rays
     the bake may cast while refining: 'default' is BUDGET times what a uniform lattice at the
     lattice spacing would cast over the same bounds, 'uniform' UNIFORM_BUDGET times it (with
-    equal_cost_options: about the cost of that lattice), a number that many rays, None no limit. Nothing is
-    stored here (see bake.store_map).
+    equal_cost_options: about the cost of that lattice), a number that many rays, None no
+    limit; the time limit (max_bake_minutes) caps all of them. Nothing is stored here (see
+    bake.store_map).
     """
     t0 = time.perf_counter()
     M = int(p.direction_count if directions is None else directions)
