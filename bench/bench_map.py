@@ -83,27 +83,33 @@ def main() -> None:
     E_open = float(open_sky_illuminance(0.0, p)[0])
     for res in ((640, 360), (1920, 1080)):
         scene.render.resolution_x, scene.render.resolution_y = res
-        print(f"\ndefault bake of the street at {res[0]}x{res[1]} (Scene.rain defaults: "
-              f"{scene.rain.lattice_spacing:g} m lattice over the camera near region across the "
-              "frame range):")
-        t = time.perf_counter()
-        amap = api.bake_ambient_map(scene, progress=lambda f, m: None)
-        dt = time.perf_counter() - t
-        i = amap.info
-        blo, bhi = amap.bounds
-        Q = street_points(scene, occ, 400, blo, bhi, seed=5)
-        bq, _ = occ.visibility(Q, ref_dirs)
-        Eq, _ = illuminance(Q[:, 2], ref_dirs, bq, p)
-        d = amap.sample(Q) - Eq
-        rms, mx = np.sqrt(np.mean(d * d)), np.abs(d).max()
-        print(f"  lattice {amap.shape} = {i['points']:,} points x {i['directions']} directions, "
-              f"{i['rays_cast']:,} rays cast, {dt:.2f} s")
-        print(f"  measured error at {len(Q)} random points: RMS {rms / Es * 100:.3f}% of E_soc "
-              f"({rms / E_open * 100:.3f}% of the open-sky E_open = {E_open:.0f} lux), max "
-              f"{mx / Es * 100:.3f}% of E_soc")
-        print(f"  the bake's own estimate: {i['error_rms'] * 100:.3f}% of E_soc (sampling "
-              f"{i['error_sampling_rms'] * 100:.3f}%, interpolation "
-              f"{i['error_interp_rms'] * 100:.3f}%)")
+        for mode in ("ADAPTIVE", "UNIFORM"):
+            scene.rain.map_mode = mode
+            what = ("the default bake (Scene.rain defaults: adaptive map, root cells of the "
+                    f"{scene.rain.lattice_spacing:g} m lattice spacing refined to a quarter of "
+                    "it)" if mode == "ADAPTIVE" else
+                    f"the uniform lattice ({scene.rain.lattice_spacing:g} m, the paper's map)")
+            print(f"\n{what} of the street at {res[0]}x{res[1]}, over the camera near region "
+                  "across the frame range:")
+            t = time.perf_counter()
+            amap = api.bake_ambient_map(scene, progress=lambda f, m: None)
+            dt = time.perf_counter() - t
+            i = amap.info
+            blo, bhi = amap.bounds
+            Q = street_points(scene, occ, 400, blo, bhi, seed=5)
+            bq, _ = occ.visibility(Q, ref_dirs)
+            Eq, _ = illuminance(Q[:, 2], ref_dirs, bq, p)
+            d = amap.sample(Q) - Eq
+            rms, mx = np.sqrt(np.mean(d * d)), np.abs(d).max()
+            print(f"  {i['points']:,} points x {i['directions']} directions, "
+                  f"{i['rays_cast']:,} rays cast, {dt:.2f} s wall ({os.cpu_count()} cores)")
+            print(f"  measured error at {len(Q)} random points: RMS {rms / Es * 100:.3f}% of "
+                  f"E_soc ({rms / E_open * 100:.3f}% of the open-sky E_open = {E_open:.0f} "
+                  f"lux), max {mx / Es * 100:.3f}% of E_soc")
+            print(f"  the bake's own estimate: {i['error_rms'] * 100:.3f}% of E_soc (sampling "
+                  f"{i['error_sampling_rms'] * 100:.3f}%, interpolation "
+                  f"{i['error_interp_rms'] * 100:.3f}%)")
+    scene.rain.map_mode = "ADAPTIVE"
     rain_addon.unregister()
 
 

@@ -176,6 +176,22 @@ def test_bake_state_of_the_default_adaptive_map(scene):
             in lines[2]), lines
 
 
+def test_map_preview_of_the_default_adaptive_map(scene):
+    """The preview of an octree map: its valid vertices, coloured by E / E_open."""
+    sc = box_scene(scene)
+    amap = bake(sc)
+    assert hasattr(amap, "vE")
+    assert bpy.ops.rain.map_preview() == {"FINISHED"}
+    ob = map_preview.preview_object(sc)
+    P, E, step = map_preview.preview_points(amap)
+    assert len(P) > 0 and len(ob.data.vertices) == 6 * len(P)
+    co = np.empty(len(ob.data.vertices) * 3, np.float32)
+    ob.data.vertices.foreach_get("co", co)
+    np.testing.assert_allclose(co.reshape(-1, 6, 3).mean(axis=1), P, atol=1e-5)
+    # refined near the roof and the block: more vertices than the 9x8x5 root lattice
+    assert len(P) * step >= np.prod([9, 8, 5])
+
+
 def test_bake_state_fresh_stale_and_why(scene):
     sc = box_scene(scene)
     sc.rain.map_mode = "UNIFORM"
