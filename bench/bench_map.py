@@ -109,6 +109,16 @@ def main() -> None:
             print(f"  the bake's own estimate: {i['error_rms'] * 100:.3f}% of E_soc (sampling "
                   f"{i['error_sampling_rms'] * 100:.3f}%, interpolation "
                   f"{i['error_interp_rms'] * 100:.3f}%)")
+            # What a frame of streaks pays to read it: 100k drops, the map as stored.
+            D = blo + np.random.default_rng(3).random((100_000, 3)) * (bhi - blo)
+            m = api.ambient_map(scene)
+            ts = []
+            for _ in range(4):
+                t = time.perf_counter()
+                m.sample(D)
+                ts.append(time.perf_counter() - t)
+            print(f"  sampling 100k drops: {ts[0] * 1e3:.1f} ms the first time (an adaptive map "
+                  f"builds its lookup lattice), then {np.median(ts[1:]) * 1e3:.1f} ms")
     scene.rain.map_mode = "ADAPTIVE"
     rain_addon.unregister()
 
