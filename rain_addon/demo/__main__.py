@@ -27,8 +27,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="rain_demo", help="output folder (default: ./rain_demo)")
     ap.add_argument("--quick", action="store_true",
                     help="64x36 px, 2 samples, 2 animation frames (a smoke test, seconds)")
-    ap.add_argument("--resolution", type=_resolution, help="e.g. 1280x720 (default 640x360)")
-    ap.add_argument("--samples", type=_positive, help="Cycles samples (default 24)")
+    ap.add_argument("--resolution", type=_resolution, help="e.g. 640x360 (default 1280x720)")
+    ap.add_argument("--samples", type=_positive, help="Cycles samples (default 8, denoised)")
     ap.add_argument("--frames", type=_positive, help="animation frames of (c) (default 6)")
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
     from . import fig5

@@ -12,19 +12,41 @@ method with no rain model, by E too. All four images share ONE film exposure, DE
 the add-on's fixed exposure: never per image or rain rate, so heavier rain really renders
 darker.
 
+Camera: every still and the animation of (c) are photographed with one fast shutter,
+SHUTTER_S = 1/1000 s, as a rain photographer would (set through
+scene.render.motion_blur_shutter, which the streak layer reads as its exposure T; Cycles
+motion blur stays off, so it sets the streaks only). A streak's per-pixel time coverage is
+D / (v T): 0.31 for a 2 mm drop at 1/1000 s, against 0.015 at Blender's default half-frame
+shutter (1/48 s at 24 fps), which left the streaks of (c) and (d) at most 3/255 in the PNG.
+At 1280x720 (FULL) the near region, where drops are resolved (a 6 mm drop covers a pixel out
+to 6.5 m), reaches the arcade's eaves; at 640x360 it ended 3 m from the camera with ~14 of its
+225 drops within 1 m of the arcade. Both are the demo's camera choices, no gain: the streaks
+keep alpha = r D / (v T) and I_R = k E_R.
+
+Why (c)'s streaks stay subtle even so (numbers in summary.txt): (c) is lit by 0.11 E and
+shown at (a)'s exposure (mean luminance ~0.011); a streak adds alpha (k E_R - background) with
+k E_R ~ 0.13 x 930 lux ~ 120 cd/m^2 and alpha ~ 0.15, a few /255 over the asphalt and the
+arcade's shadow. By the arcade E_R is ~0.8 of the open street's, so the streaks there are
+dimmer in their own light (alpha k E_R ~0.7 of the open's), yet over the arcade's dark
+interior they change the picture more than over the brighter asphalt (~6/255 against ~4/255
+at the drop's pixel): the change is alpha (k E_R - background). No drop falls under the
+arcade ceiling or the shelter roof (the rain-shadow map); the shelter is outside the view.
+
 Written to out_dir: fig5_a..d.png, fig5_contact_sheet.png (2x2 with captions),
 fig5_c_streak_light.png (a diagnostic: every streak of (c)'s frame 1 as a line coloured by its
-E_R over (a)'s darkened picture of the same frame, since (c)'s composited streaks are faint:
-time coverage D / (v T) ~ 1.5% at 1/48 s), animation_c/c_0001.png... (frames of (c)),
-summary.json and summary.txt (bake time and error estimate per bake, drops per frame, per-frame
-wall and CPU seconds of background, haze and streaks, and the measured checks: mean luminance,
-the far building's window and RMS contrast and the sky above it, E_R by the arcade and in the
-open, and how many of (c)'s pixels the streak layer changes at all).
+E_R over (a)'s darkened picture of the same frame), animation_c/c_0001.png... (frames of (c)),
+summary.json and summary.txt (bake time and error estimate per bake, drops per frame with the
+streaks' width, length and alpha, per-frame wall and CPU seconds of background, haze and
+streaks, and the measured checks: mean luminance, the far building's window and RMS contrast
+and the sky above it, E_R by the arcade and in the open, and what the streak layer changes in
+(b), (c) and (d): the share of pixels changed by >= 1, 3, 6 /255 and, at each drop's pixel,
+the change, background and streak light by the arcade and in the open).
 
 Order of work: (a) first, with neither haze node nor streak layer (the background's cost);
 then (c)'s map, haze, one haze-only render for the timing, the streak layer, (c) and its
-animation; then (b) and (d) (its own bake). ~75 s at 640x360 on an idle 2-core machine
-(~200 s measured on a shared one).
+animation; then (b) and (d) (its own bake). (b), (c) and (d) are each also rendered once with
+the streak layer emptied (the reference for what the streaks change). ~5 min at 1280x720 with
+8 samples on a shared 2-core machine.
 """
 
 from __future__ import annotations
@@ -50,7 +72,10 @@ class Quality:
     timing_renders: bool
 
 
-FULL = Quality(resolution=(640, 360), samples=24, denoise=True, anim_frames=6,
+#: 1280x720: the near region (drops resolved at >= 1 pixel) reaches 6.5 m and the arcade's
+#: eaves (~1,650 drops per frame at 50 mm/h; 640x360 had 225, ending 3 m away). 8 samples with
+#: OIDN keep the run to minutes on two cores (the overcast light is smooth).
+FULL = Quality(resolution=(1280, 720), samples=8, denoise=True, anim_frames=6,
                timing_renders=True)
 QUICK = Quality(resolution=(64, 36), samples=2, denoise=False, anim_frames=2,
                 timing_renders=True)
@@ -65,8 +90,20 @@ SKY_LUX = 15000.0
 #: white plane 15000 / (110 pi) = 43 W m^-2 sr^-1, 1.36 after -5 EV, so under AgX the plaster
 #: (albedo 0.55) is a light tone and the asphalt (0.10) a dark one.
 DEMO_EXPOSURE_EV = -5.0
+#: The demo camera's shutter (s) for all four stills and the animation of (c), set through
+#: scene.render.motion_blur_shutter (frames = SHUTTER_S * fps), which the streak layer reads as
+#: its exposure T (blender/streaks.py exposure()); Cycles motion blur stays off, so the shutter
+#: sets the streaks only. A rain photographer's fast shutter: a streak's per-pixel time
+#: coverage is D / (v T) (Garg & Nayar), 0.31 for a 2 mm drop (6.5 m/s) at 1/1000 s against
+#: 0.015 at the default half-frame 1/48 s, while its vT + D = 8.5 mm still draws a short streak
+#: (median 5.5 px at 1280x720, drops 0.5-6.5 m away) rather than a frozen dot. Tried at
+#: 1280x720: 1/250 and 1/500 s change (c)'s PNG by up to 6/255 and 11/255 (0.00% and 0.07% of
+#: its pixels by >= 6/255), 1/1000 s by up to 15/255 (0.57%); at 1/2000 s the 2 mm drop's
+#: streak would be only vT + D = 2.6 D long, a dot. (b)'s streaks stay bright (alpha 0.5),
+#: shorter.
+SHUTTER_S = 1.0 / 1000.0
 #: Map lattice spacing (m). The streaks' near region is only a few metres deep at these
-#: resolutions (a 6 mm drop covers one pixel at 3.7 m at 640 px), so a fine lattice is cheap
+#: resolutions (a 6 mm drop covers one pixel out to 6.5 m at 1280 px), so a fine lattice is cheap
 #: and resolves the eaves of the arcade.
 LATTICE_SPACING = 0.5
 
@@ -118,8 +155,10 @@ def _render_settings(scene, q: Quality) -> None:
     r.resolution_percentage = 100
     r.threads_mode = "AUTO"
     # The streaks already are each drop's motion over the shutter; the camera's 3 m walk blurs
-    # less than a pixel. So no motion blur (it costs render time with an animated camera).
+    # less than a pixel. So no motion blur (it costs render time with an animated camera), and
+    # the shutter below sets only the streaks' exposure T.
     r.use_motion_blur = False
+    r.motion_blur_shutter = SHUTTER_S * float(r.fps) / float(r.fps_base)
     s = r.image_settings
     s.media_type = "IMAGE"
     s.file_format = "PNG"
@@ -216,24 +255,55 @@ def image_stats(img: np.ndarray, box) -> dict:
 
 
 def _drop_stats(scene, frame: int) -> dict:
-    """Drops of a frame, from api.streaks_for_frame: count, time, E_R in the open / near walls."""
+    """Drops of a frame, from api.streaks_for_frame: count, time, the exposure T, the streaks'
+    median width and length (vT + D) in pixels and alpha, and E_R in the open / by the arcade."""
     from .. import api
+    from ..blender.camera import camera_model
     t = time.perf_counter()
     drops = api.streaks_for_frame(scene, frame)
     dt = time.perf_counter() - t
     P = np.asarray(_field(drops, "positions"), np.float64).reshape(-1, 3)
     E = np.asarray(_field(drops, "E_R"), np.float64).reshape(-1)
-    out = {"frame": frame, "drops": len(P), "time_s": dt}
+    out = {"frame": frame, "drops": len(P), "time_s": dt,
+           "exposure_s": float(_field(drops, "exposure") or 0.0)}
+    if len(P):
+        A = np.asarray(_field(drops, "opacity"), np.float64).reshape(-1)
+        if len(A) == len(P):
+            out["alpha_median"] = float(np.median(A))
+            out["alpha_max"] = float(A.max())
+        W = np.asarray(_field(drops, "widths"), np.float64).reshape(-1)
+        z = np.asarray(_field(drops, "depth"), np.float64).reshape(-1)
+        V = np.asarray(_field(drops, "velocities"), np.float64).reshape(-1, 3)
+        D = np.asarray(_field(drops, "diameters"), np.float64).reshape(-1)
+        if len(W) == len(z) == len(V) == len(D) == len(P):
+            if scene.frame_current != frame:
+                scene.frame_set(frame)
+            pa = camera_model(scene).pixel_angle
+            length = np.linalg.norm(V, axis=1) * out["exposure_s"] + D
+            out["width_px_median"] = float(np.median(W / (pa * z)))
+            out["length_px_median"] = float(np.median(length / (pa * z)))
+            out["depth_max_m"] = float(z.max())
     if len(P) and len(E) == len(P):
         under = _under_cover(P)
         out["drops_under_cover"] = int(under.sum())
-        arcade = (P[:, 0] > street.ARCADE_EDGE_X - 1.0) & ~under
-        open_ = P[:, 0] < street.ARCADE_EDGE_X - 2.5
+        arcade, open_ = _near_arcade(P), _in_open(P)
+        out["drops_near_arcade"], out["drops_open"] = int(arcade.sum()), int(open_.sum())
         if arcade.any():
             out["E_R_near_arcade_lux"] = float(np.median(E[arcade]))
         if open_.any():
             out["E_R_open_lux"] = float(np.median(E[open_]))
     return out
+
+
+def _near_arcade(P: np.ndarray) -> np.ndarray:
+    """Drops within 1 m of the arcade's street face (x > 4.5 m), by its eaves (none are under
+    its ceiling: the rain-shadow map removes them)."""
+    return (P[:, 0] > street.ARCADE_EDGE_X - 1.0) & ~_under_cover(P)
+
+
+def _in_open(P: np.ndarray) -> np.ndarray:
+    """Drops 2.5 m or more from the arcade's face, over the carriageway (x < 3 m)."""
+    return P[:, 0] < street.ARCADE_EDGE_X - 2.5
 
 
 def _field(drops, name):
@@ -253,16 +323,63 @@ def _under_cover(P: np.ndarray) -> np.ndarray:
     return arc | sh_
 
 
+#: Changes of 8-bit display value the summary counts: any (1/255), faint (3/255) and plain to
+#: see on a dark background (6/255).
+CHANGE_LEVELS = (1, 3, 6)
+
+
 def streak_visibility(with_streaks: np.ndarray, without: np.ndarray) -> dict:
     """How much the streak layer changes a picture: the share of pixels whose 8-bit value
-    changes (by >= 1/255 in any channel), and the mean and largest change of display value, for
-    the left (open street) and right (arcade side) halves and the whole frame."""
+    changes by at least 1, 3 and 6 /255 (in any channel), and the mean and largest change of
+    display value, for the left (open street) and right (arcade side) halves and the whole."""
     dv = np.abs(np.asarray(with_streaks, np.float64) - np.asarray(without, np.float64)).max(axis=2)
     w = dv.shape[1]
     out = {}
     for name, part in (("all", dv), ("left", dv[:, : w // 2]), ("right", dv[:, w // 2:])):
         out[name] = {"changed_frac": float((part >= 0.5 / 255).mean()),
                      "mean_change": float(part.mean()), "max_change": float(part.max())}
+        for n in CHANGE_LEVELS[1:]:
+            out[name][f"changed_{n}_frac"] = float((part >= (n - 0.5) / 255).mean())
+    return out
+
+
+def streak_contrast(scene, with_streaks: np.ndarray, without: np.ndarray, frame: int = 1) -> dict:
+    """What each streak of a frame does to the picture, by the arcade and in the open: at the
+    pixel of each drop's centre, the 8-bit change of display value (largest channel) and the
+    background there (the picture without streaks, Rec. 709 luma of the display values, 0-255),
+    with the drops' E_R, alpha and streak light alpha k E_R (cd/m^2, what the streak adds over
+    a black background); medians per region and the share of drops changing their pixel by
+    >= 3/255. The change is alpha (k E_R - background radiance): a dimmer streak can still show
+    more over a darker background."""
+    from .. import api
+    from ..blender.camera import camera_model
+    scene.frame_set(frame)
+    cam = camera_model(scene)
+    d = api.streaks_for_frame(scene, frame)
+    P = np.asarray(d["positions"], np.float64).reshape(-1, 3)
+    out = {}
+    if not len(P):
+        return out
+    E = np.asarray(d["E_R"], np.float64)
+    A = np.asarray(d["opacity"], np.float64)
+    light = A * np.asarray(d["emission"], np.float64)
+    h, w = without.shape[:2]
+    px, _ = cam.project(P)
+    col = np.clip(np.floor(px[:, 0]).astype(int), 0, w - 1)
+    row = np.clip(np.floor(h - px[:, 1]).astype(int), 0, h - 1)
+    dv = 255.0 * np.abs(np.asarray(with_streaks, np.float64)
+                        - np.asarray(without, np.float64)).max(axis=2)[row, col]
+    bg = 255.0 * (np.asarray(without, np.float64)[row, col] @ np.array([0.2126, 0.7152, 0.0722]))
+    for name, m in (("arcade", _near_arcade(P)), ("open", _in_open(P)),
+                    ("all", np.ones(len(P), bool))):
+        if m.any():
+            out[name] = {"drops": int(m.sum()), "E_R_lux": float(np.median(E[m])),
+                         "alpha": float(np.median(A[m])),
+                         "streak_light_cd_m2": float(np.median(light[m])),
+                         "background_255": float(np.median(bg[m])),
+                         "change_255": float(np.median(dv[m])),
+                         "change_max_255": float(dv[m].max()),
+                         "visible_3_frac": float((dv[m] >= 2.5).mean())}
     return out
 
 
@@ -270,8 +387,8 @@ def streak_light_figure(scene, base: np.ndarray, path: str, frame: int = 1) -> d
     """A diagnostic picture of what the streaks are lit by: a darkened picture of the frame
     (the demo passes (a), same camera and frame, as (c) itself is dark), each streak of the
     frame drawn as a 1-pixel line from its start to its end over the shutter, coloured by its
-    E_R from blue (the frame's dimmest streak) to yellow (its brightest). The composited
-    streaks are faint (time coverage D / (v T) ~ 1.5%), this shows where they are dim or bright."""
+    E_R from blue (the frame's dimmest streak) to yellow (its brightest): where the streaks
+    are dim or bright, which the dark composite of (c) shows only faintly."""
     from .. import api
     from ..blender.camera import camera_model
     scene.frame_set(frame)
@@ -361,21 +478,35 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
                "lattice_spacing_m": LATTICE_SPACING, "triangles": info["triangles"],
                "build_s": t_build, "cases": {}, "far_building_box": box,
                "exposure_ev": DEMO_EXPOSURE_EV,
+               "shutter_s": _shutter_s(scene),
+               "motion_blur_shutter_frames": float(scene.render.motion_blur_shutter),
+               "use_motion_blur": bool(scene.render.use_motion_blur),
                "view_transform": scene.view_settings.view_transform,
                "sky_box": sky_box(box)}
     cases = {key: {"caption": cap, "settings": dict(st)} for key, cap, st in CASES}
     images = {}
 
-    def render_case(key: str) -> None:
+    def render_case(key: str, without=None) -> None:
+        """Render a case; with streaks, also measure what they change against ``without``
+        (the same picture without the streak layer; rendered here if not given and the
+        quality asks for the extra renders)."""
         case = cases[key]
         _apply(scene, case["settings"])
         scene.frame_set(1)
+        case["use_motion_blur"] = bool(scene.render.use_motion_blur)
+        case["shutter_s"] = _shutter_s(scene)
         if case["settings"]["use_streaks"]:
             case["drops_frame1"] = _drop_stats(scene, 1)
         path = os.path.join(out_dir, f"fig5_{key}.png")
         case["render_s"], case["render_cpu_s"] = _render(scene, path)
         images[key] = img = load_png(path)
         case.update(image_stats(img, box))
+        if case["settings"]["use_streaks"] and without is None and q.timing_renders:
+            without = _render_without_streaks(
+                scene, os.path.join(out_dir, f"_no_streaks_{key}.png"))
+        if case["settings"]["use_streaks"] and without is not None:
+            case["streak_visibility"] = streak_visibility(img, without)
+            case["streak_contrast"] = streak_contrast(scene, img, without)
         case["probes_lux"] = _probe_lux(scene, info["probes"])
         case["open_sky_lux"] = _open_sky_lux(scene)
         _log(f"{case['caption']}: {case['render_s']:.1f} s, mean luminance "
@@ -387,18 +518,17 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
     _apply(scene, cases["c"]["settings"])
     summary["bake"] = cases["c"]["bake"] = _bake(scene)
     api.build_haze(scene)
-    t_haze = haze_only = None
+    t_haze = None
     if q.timing_renders:     # (c)'s haze without the streak layer, for the per-frame costs
         scene.frame_set(1)
         hp = os.path.join(out_dir, "timing_haze_only.png")
         t_haze = _render(scene, hp)
-        haze_only = load_png(hp)
         os.remove(hp)
     api.build_streaks(scene)
     _streak_layer_quality(scene)
+    # (c)'s reference for what the streaks change is rendered after build_streaks, like (b)'s
+    # and (d)'s (build_streaks raises the transparent bounces, which moves the 1/255 noise).
     render_case("c")
-    if haze_only is not None:
-        summary["streak_visibility_c"] = streak_visibility(images["c"], haze_only)
     summary["streak_light_figure"] = streak_light_figure(
         scene, images["a"], os.path.join(out_dir, "fig5_c_streak_light.png"))
     summary["frame_costs"] = _frame_costs(scene, cases, t_haze)
@@ -421,6 +551,28 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
                               if f.endswith(".png"))
     _write_summary(out_dir, summary)
     return summary
+
+
+def _shutter_s(scene) -> float:
+    """The shutter time (s) the streak layer reads from the scene (blender/streaks.py)."""
+    from ..blender import streaks as streaks_mod
+    return streaks_mod.exposure(scene)
+
+
+def _render_without_streaks(scene, path: str) -> np.ndarray:
+    """The current case rendered with the streak layer emptied (use_streaks off), the
+    reference for what the streaks change; the file is removed, the pixels returned."""
+    from ..blender import streaks as streaks_mod
+    scene.rain.use_streaks = False
+    try:
+        streaks_mod.update(scene)
+        _render(scene, path)
+        img = load_png(path)
+        os.remove(path)
+    finally:
+        scene.rain.use_streaks = True
+        streaks_mod.update(scene)
+    return img
 
 
 def _streak_layer_quality(scene) -> None:
@@ -453,6 +605,15 @@ def checks(s: dict) -> dict:
     out["drops_under_cover_c"] = dc.get("drops_under_cover")
     if "E_R_near_arcade_lux" in dc and "E_R_open_lux" in dc:
         out["E_R_arcade_over_open_c"] = dc["E_R_near_arcade_lux"] / dc["E_R_open_lux"]
+    out["motion_blur_off"] = not any(s["cases"][k].get("use_motion_blur", False) for k in "abcd")
+    for k in "bcd":
+        sv = s["cases"][k].get("streak_visibility")
+        if sv:
+            out[f"streaks_{k}_changed_3_frac"] = sv["all"]["changed_3_frac"]
+    sc = c.get("streak_contrast", {})
+    if "arcade" in sc and "open" in sc:
+        out["streak_light_arcade_over_open_c"] = (sc["arcade"]["streak_light_cd_m2"]
+                                                  / max(sc["open"]["streak_light_cd_m2"], 1e-12))
     return out
 
 
@@ -552,8 +713,13 @@ def format_summary(s: dict) -> str:
     for key, c in s["cases"].items():
         b = c.get("bake")
         if b:
-            L.append(f"bake for ({key}): {b['time_s']:.2f} s, lattice "
-                     f"{'x'.join(map(str, b['lattice']))} at {b['spacing_m'][0]:g} m "
+            if b.get("kind") == "adaptive":
+                grid = (f"adaptive map, cells {b.get('root_cell', nan):.2f} down to "
+                        f"{b.get('min_cell', nan):.2f} m")
+            else:
+                grid = (f"lattice {'x'.join(map(str, b['lattice']))} at "
+                        f"{b['spacing_m'][0]:g} m")
+            L.append(f"bake for ({key}): {b['time_s']:.2f} s, {grid} "
                      f"({b.get('points')} points x {b.get('directions')} directions), error "
                      f"estimate {100 * b.get('error_rms', nan):.2f}% of E RMS")
     L.append("images (mean luminance of the picture; far building: mean, window contrast; "
@@ -571,6 +737,12 @@ def format_summary(s: dict) -> str:
                          f"open street {d['E_R_open_lux']:.0f} lux")
             L.append(f"     drops at frame 1: {d['drops']} ({d.get('drops_under_cover', 0)} "
                      f"under a roof){extra}")
+            if "alpha_median" in d:
+                L.append(f"     streaks: T = 1/{1.0 / max(d['exposure_s'], 1e-12):.0f} s, "
+                         f"median width {d.get('width_px_median', nan):.2f} px, length "
+                         f"{d.get('length_px_median', nan):.1f} px, alpha "
+                         f"{d['alpha_median']:.3f} (max {d['alpha_max']:.3f}), drops up to "
+                         f"{d.get('depth_max_m', nan):.1f} m away")
     fc = s.get("frame_costs")
     if fc and "haze_s" in fc:
         L.append(f"per frame (wall / CPU s): background {fc['background_s']:.2f} / "
@@ -587,12 +759,34 @@ def format_summary(s: dict) -> str:
                  f"{min(n) if n else 0}-{max(n) if n else 0}")
     L.append(f"one film exposure for all four: {s.get('exposure_ev', nan):+g} EV "
              f"({s.get('view_transform', '?')})")
-    sv = s.get("streak_visibility_c")
-    if sv:
-        L.append("streak layer in (c), pixels it changes in the 8-bit PNG (left/open, "
-                 "right/arcade side): " + ", ".join(
-                     f"{k} {100 * sv[k]['changed_frac']:.1f}% (max {255 * sv[k]['max_change']:.0f}"
-                     "/255)" for k in ("all", "left", "right")))
+    L.append(f"shutter {s.get('shutter_s', nan) * 1000:.2f} ms = 1/"
+             f"{1.0 / max(s.get('shutter_s', nan), 1e-12):.0f} s "
+             f"(motion_blur_shutter {s.get('motion_blur_shutter_frames', nan):.3f} frames; "
+             f"Cycles motion blur {'on' if s.get('use_motion_blur') else 'off'}: the shutter "
+             "sets only the streaks' exposure)")
+    for key, c in s["cases"].items():
+        sv = c.get("streak_visibility")
+        if not sv:
+            continue
+        lv = "/".join(str(n) for n in CHANGE_LEVELS)
+        L.append(f"streak layer in ({key}): pixels of the 8-bit PNG it changes by >= {lv}/255: "
+                 + "; ".join(
+                     f"{k} " + "/".join(f"{100 * sv[k][f]:.2f}" for f in
+                                        ("changed_frac", "changed_3_frac", "changed_6_frac"))
+                     + f"% (max {255 * sv[k]['max_change']:.0f})"
+                     for k in ("all", "left", "right")))
+        sc = c.get("streak_contrast", {})
+        parts = []
+        for reg, label in (("arcade", "by the arcade"), ("open", "open street")):
+            r = sc.get(reg)
+            if r:
+                parts.append(f"{label}: {r['drops']} drops, E_R {r['E_R_lux']:.0f} lux, alpha "
+                             f"{r['alpha']:.3f}, streak light {r['streak_light_cd_m2']:.1f} "
+                             f"cd/m2, background {r['background_255']:.0f}/255, change "
+                             f"{r['change_255']:.1f}/255 (max {r['change_max_255']:.0f}, "
+                             f"{100 * r['visible_3_frac']:.0f}% >= 3)")
+        if parts:
+            L.append("     at each drop's pixel, medians: " + "; ".join(parts))
     L.append("open-sky E_h at 1.6 m (world of PHYSICAL, map, streaks) / sky_illuminance: "
              + ", ".join(f"({k}) {c['open_sky_lux'] / s['sky_illuminance_lux']:.3f}"
                          for k, c in s["cases"].items() if "open_sky_lux" in c))

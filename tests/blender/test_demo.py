@@ -144,6 +144,23 @@ def test_draw_segments():
                                [[0.15, 0.35, 1.0], [1.0, 0.9, 0.15]])
 
 
+def test_streak_visibility_levels():
+    from rain_addon.demo import fig5
+    without = np.full((4, 6, 3), 20 / 255)
+    with_ = without.copy()
+    with_[0, 0] += 1 / 255            # left half: one pixel by 1/255, one by 4/255
+    with_[1, 1, 2] += 4 / 255
+    with_[2, 4, 0] += 7 / 255         # right half: one pixel by 7/255 (one channel)
+    v = fig5.streak_visibility(with_, without)
+    assert v["all"]["changed_frac"] == pytest.approx(3 / 24)
+    assert v["all"]["changed_3_frac"] == pytest.approx(2 / 24)
+    assert v["all"]["changed_6_frac"] == pytest.approx(1 / 24)
+    assert v["left"]["changed_3_frac"] == pytest.approx(1 / 12)
+    assert v["right"]["changed_6_frac"] == pytest.approx(1 / 12)
+    assert v["left"]["max_change"] == pytest.approx(4 / 255)
+    assert v["right"]["max_change"] == pytest.approx(7 / 255)
+
+
 def test_png_writer_round_trip(addon, tmp_path):
     from rain_addon.demo import fig5, sheet
     rng = np.random.default_rng(3)
@@ -161,17 +178,28 @@ def test_street_streaks_rain_shadow_and_eaves(scene):
     above them), E_R from the map matches a direct ray cast, and drops by the arcade's eaves
     see less sky than drops over the open carriageway."""
     from rain_addon import api
+    from rain_addon.blender.streaks import exposure
     from rain_addon.demo import fig5, street
     street.build_street_scene(scene)
     scene.rain.sky_illuminance = fig5.SKY_LUX
     scene.rain.lattice_spacing = fig5.LATTICE_SPACING
     fig5._apply(scene, fig5.CASES[2][2])
-    scene.render.resolution_x, scene.render.resolution_y = 1280, 720
+    fig5._render_settings(scene, fig5.FULL)
+    assert fig5.FULL.resolution == (1280, 720)
+    # The demo's camera: a 1/1000 s shutter through motion_blur_shutter, Cycles blur off.
+    assert not scene.render.use_motion_blur
+    assert exposure(scene) == pytest.approx(fig5.SHUTTER_S, rel=1e-6)
     api.bake_ambient_map(scene, progress=lambda f, m: None)
     api.build_streaks(scene)
     d = api.streaks_for_frame(scene, 1)
     P, E = d["positions"], d["E_R"]
     assert len(P) > 500
+    assert d["exposure"] == pytest.approx(fig5.SHUTTER_S, rel=1e-6)
+    # Time coverage at 1/1000 s: a 2 mm drop at 6.5 m/s covers a pixel D / (v T) = 0.31 of
+    # the shutter, so alpha = r 0.31 = 0.15 (resolved drops: D / width = 1); the median over
+    # 0.5-6 mm drops within 0.3 of that (it was 0.007 at the default 1/48 s).
+    r = scene.rain.drop_reflectance
+    assert 0.7 * 0.31 * r < np.median(d["opacity"]) < 1.3 * 0.31 * r
     assert not fig5._under_cover(P).any()
     # The map at 0.5 m against ray casts at the drops (the bake's own RMS target is 0.5% of E;
     # allow 2% of E per drop for interpolation across the eaves).
@@ -225,8 +253,19 @@ def test_quick_demo_end_to_end(addon, tmp_path):
     assert probes["in_passage"] < 7e-3 * fig5.SKY_LUX
     assert s["bake"]["error_rms"] < 0.01
     assert s["animation"]["frames"] == [1, 2]
+    # One fast shutter for every image, read by the streak layer; Cycles motion blur off.
+    assert s["shutter_s"] == pytest.approx(fig5.SHUTTER_S, rel=1e-6)
+    assert s["motion_blur_shutter_frames"] == pytest.approx(fig5.SHUTTER_S * 24, rel=1e-6)
+    assert not s["use_motion_blur"] and s["checks"]["motion_blur_off"]
+    for k in "abcd":
+        assert s["cases"][k]["shutter_s"] == pytest.approx(fig5.SHUTTER_S, rel=1e-6)
+    for k in "bcd":
+        assert s["cases"][k]["drops_frame1"]["exposure_s"] == pytest.approx(fig5.SHUTTER_S,
+                                                                            rel=1e-6)
+        sv = s["cases"][k]["streak_visibility"]["all"]
+        assert 0.0 <= sv["changed_6_frac"] <= sv["changed_3_frac"] <= sv["changed_frac"] <= 1.0
     text = (tmp_path / "summary.txt").read_text()
-    assert "bake" in text and "per frame" in text
+    assert "bake" in text and "per frame" in text and "1/1000 s" in text
 
 
 def test_demo_command_line_refuses_bad_options(capsys):
