@@ -31,7 +31,7 @@ from .geometry import Occluder, geometry_digest, scene_triangles
 ROOT_FACTOR = 1.0
 MIN_FACTOR = 1.0 / 4.0
 #: Split a cell when its coarse-fine difference exceeds this fraction of E_open(ground).
-TOLERANCE = 0.03
+TOLERANCE = 0.02
 #: Cells larger than FORCE_SIZE * h with a point whose sky is more than FORCE_SHADE blocked are
 #: split whatever their indicator. Off by default (a root of h already tests points h/2 apart;
 #: forcing split every cell under the arcade to the finest level for nothing).
@@ -50,7 +50,11 @@ def equal_cost_options(h: float) -> dict:
     spacing h: root cells 2h (their 27-point tests are that lattice's points), finest h/8, a 1%
     tolerance, forced splits of shaded cells larger than h, budget="uniform"."""
     return {"root": 2.0 * h, "min_cell": h / 8.0, "tolerance": 0.01, "force_size": h,
-            "force_shade": 0.3, "budget": "uniform"}
+            "force_shade": 0.3, "budget": "uniform", "screen": False}
+#: Screen each level's test points with SCREEN_FRACTION of the directions first; a cell that
+#: passes stays one leaf, only refining cells get their test points at full precision.
+SCREEN = True
+SCREEN_FRACTION = 1.0 / 4.0
 #: Ghost values through the surface value on each cut leaf edge (one more point per edge).
 SURFACE = True
 #: Inside-geometry pre-test: every INSIDE_STRIDE-th direction.
@@ -158,7 +162,7 @@ def uniform_cost(occ, lo, hi, spacing: float, dirs, sample: int = 512, seed: int
 
 def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None, root=None,
               min_cell=None, occluder=None, budget="default", force_size=None,
-              force_shade=None):
+              force_shade=None, screen=None):
     """Generator: yields (fraction done, message) while baking; returns the AdaptiveMap.
 
     tolerance: fraction of E_open at ground level (default TOLERANCE); root / min_cell: cell
@@ -212,8 +216,10 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     gen = refine_iter(lo, hi, root, min_cell, tol * Es, exact_above=occ.top, surface=SURFACE,
                       max_points=p.max_lattice_points, budget=budget,
                       force_size=float(FORCE_SIZE * h if force_size is None else force_size),
-                      force_shade=float(FORCE_SHADE if force_shade is None else force_shade))
-    D = None
+                      force_shade=float(FORCE_SHADE if force_shade is None else force_shade),
+                      screen=bool(SCREEN if screen is None else screen))
+    D = max(1, int(np.ceil(np.log2(root / min_cell) - 1e-9)))
+    sdirs = overcast_directions(max(1, int(round(M * SCREEN_FRACTION))), p.seed + 7)
     rays = 0
     rays0 = occ.rays_cast
     errs: list[np.ndarray] = []
@@ -226,13 +232,20 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
             rays += int(r.sum())
             errs.append(err)
             step += 1
-            if D is None:
-                D = max(1, int(np.ceil(np.log2(root / min_cell) - 1e-9)))
             yield min(0.9, step / (D + 2)), f"level {step - 1}: {len(pts):,} points"
             Eo = open_sky_illuminance(pts[:, 2], p)
             shade = 1.0 - np.divide(E, Eo, out=np.ones_like(E), where=Eo > 0)
             pts = gen.send((E, valid, err, shade, r + 1.0))
-            while isinstance(pts, tuple):  # ("segments", U, V): where the surface is
+            while isinstance(pts, tuple):
+                if pts[0] == "screen":  # a level's test points, with a few directions
+                    Ps = pts[1]
+                    yield min(0.9, (step + 0.5) / (D + 2)), f"screening {len(Ps):,} points"
+                    E, valid, err, r = evaluate(occ, Ps, sdirs, p, per_point=True)
+                    Eo = open_sky_illuminance(Ps[:, 2], p)
+                    shade = 1.0 - np.divide(E, Eo, out=np.ones_like(E), where=Eo > 0)
+                    pts = gen.send((E, valid, err, shade, r + 1.0))
+                    continue
+                # ("segments", U, V): where the surface is
                 _, U, Vv = pts
                 yield 0.85, f"surface values on {len(U):,} cut edges"
                 t, W = surface_points(occ, U, Vv)

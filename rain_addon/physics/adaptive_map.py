@@ -339,7 +339,8 @@ def check_size(lo, hi, root: float, min_cell: float, max_points: int) -> None:
 
 def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: float = np.inf,
                 max_points: int = 2_000_000, budget: float | None = None,
-                force_size: float = 0.0, force_shade: float = 1.0, surface: bool = False):
+                force_size: float = 0.0, force_shade: float = 1.0, surface: bool = False,
+                screen: bool = False):
     """Generator building an AdaptiveMap: yields world points (N, 3) to evaluate and receives
     (E, valid) or (E, valid, standard error) for them; returns the map.
 
@@ -356,6 +357,11 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
     to an invalid one V (world, (S, 3) each), and receive (t, E_w): the fraction of the way to
     the surface (1 if none is found) and E just outside it. Ghost values then extrapolate
     linearly through the surface value instead of from the outside points alone.
+    ``screen``: each level's new test points are first yielded as ("screen", P) for a cheap
+    estimate (e.g. fewer directions: reply as for points); the indicator is measured on those,
+    a cell that passes stays one leaf (its corners are already known), and only the test points
+    of the cells that refine are then yielded again for their full values. Without it every
+    test point is a full evaluation and a passing cell's 8 children are the leaves.
     """
     dims, rvec, D, origin = plan(lo, hi, root, min_cell)
     nf = dims * 2 ** D
@@ -410,7 +416,14 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
         if len(store_k) + len(new) > max_points:
             raise RainError(f"the adaptive map would need more than {max_points:,} points: "
                             "raise the tolerance or the minimum cell, or use smaller bounds")
-        if len(new):
+        scr = None
+        if len(new) and screen:
+            # Screen the new test points cheaply first: only the cells that refine need them
+            # at full precision (they become vertices); an accepted cell stays one leaf.
+            E, v, nz, sh, cost = _reply((yield ("screen", world(keys.unpack(new)))))
+            spent += cost.sum()
+            scr = (new, E, v, nz, sh)
+        elif len(new):
             E, v, nz, sh, cost = _reply((yield world(keys.unpack(new))))
             spent += cost.sum()
             last_cost = max(float(cost.mean()), 1e-9)
@@ -422,14 +435,19 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
             store_v = np.concatenate([store_v, v])[o]
             store_n = np.concatenate([store_n, nz])[o]
             store_s = np.concatenate([store_s, sh])[o]
-        j, _ = _find(store_k, pk)
-        ind = cell_indicator(store_E[j], store_v[j], store_n[j])
+        j, hit = _find(store_k, pk)
+        E27, v27, n27, s27 = store_E[j], store_v[j], store_n[j], store_s[j]
+        if scr is not None:
+            i2, _ = _find(scr[0], pk)
+            E27, v27, n27, s27 = (np.where(hit, a, b[i2]) for a, b in
+                                  zip((E27, v27, n27, s27), scr[1:]))
+        ind = cell_indicator(E27, v27, n27)
         ind_cells.append((ind, np.full(len(ind), L)))
         split = ind > tol
         if float(np.max(unit * s)) > force_size:
             # a point inside geometry counts as fully shaded: free space may hide beside it
-            split |= (np.where(store_v[j], store_s[j], 1.0) > force_shade).any(axis=1)
-        if L + 1 >= D:
+            split |= (np.where(v27, s27, 1.0) > force_shade).any(axis=1)
+        if L + 1 >= D and not screen:
             split[:] = False
         if split.any() and np.isfinite(budget):
             # A split cell's 8 children test 125 - 27 = 98 new points, ~60 with shared faces.
@@ -441,7 +459,37 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
                 split[keep] = True
         h = s // 2
         children = (active[:, None, :] + h * _C8[None]).reshape(-1, 8, 3)
+        if scr is not None and split.any():
+            # Full precision for the test points of the refined cells (their children's
+            # corners); the screened values of the others are dropped.
+            need = np.unique(pk[split])
+            _, known = _find(store_k, need)
+            need = need[~known]
+            if len(need):
+                E, v, nz, sh, cost = _reply((yield world(keys.unpack(need))))
+                spent += cost.sum()
+                last_cost = max(float(cost.mean()), 1e-9)
+                eval_order.append(need)
+                ak = np.concatenate([store_k, need])
+                o = np.argsort(ak, kind="stable")
+                store_k = ak[o]
+                store_E = np.concatenate([store_E, E])[o]
+                store_v = np.concatenate([store_v, v])[o]
+                store_n = np.concatenate([store_n, nz])[o]
+                store_s = np.concatenate([store_s, sh])[o]
         acc = ~split
+        if screen:
+            if acc.any():  # an accepted cell is one leaf: its corners are known
+                leaves_l.append(np.full(int(acc.sum()), L))
+                leaves_ijk.append(active[acc])
+            if L + 1 >= D:  # the finest level: the refined cells' children are the leaves
+                if split.any():
+                    leaves_l.append(np.full(int(split.sum()) * 8, L + 1))
+                    leaves_ijk.append(children[split].reshape(-1, 3))
+                active = np.zeros((0, 3), np.int64)
+            else:
+                active = children[split].reshape(-1, 3)
+            continue
         if acc.any():
             leaves_l.append(np.full(int(acc.sum()) * 8, L + 1))
             leaves_ijk.append(children[acc].reshape(-1, 3))

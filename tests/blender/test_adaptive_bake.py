@@ -41,10 +41,10 @@ def _measure(scene, amap, p, Q, directions=2048, of="E_soc"):
 def test_city_map_beats_the_uniform_lattice_at_its_cost_and_knows_its_error(scene):
     """At the uniform lattice's own cost (equal_cost_options) the adaptive map is more accurate
     than the uniform 2 m lattice on a box city; at the default budget (refining to its
-    tolerance) it is several times more accurate again, for more rays. Its own estimate is within
+    tolerance) it is more accurate again, for more rays. Its own estimate is within
     0.5x-3x of the measured RMS both times. (Measured, 4 mm/h, fractions of E_soc; E_open(ground)
-    = 0.48 E_soc: uniform 1.45% / 10.2% RMS / max; equal cost 1.0-1.1% / 9.5%; default 0.33% /
-    2.8% for 7.5x the uniform lattice's rays.)"""
+    = 0.48 E_soc: uniform 1.45% / 10.2% RMS / max; equal cost 1.0% / 9.5%; default 0.68% /
+    3.8% for 3.8x the uniform lattice's rays.)"""
     from rain_addon.blender import bake
     c = build_city(scene, seed=0, blocks=2)
     umap = _run(bake.bake_iter(scene, api_params(scene), bounds=c["bounds"]))
@@ -63,7 +63,7 @@ def test_city_map_beats_the_uniform_lattice_at_its_cost_and_knows_its_error(scen
             assert rms < 0.9 * urms and worst < uworst
         else:
             assert amap.info["rays_cast"] <= 16 * 1.1 * umap.info["rays_cast"]
-            assert rms < 0.4 * urms and worst < 0.5 * uworst
+            assert rms < 0.6 * urms and worst < 0.6 * uworst
         assert 0.5 * rms <= amap.info["error_rms"] <= 3.0 * rms
 
 
