@@ -27,6 +27,11 @@ def drive(gen, field, inside=None, count=None):
     n = 0
     try:
         while True:
+            if isinstance(pts, tuple) and pts[0] == "screen":  # cheap estimates: exact here
+                P = pts[1]
+                valid = np.ones(len(P), bool) if inside is None else ~inside(P)
+                pts = gen.send((field(P), valid))
+                continue
             if isinstance(pts, tuple):  # surface requests: answer "no surface found"
                 _, U, V = pts
                 pts = gen.send((np.ones(len(U)), field(U)))
@@ -198,3 +203,30 @@ def test_fast_lookup_lattice_reproduces_the_octree_interpolant():
         assert big._dense is False
     finally:
         am.DENSE_MAX_POINTS = old
+
+
+def test_screened_refinement_keeps_passing_cells_whole_and_stays_continuous():
+    """With screening, a cell whose test points pass stays one leaf and only refining cells'
+    points are evaluated in full: fewer full evaluations for the same tolerance, the same
+    accuracy class, and the interpolant still continuous across coarse-fine faces."""
+    full, scr = [], []
+    m0 = drive(refine_iter(LO, HI, 4.0, 0.125, tol=0.005), wall_field, inside_wall, full)
+    m1 = drive(refine_iter(LO, HI, 4.0, 0.125, tol=0.005, screen=True), wall_field,
+               inside_wall, scr)
+    assert scr[0] == m1.info["points"] and scr[0] < 0.7 * full[0]
+    Q = street_points(20000)
+    e0 = m0.sample(Q) - wall_field(Q)
+    e1 = m1.sample(Q) - wall_field(Q)
+    rms0, rms1 = np.sqrt(np.mean(e0 ** 2)), np.sqrt(np.mean(e1 ** 2))
+    assert rms1 < 2e-3 and rms1 < 2.0 * rms0, (rms0, rms1)
+    # passing cells are leaves of the level they were tested at: coarse leaves far out
+    assert m1.leaf_sizes()[:, 0].max() == pytest.approx(4.0)
+    # continuity: points on leaf faces, just either side (as the unscreened test above)
+    P, N = _face_pairs(m1, np.random.default_rng(5))
+    lo, hi = m1.bounds
+    keep = np.all((P > lo + 1e-6) & (P < hi - 1e-6), axis=1)
+    P, N = P[keep], N[keep]
+    a, b = m1._sample_octree(P - 1e-9 * N), m1._sample_octree(P + 1e-9 * N)
+    la, lb = m1.locate(P - 1e-9 * N)[0], m1.locate(P + 1e-9 * N)[0]
+    assert (m1.leaf_level[la] != m1.leaf_level[lb]).sum() > 500
+    assert np.abs(a - b).max() < 1e-7
