@@ -81,7 +81,7 @@ def main() -> None:
               f"{dt:>8.3f}")
 
     E_open = float(open_sky_illuminance(0.0, p)[0])
-    for res in ((640, 360), (1920, 1080)):
+    for res in ((640, 360), (1280, 720), (1920, 1080)):
         scene.render.resolution_x, scene.render.resolution_y = res
         for mode in ("ADAPTIVE", "UNIFORM"):
             scene.rain.map_mode = mode

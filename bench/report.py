@@ -15,7 +15,8 @@ street points (outside geometry) and measures, against it, as fractions of E_soc
   per group or point, per point and in the 2 m map (canyon_study, canyon_map_study);
 * the ambient-light maps: a uniform lattice at the lattice spacing baked with uniform random
   directions, the same lattice with the default sampler (bake.bake_iter), and the adaptive map
-  (bake_adaptive.bake_iter) at its default budget and without a budget: bake time, RMS, p99 and
+  (bake_adaptive.bake_iter) at the uniform lattice's cost (equal_cost_options) and with the
+  add-on's defaults: bake time, RMS, p99 and
   maximum error at the street points, and each bake's own error estimate.
 
 Then the per-frame costs of haze and streaks (frame_costs: runs bench/bench_haze.py and
@@ -486,9 +487,10 @@ def map_rows(sc, occ, lo, hi, P, Eref, p):
         _run(bake.bake_iter(sc, p, bounds=(lo, hi))))
     add(f"uniform {h / 2:g} m, default sampler ({p.direction_count})",
         _run(bake.bake_iter(sc, p, bounds=(lo, hi), spacing=h / 2)))
-    add("adaptive (default budget)", _run(bake_adaptive.bake_iter(sc, p, bounds=(lo, hi))))
-    add("adaptive (no budget)", _run(bake_adaptive.bake_iter(sc, p, bounds=(lo, hi),
-                                                            budget=None)))
+    add("adaptive at the uniform lattice's cost (equal_cost_options)",
+        _run(bake_adaptive.bake_iter(sc, p, bounds=(lo, hi),
+                                     **bake_adaptive.equal_cost_options(h))))
+    add("adaptive (the add-on's default)", _run(bake_adaptive.bake_iter(sc, p, bounds=(lo, hi))))
     return out
 
 
@@ -706,10 +708,11 @@ def main(argv=None):
             sec.append(f"| {r[0]} | {r[1]:.2f} | {r[2]:,} | {rays} | {r[4] * 100:.2f}% | "
                        f"{r[5] * 100:.2f}% | {r[6] * 100:.1f}% | {est} |")
         sections.append("\n".join(sec))
-        ad = next(r for r in maps if r[0].startswith("adaptive (default"))
+        ad = next(r for r in maps if r[0].startswith("adaptive at the uniform"))
+        df = next(r for r in maps if r[0].startswith("adaptive (the add-on"))
         un = next(r for r in maps if "default sampler" in r[0]
                   and r[0].startswith(f"uniform {p.lattice_spacing:g} m"))
-        adaptive_summary.append((name, un, ad))
+        adaptive_summary.append((name, un, ad, df))
     png = os.path.join(a.out, "report.png")
     plot(png, panels)
     frames = [] if a.no_frames else frame_costs(a.quick)
@@ -727,12 +730,14 @@ def main(argv=None):
           "lattice + uniform random directions. Grey: 0.5% RMS.", "",
           "## Targets", "",
           "| scene | default sampler speed-up at 0.5% RMS (target >= 10x) | uniform map: time, "
-          "RMS, max | adaptive map: time, RMS, max (target <= uniform time, <= 1%, <= 5%) |",
-          "|---|---:|---|---|"]
-    for (name, tu, xu, ts, xs), (_, un, ad) in zip(speedups, adaptive_summary):
+          "RMS, max | adaptive map at the uniform map's cost: time, RMS, max (target <= uniform "
+          "time, <= 1%, <= 5%) | adaptive map, the add-on's default: time, RMS, max |",
+          "|---|---:|---|---|---|"]
+    for (name, tu, xu, ts, xs), (_, un, ad, df) in zip(speedups, adaptive_summary):
         md.append(f"| {name} | {speedup_text(tu, xu, ts, xs)} | "
                   f"{un[1]:.2f} s, {un[4] * 100:.2f}%, {un[6] * 100:.1f}% | "
-                  f"{ad[1]:.2f} s, {ad[4] * 100:.2f}%, {ad[6] * 100:.1f}% |")
+                  f"{ad[1]:.2f} s, {ad[4] * 100:.2f}%, {ad[6] * 100:.1f}% | "
+                  f"{df[1]:.2f} s, {df[4] * 100:.2f}%, {df[6] * 100:.1f}% |")
     md += ["", "## How the per-point speed-up is measured", "",
            "Both per-point methods are Monte Carlo estimators of E_h, so their error is a random "
            "variable over the directions drawn. Cast with one direction set shared by every "
