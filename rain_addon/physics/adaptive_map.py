@@ -428,13 +428,8 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
             spent += cost.sum()
             last_cost = max(float(cost.mean()), 1e-9)
             eval_order.append(new)
-            ak = np.concatenate([store_k, new])
-            o = np.argsort(ak, kind="stable")
-            store_k = ak[o]
-            store_E = np.concatenate([store_E, E])[o]
-            store_v = np.concatenate([store_v, v])[o]
-            store_n = np.concatenate([store_n, nz])[o]
-            store_s = np.concatenate([store_s, sh])[o]
+            store_k, store_E, store_v, store_n, store_s = _merge(
+                (store_k, store_E, store_v, store_n, store_s), (new, E, v, nz, sh))
         j, hit = _find(store_k, pk)
         E27, v27, n27, s27 = store_E[j], store_v[j], store_n[j], store_s[j]
         if scr is not None:
@@ -470,13 +465,8 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
                 spent += cost.sum()
                 last_cost = max(float(cost.mean()), 1e-9)
                 eval_order.append(need)
-                ak = np.concatenate([store_k, need])
-                o = np.argsort(ak, kind="stable")
-                store_k = ak[o]
-                store_E = np.concatenate([store_E, E])[o]
-                store_v = np.concatenate([store_v, v])[o]
-                store_n = np.concatenate([store_n, nz])[o]
-                store_s = np.concatenate([store_s, sh])[o]
+                store_k, store_E, store_v, store_n, store_s = _merge(
+                    (store_k, store_E, store_v, store_n, store_s), (need, E, v, nz, sh))
         acc = ~split
         if screen:
             if acc.any():  # an accepted cell is one leaf: its corners are known
@@ -519,6 +509,13 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
     amap._indicators = (ind, lev)
     amap._eval_keys = np.concatenate(eval_order)
     return amap
+
+
+def _merge(store: tuple, add: tuple) -> tuple:
+    """The evaluated-point store (keys, E, valid, noise, shade), sorted by key, with new
+    points added."""
+    o = np.argsort(np.concatenate([store[0], add[0]]), kind="stable")
+    return tuple(np.concatenate([a, b])[o] for a, b in zip(store, add))
 
 
 def _reply(r):
