@@ -137,7 +137,8 @@ def _print_progress():
 
 
 def ambient_map(scene=None) -> AmbientMap | None:
-    """The map stored in the scene, or None."""
+    """The map stored in the scene, or None: an AmbientMap (uniform lattice) or, for the default
+    map type, an AdaptiveMap; both have .sample(points), .bounds, .points() and .info."""
     from .blender import bake
     return bake.load_map(_scene(scene))
 
