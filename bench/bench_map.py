@@ -117,8 +117,9 @@ def main() -> None:
                 t = time.perf_counter()
                 m.sample(D)
                 ts.append(time.perf_counter() - t)
-            print(f"  sampling 100k drops: {ts[0] * 1e3:.1f} ms the first time (an adaptive map "
-                  f"builds its lookup lattice), then {np.median(ts[1:]) * 1e3:.1f} ms")
+            first = " (it builds its lookup lattice)" if mode == "ADAPTIVE" else ""
+            print(f"  sampling 100k drops: {ts[0] * 1e3:.1f} ms the first time{first}, then "
+                  f"{np.median(ts[1:]) * 1e3:.1f} ms")
     scene.rain.map_mode = "ADAPTIVE"
     rain_addon.unregister()
 

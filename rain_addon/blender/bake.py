@@ -163,15 +163,15 @@ def check_time(occ: Occluder, P: np.ndarray, dirs: np.ndarray, max_minutes: floa
     return seconds
 
 
+#: The last map read per scene, with the identity of the bake it came from: the streaks read
+#: the map every frame, and an adaptive map builds its fast lookup lattice once per object.
+_LOADED: dict = {}
+
+
 def store_map(scene, amap: AmbientMap) -> None:
     """Write the map into the scene (saved with the .blend) in one assignment."""
     scene[MAP_KEY] = amap.to_dict()
     _LOADED.pop(scene.as_pointer(), None)
-
-
-#: The last map read per scene, with the identity of the bake it came from: the streaks read
-#: the map every frame, and an adaptive map builds its fast lookup lattice once per object.
-_LOADED: dict = {}
 
 
 def _bake_identity(d) -> tuple:

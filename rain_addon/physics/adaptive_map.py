@@ -371,14 +371,19 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
     budget = np.inf if budget is None else float(budget)
     spent = 0.0
     last_cost = 1.0  # mean cost of a point at the latest level
-    store_k = np.zeros(0, np.int64)
-    store_E = np.zeros(0)
-    store_v = np.zeros(0, bool)
-    store_n = np.zeros(0)
-    store_s = np.zeros(0)
 
     def world(ijk):
         return origin + ijk * unit
+
+    def evaluate(ks):
+        """Full values for the points of keys ks, added to the store."""
+        nonlocal spent, last_cost, store_k, store_E, store_v, store_n, store_s
+        E, v, nz, sh, cost = _reply((yield world(keys.unpack(ks))))
+        spent += cost.sum()
+        last_cost = max(float(cost.mean()), 1e-9)
+        eval_order.append(ks)
+        store_k, store_E, store_v, store_n, store_s = _merge(
+            (store_k, store_E, store_v, store_n, store_s), (ks, E, v, nz, sh))
 
     # Root vertices
     s0 = 2 ** D
@@ -424,12 +429,7 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
             spent += cost.sum()
             scr = (new, E, v, nz, sh)
         elif len(new):
-            E, v, nz, sh, cost = _reply((yield world(keys.unpack(new))))
-            spent += cost.sum()
-            last_cost = max(float(cost.mean()), 1e-9)
-            eval_order.append(new)
-            store_k, store_E, store_v, store_n, store_s = _merge(
-                (store_k, store_E, store_v, store_n, store_s), (new, E, v, nz, sh))
+            yield from evaluate(new)
         j, hit = _find(store_k, pk)
         E27, v27, n27, s27 = store_E[j], store_v[j], store_n[j], store_s[j]
         if scr is not None:
@@ -461,12 +461,7 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
             _, known = _find(store_k, need)
             need = need[~known]
             if len(need):
-                E, v, nz, sh, cost = _reply((yield world(keys.unpack(need))))
-                spent += cost.sum()
-                last_cost = max(float(cost.mean()), 1e-9)
-                eval_order.append(need)
-                store_k, store_E, store_v, store_n, store_s = _merge(
-                    (store_k, store_E, store_v, store_n, store_s), (need, E, v, nz, sh))
+                yield from evaluate(need)
         acc = ~split
         if screen:
             if acc.any():  # an accepted cell is one leaf: its corners are known
