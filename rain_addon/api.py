@@ -43,7 +43,7 @@ def params_from_scene(scene=None) -> RainParams:
         cloud_base_height=s.cloud_base_height, ground_level=s.ground_level,
         ground_albedo=s.ground_albedo, wind=tuple(float(w) for w in s.wind),
         lattice_spacing=s.lattice_spacing, direction_count=s.direction_count, seed=s.seed,
-        map_mode=s.map_mode,
+        map_mode=s.map_mode, map_exact=bool(s.map_exact),
         max_lattice_points=s.max_lattice_points, max_bake_minutes=s.max_bake_minutes,
         drop_reflectance=s.drop_reflectance,
         drop_k=s.drop_k, drop_min_diameter=s.drop_min_diameter,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import json
 import os
 import time
 
@@ -47,15 +48,20 @@ UNIFORM_BUDGET = 0.6
 
 def equal_cost_options(h: float) -> dict:
     """bake_iter keywords for issue 6's comparison at the cost of the uniform lattice of
-    spacing h: root cells 2h (their 27-point tests are that lattice's points), finest h/8, a 1%
-    tolerance, forced splits of shaded cells larger than h, budget="uniform"."""
-    return {"root": 2.0 * h, "min_cell": h / 8.0, "tolerance": 0.01, "force_size": h,
-            "force_shade": 0.3, "budget": "uniform", "screen": False}
+    spacing h: root cells 2h whose 27-point tests are exactly that lattice's points, and no
+    level below (leaves of size h): the test only decides which leaves are hard."""
+    return {"root": 2.0 * h, "min_cell": h, "budget": "uniform", "screen": False}
+
+
 #: Screen each level's test points with SCREEN_FRACTION of the directions first; a cell that
-#: passes stays one leaf, only refining cells get their test points at full precision.
-SCREEN = True
+#: passes stays one leaf, only refining cells get their test points at full precision. Off by
+#: default: the screened values' noise allowance passes cells that err by 5% of E_open between
+#: their test points (box city, lattice 2 m: 0.97% RMS / 6.6% max with it, 0.33% / 1.1% without;
+#: demo street 640x360: 0.27% / 2.1% against 0.17% / 0.7% of E, for 1.75x the bake time).
+SCREEN = False
 SCREEN_FRACTION = 1.0 / 4.0
-#: Ghost values through the surface value on each cut leaf edge (one more point per edge).
+#: Ghost values through the surface value on each cut leaf edge (one more point per edge). Only
+#: without exact answers (map_exact off): a cut leaf is hard, and its queries are cast directly.
 SURFACE = True
 #: Inside-geometry pre-test: every INSIDE_STRIDE-th direction.
 INSIDE_STRIDE = 16
@@ -162,7 +168,7 @@ def uniform_cost(occ, lo, hi, spacing: float, dirs, sample: int = 512, seed: int
 
 def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None, root=None,
               min_cell=None, occluder=None, budget="default", force_size=None,
-              force_shade=None, screen=None):
+              force_shade=None, screen=None, split_cut=None):
     """Generator: yields (fraction done, message) while baking; returns the AdaptiveMap.
 
     tolerance: fraction of E_open at ground level (default TOLERANCE); root / min_cell: cell
@@ -170,8 +176,10 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     the bake may cast while refining: 'default' is BUDGET times what a uniform lattice at the
     lattice spacing would cast over the same bounds, 'uniform' UNIFORM_BUDGET times it (with
     equal_cost_options: about the cost of that lattice), a number that many rays, None no
-    limit; the time limit (max_bake_minutes) caps all of them. Nothing is stored here (see
-    bake.store_map).
+    limit; the time limit (max_bake_minutes) caps all of them. split_cut: refine cells cut by
+    geometry (default: only when p.map_exact is off; with it on, the map answers queries in
+    its hard leaves by direct casts, see exact_evaluator, so refining them buys nothing).
+    Nothing is stored here (see bake.store_map).
     """
     t0 = time.perf_counter()
     M = int(p.direction_count if directions is None else directions)
@@ -213,11 +221,13 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     # was checked against it above, the rest refines worst cells first until it is spent.
     limit_rays = p.max_bake_minutes * 60.0 * RAYS_PER_SECOND_PER_CORE * (os.cpu_count() or 1)
     budget = limit_rays if budget is None else min(float(budget), limit_rays)
-    gen = refine_iter(lo, hi, root, min_cell, tol * Es, exact_above=occ.top, surface=SURFACE,
+    gen = refine_iter(lo, hi, root, min_cell, tol * Es, exact_above=occ.top,
+                      surface=SURFACE and not p.map_exact,
                       max_points=p.max_lattice_points, budget=budget,
                       force_size=float(FORCE_SIZE * h if force_size is None else force_size),
                       force_shade=float(FORCE_SHADE if force_shade is None else force_shade),
-                      screen=bool(SCREEN if screen is None else screen))
+                      screen=bool(SCREEN if screen is None else screen),
+                      split_cut=bool(not p.map_exact if split_cut is None else split_cut))
     D = max(1, int(np.ceil(np.log2(root / min_cell) - 1e-9)))
     sdirs = overcast_directions(max(1, int(round(M * SCREEN_FRACTION))), p.seed + 7)
     rays = 0
@@ -256,6 +266,8 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     # Per-point sampling error, in the order the points were evaluated -> map order.
     err_all = np.concatenate(errs) if errs else np.zeros(0)
     amap_err = _reorder_errors(amap, err_all, errs)
+    if p.map_exact:
+        amap.attach_exact(exact_evaluator(occ, dirs, p))
     yield 0.92, "checking the map against direct ray casts"
     info = error_estimate(amap, occ, dirs, p, lo, hi, amap_err)
     amap.info.update(info)
@@ -267,6 +279,10 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
         "rays_cast": int(occ.rays_cast - rays0),
         "triangles": occ.n_triangles,
         "tolerance": tol,
+        "exact": bool(p.map_exact),
+        # what the exact answers need to match the bake when the map is read back
+        "map_params": json.dumps({k: getattr(p, k) for k in MAP_FIELDS}),
+        "hard_leaves": int(amap.leaf_hard.sum()),
         "settings_digest": dataclasses.replace(p, direction_count=M).digest(MAP_FIELDS),
         "geometry_digest": gdig,
         "bounds_min": [float(v) for v in lo],
@@ -274,6 +290,35 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     })
     yield 1.0, "done"
     return amap
+
+
+def exact_evaluator(occ: Occluder, dirs: np.ndarray, p: RainParams):
+    """The direct answer for an adaptive map's hard leaves: E (lux) at points (N, 3) from the
+    same directions and rules as the bake's own points (inside geometry: 0)."""
+    def exact(P):
+        return evaluate(occ, np.asarray(P, np.float64).reshape(-1, 3), dirs, p)[0]
+    return exact
+
+
+def attach_scene_exact(amap: AdaptiveMap, scene, p: RainParams) -> None:
+    """Attach the direct answer for a stored map's hard leaves, built from the scene's current
+    geometry on first use (a map read for the panel never builds it), with the settings the
+    map was baked with (a stale map stays consistent until it is baked again)."""
+    if not (amap.info.get("exact") and amap.leaf_hard.any()):
+        return
+    baked = json.loads(amap.info.get("map_params", "{}"))
+    if "wind" in baked:
+        baked["wind"] = tuple(baked["wind"])
+    p = dataclasses.replace(p, **baked)
+    dirs = overcast_directions(int(amap.info.get("directions", p.direction_count)), p.seed)
+    state = {}
+
+    def exact(P):
+        if "fn" not in state:
+            V, T = scene_triangles(scene)
+            state["fn"] = exact_evaluator(Occluder(V, T), dirs, p)
+        return state["fn"](P)
+    amap.attach_exact(exact)
 
 
 def _reorder_errors(amap, err_all, errs):
@@ -289,26 +334,38 @@ def _reorder_errors(amap, err_all, errs):
 
 
 def error_estimate(amap: AdaptiveMap, occ, dirs, p, lo, hi, verr) -> dict:
-    """The bake's error estimate, as fractions of E_soc.
+    """The bake's error estimate, as fractions of E_soc, at CHECK_POINTS / 2 random points of
+    the region outside geometry.
 
-    error_rms: the map against direct casts with twice the directions (a different lattice) at
-    CHECK_POINTS / 2 random points of the region outside geometry: an unbiased estimate of the
-    RMS error at arbitrary points, sampling and interpolation together (the reference's own
-    noise, ~0.7x the map's sampling noise, adds in quadrature). error_max_check: the largest of
-    those. error_sampling_rms: the direction estimator's standard error from interleaved
-    subsets, averaged over the region by leaf volume (conservative for a low-discrepancy set);
-    error_interp_rms: what remains of error_rms after it.
+    error_rms: at points the interpolant answers, the map against direct casts with twice the
+    directions (a different lattice): unbiased for sampling and interpolation together (the
+    reference's own noise, ~0.7x the map's sampling noise, adds in quadrature); at points in
+    hard leaves when the map answers them exactly (an exact evaluator is attached), the direct
+    estimate's own standard error from interleaved subsets (it is the same estimator as the
+    bake's points; conservative for a low-discrepancy set), so those points cost one cast, not
+    two. error_max_check: the largest of those differences (twice the standard error for hard
+    points). hard_fraction: the share of the points in hard leaves. error_sampling_rms: the
+    standard error of the vertices, averaged over the region by leaf volume; error_interp_rms:
+    what remains of error_rms after it.
     """
     Es = max(p.sky_illuminance, 1e-12)
     rng = np.random.default_rng([p.seed, 11])
     lo = np.asarray(lo, float)
     hi = np.asarray(hi, float)
     Q = lo + rng.random((CHECK_POINTS // 2, 3)) * (hi - lo)
+    hq = amap.hard(Q)
+    ex = hq if amap.exact is not None else np.zeros(len(Q), bool)
     dirs2 = overcast_directions(2 * len(dirs), p.seed + 1)
-    Eq, vq, _, _ = evaluate(occ, Q, dirs2, p)
-    d = (amap.sample(Q) - Eq)[vq] / Es
-    rms = float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0
-    worst = float(np.abs(d).max()) if len(d) else 0.0
+    Eq, vq, _, _ = evaluate(occ, Q[~ex], dirs2, p)
+    d = (amap.sample(Q[~ex], exact=False) - Eq)[vq] / Es
+    _, vh, eh, _ = evaluate(occ, Q[ex], dirs, p)
+    sh = eh[vh] / Es
+    valid = np.concatenate([vq, vh])
+    hard_frac = (float(np.concatenate([hq[~ex], hq[ex]])[valid].mean()) if valid.any()
+                 else 0.0)
+    n = len(d) + len(sh)
+    rms = float(np.sqrt((np.sum(d ** 2) + np.sum(sh ** 2)) / n)) if n else 0.0
+    worst = float(max(np.abs(d).max(initial=0.0), 2.0 * sh.max(initial=0.0)))
     # Volume-weighted sampling error over leaves that have a valid corner.
     j = amap._corner_index(np.arange(len(amap.leaf_level)))
     vol = amap.leaf_sizes().prod(axis=1)
@@ -317,4 +374,4 @@ def error_estimate(amap: AdaptiveMap, occ, dirs, p, lo, hi, verr) -> dict:
     samp = float(np.sqrt((vol * e2)[ok].sum() / vol[ok].sum()) / Es) if ok.any() else 0.0
     return {"error_rms": rms, "error_max_check": worst, "error_sampling_rms": samp,
             "error_interp_rms": float(np.sqrt(max(rms ** 2 - samp ** 2, 0.0))),
-            "check_points": int(vq.sum())}
+            "check_points": int(n), "hard_fraction": hard_frac}

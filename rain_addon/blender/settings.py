@@ -109,6 +109,12 @@ class RainSettings(bpy.types.PropertyGroup):
                ("UNIFORM", "Uniform Lattice", "A regular lattice at the lattice spacing (the "
                 "paper's map): fastest, coarse at eaves and walls")],
         default="ADAPTIVE", update=_changed)
+    map_exact: BoolProperty(
+        name="Exact Near Walls", description="Adaptive map: drops in the cells the map cannot "
+        "resolve (cut by a wall or roof, or still varying when refinement stopped) take their "
+        "light from direct sky rays instead of the interpolated map. Those cells are then not "
+        "refined, so the bake is faster, and each such drop casts the map's directions per frame",
+        default=True, update=_changed)
     direction_count: IntProperty(
         name="Directions", description="Sky rays per map point. More rays, less noise near walls",
         default=384, min=0, max=65536, soft_min=16, soft_max=4096, update=_changed)

@@ -65,6 +65,10 @@ def status_lines(st: dict) -> list[tuple[str, str]]:
                  f"{float(st.get('error_sampling_rms', 0.0)) * 100:.2f}%, interpolation "
                  f"{float(st.get('error_interp_rms', 0.0)) * 100:.2f}%)"),
     ]
+    if st.get("kind") == "adaptive" and st.get("exact") and int(st.get("hard_leaves", 0)):
+        lines.append(("MOD_PHYSICS", f"Exact near walls: {int(st['hard_leaves']):,} cells, "
+                                     f"~{float(st.get('hard_fraction', 0.0)) * 100:.0f}% of "
+                                     "drops cast their own rays"))
     return lines
 
 
@@ -78,7 +82,7 @@ def open_sky_label(p) -> str:
 _MAP_PANEL_EXTRA = True
 _PLACED = {
     "sky_illuminance", "sky_reference", "ground_albedo", "cloud_base_model", "cloud_base_height",
-    "ground_level", "map_mode",
+    "ground_level", "map_mode", "map_exact",
     "rain_rate", "aerosol_extinction", "extinction_model", "extinction_a", "extinction_b",
     "extinction_linear", "wind", "use_haze", "use_streaks", "method", "streak_light",
     "drop_reflectance", "drop_k", "drop_min_diameter", "drop_max_diameter", "drop_budget",
@@ -269,6 +273,8 @@ class RAIN_PT_map(_RainPanel, bpy.types.Panel):
         else:
             col.prop(s, "map_padding")
         col.prop(s, "map_mode")
+        if s.map_mode == "ADAPTIVE":
+            col.prop(s, "map_exact")
         col.prop(s, "lattice_spacing")
         col.prop(s, "direction_count")
         col.prop(s, "seed")

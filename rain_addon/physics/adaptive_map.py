@@ -17,6 +17,16 @@ dropping corners. A vertex that lies on a face or edge of a coarser leaf ("hangi
 leaf's interpolated value, resolved from the coarsest level up: trilinear interpolation of a
 cell restricted to a face is bilinear and fixed by the face's corners, so both sides of every
 face agree and the interpolant is continuous across cell sizes (tested numerically).
+
+Hard leaves. Next to a convex edge (a roof edge, a building corner) E depends on the angle
+around the edge, not on the distance to it, so no trilinear cell that holds the edge is right
+close to it, whatever its size: a point 2 cm from a wall 15 cm below the roof edge sees half
+the sky on the wall's side, the lattice points around it see all of it. A leaf whose test
+points straddle geometry (any of its 27 points inside), or whose indicator was still above the
+tolerance when refinement stopped, is *hard*: it keeps its interpolant, and when an evaluator
+is attached (``attach_exact``: direct casts in the add-on) queries in it are answered by the
+evaluator instead. With ``split_cut=False`` such cut cells are not refined at all, since
+refining them would only buy accuracy the exact answers already have.
 """
 
 from __future__ import annotations
@@ -133,6 +143,10 @@ class AdaptiveMap:
     vE: np.ndarray           # (V,) lux: final (ghost-filled, hanging-constrained) values
     vvalid: np.ndarray       # (V,) bool: False inside closed geometry
     info: dict = dataclasses.field(default_factory=dict)
+    #: (K,) bool: leaves the lattice could not resolve (cut by geometry, or still above the
+    #: tolerance when refinement stopped). With an ``exact`` evaluator attached, queries in
+    #: them are answered by it instead of the interpolant (see ``sample``).
+    leaf_hard: np.ndarray | None = None
 
     def __post_init__(self):
         self.origin = np.asarray(self.origin, np.float64)
@@ -143,9 +157,52 @@ class AdaptiveMap:
         self.vkeys = np.asarray(self.vkeys, np.int64)
         self.vE = np.asarray(self.vE, np.float64)
         self.vvalid = np.asarray(self.vvalid, bool)
+        self.leaf_hard = (np.zeros(len(self.leaf_level), bool) if self.leaf_hard is None
+                          else np.asarray(self.leaf_hard, bool).reshape(-1))
+        if len(self.leaf_hard) != len(self.leaf_level):
+            raise RainError("adaptive map is corrupt: one hard-leaf flag per leaf expected")
         self._keys = _Keys(self.nf)
         self._by_level = None
         self._dense = None
+        self._dense_hard = None
+        self.exact = None
+
+    def attach_exact(self, fn) -> None:
+        """Answer queries in hard leaves with ``fn(points (N, 3)) -> E (N,)`` (lux), e.g. direct
+        ray casts with the bake's directions; None detaches it."""
+        self.exact = fn
+
+    def hard(self, points) -> np.ndarray:
+        """(N,) bool: which world points lie in a hard leaf (outside the region: none)."""
+        P = np.asarray(points, np.float64).reshape(-1, 3)
+        if len(P) == 0 or not self.leaf_hard.any():
+            return np.zeros(len(P), bool)
+        lo, hi = self.bounds
+        inb = np.all((P >= lo) & (P <= hi), axis=1)
+        grid = self._hard_grid()
+        if grid is not None:
+            c = np.clip(np.floor((P - self.origin) / self.unit).astype(np.int64), 0, self.nf - 1)
+            return grid[c[:, 0], c[:, 1], c[:, 2]] & inb
+        leaf, _ = self.locate(P)
+        return self.leaf_hard[leaf] & inb
+
+    def _hard_grid(self):
+        """Hard flags per finest cell (built once), or None when that grid is too large."""
+        if self._dense_hard is None:
+            nf = self.nf
+            if float(np.prod(nf.astype(np.float64))) > DENSE_MAX_POINTS:
+                self._dense_hard = False
+            else:
+                g = np.zeros(tuple(int(v) for v in nf), bool)
+                D = int(self.max_level)
+                for L in np.unique(self.leaf_level[self.leaf_hard]):
+                    s = 2 ** (D - int(L))
+                    c = self.leaf_ijk[self.leaf_hard & (self.leaf_level == L)]
+                    off = np.stack(np.meshgrid(*[np.arange(s)] * 3, indexing="ij"), -1)
+                    idx = (c[:, None, :] + off.reshape(1, -1, 3)).reshape(-1, 3)
+                    g[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+                self._dense_hard = g
+        return self._dense_hard if self._dense_hard is not False else None
 
     @property
     def unit(self) -> np.ndarray:
@@ -217,10 +274,14 @@ class AdaptiveMap:
             raise RainError("adaptive map is corrupt: a leaf corner has no value")
         return j
 
-    def sample(self, points) -> np.ndarray:
-        """Interpolated E (lux) at world points (N, 3), clamped to the region outside it.
+    def sample(self, points, exact: bool = True) -> np.ndarray:
+        """E (lux) at world points (N, 3): the interpolant, clamped to the region outside it,
+        except in hard leaves when an ``exact`` evaluator is attached (and ``exact`` is True):
+        there the evaluator's value. Each point's value depends only on the point itself.
 
-        Continuous everywhere; inside geometry it holds the ghost values (0 deep inside).
+        The interpolant is continuous everywhere; inside geometry it holds the ghost values (0
+        deep inside). The exact answers are the direct estimate at the point; where a hard leaf
+        meets an interpolated one the two differ by the interpolation error there.
 
         Leaves are trilinear and aligned to the finest lattice, and a trilinear function
         restricted to a sub-cell is the trilinear interpolant of its own corner values: so the
@@ -231,11 +292,18 @@ class AdaptiveMap:
         P = np.asarray(points, np.float64).reshape(-1, 3)
         if len(P) == 0:
             return np.zeros(0)
+        out = None
         if len(P) >= DENSE_MIN_QUERIES:
             dense = self._dense_map()
             if dense is not None:
-                return dense.sample(P)
-        return self._sample_octree(P)
+                out = dense.sample(P)
+        if out is None:
+            out = self._sample_octree(P)
+        if exact and self.exact is not None:
+            m = self.hard(P)
+            if m.any():
+                out[m] = np.asarray(self.exact(P[m]), np.float64)
+        return out
 
     def _sample_octree(self, P: np.ndarray) -> np.ndarray:
         leaf, f = self.locate(P)
@@ -278,6 +346,7 @@ class AdaptiveMap:
             "vkeys_lo": np.asarray(self.vkeys & 0x7FFFFFFF, np.int32),
             "vE": np.asarray(self.vE, np.float32),
             "vvalid": np.asarray(self.vvalid, np.int32),
+            "leaf_hard": np.asarray(self.leaf_hard, np.int32),
             "info": dict(self.info),
         }
 
@@ -293,6 +362,7 @@ class AdaptiveMap:
             leaf_ijk=np.array(d["leaf_ijk"], np.int64).reshape(-1, 3),
             vkeys=(hi << 31) | lo, vE=np.array(d["vE"], np.float64),
             vvalid=np.array(d["vvalid"]).astype(bool),
+            leaf_hard=(np.array(d["leaf_hard"]).astype(bool) if "leaf_hard" in d else None),
             info={k: _plain(v) for k, v in dict(d.get("info", {})).items()},
         )
 
@@ -340,7 +410,7 @@ def check_size(lo, hi, root: float, min_cell: float, max_points: int) -> None:
 def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: float = np.inf,
                 max_points: int = 2_000_000, budget: float | None = None,
                 force_size: float = 0.0, force_shade: float = 1.0, surface: bool = False,
-                screen: bool = False):
+                screen: bool = False, split_cut: bool = True):
     """Generator building an AdaptiveMap: yields world points (N, 3) to evaluate and receives
     (E, valid) or (E, valid, standard error) for them; returns the map.
 
@@ -362,6 +432,8 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
     a cell that passes stays one leaf (its corners are already known), and only the test points
     of the cells that refine are then yielded again for their full values. Without it every
     test point is a full evaluation and a passing cell's 8 children are the leaves.
+    ``split_cut``: refine cells whose test points straddle geometry like any other (True), or
+    leave them as hard leaves (False, for maps whose hard leaves are answered exactly).
     """
     dims, rvec, D, origin = plan(lo, hi, root, min_cell)
     nf = dims * 2 ** D
@@ -400,6 +472,7 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
     active = g.reshape(-1, 3)
     leaves_l: list[np.ndarray] = []
     leaves_ijk: list[np.ndarray] = []
+    leaves_u: list[np.ndarray] = []  # per leaf: hard (cut, or still above tol)
     ind_cells: list[tuple[np.ndarray, np.ndarray]] = []  # (indicator, level) of tested cells
     zexact = (exact_above - origin[2]) / unit[2]
     for L in range(D):
@@ -410,6 +483,7 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
         if above.any():
             leaves_l.append(np.full(int(above.sum()), L))
             leaves_ijk.append(active[above])
+            leaves_u.append(np.zeros(int(above.sum()), bool))
             active = active[~above]
             if len(active) == 0:
                 break
@@ -438,7 +512,11 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
                                   zip((E27, v27, n27, s27), scr[1:]))
         ind = cell_indicator(E27, v27, n27)
         ind_cells.append((ind, np.full(len(ind), L)))
+        cut27 = ~v27.all(axis=1)
+        hard = (ind > tol) | cut27  # what a leaf here could not resolve
         split = ind > tol
+        if not split_cut:
+            split &= ~cut27
         if float(np.max(unit * s)) > force_size:
             # a point inside geometry counts as fully shaded: free space may hide beside it
             split |= (np.where(v27, s27, 1.0) > force_shade).any(axis=1)
@@ -467,10 +545,12 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
             if acc.any():  # an accepted cell is one leaf: its corners are known
                 leaves_l.append(np.full(int(acc.sum()), L))
                 leaves_ijk.append(active[acc])
+                leaves_u.append(hard[acc])
             if L + 1 >= D:  # the finest level: the refined cells' children are the leaves
                 if split.any():
                     leaves_l.append(np.full(int(split.sum()) * 8, L + 1))
                     leaves_ijk.append(children[split].reshape(-1, 3))
+                    leaves_u.append(np.repeat(hard[split], 8))
                 active = np.zeros((0, 3), np.int64)
             else:
                 active = children[split].reshape(-1, 3)
@@ -478,10 +558,12 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
         if acc.any():
             leaves_l.append(np.full(int(acc.sum()) * 8, L + 1))
             leaves_ijk.append(children[acc].reshape(-1, 3))
+            leaves_u.append(np.repeat(hard[acc], 8))
         active = children[split].reshape(-1, 3)
     if D == 0 and len(active):
         leaves_l.append(np.zeros(len(active), np.int64))
         leaves_ijk.append(active)
+        leaves_u.append(np.zeros(len(active), bool))
     leaf_level = np.concatenate(leaves_l) if leaves_l else np.zeros(0, np.int64)
     leaf_ijk = np.concatenate(leaves_ijk) if leaves_ijk else np.zeros((0, 3), np.int64)
     cut = None
@@ -493,9 +575,10 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
             t, Ew = (yield ("segments", U, V))
             cut = (ui, vi, np.asarray(t, np.float64), np.asarray(Ew, np.float64))
     vE = finalize(keys, D, leaf_level, leaf_ijk, store_k, store_E, store_v, cut)
+    hard = np.concatenate(leaves_u) if leaves_u else np.zeros(0, bool)
     amap = AdaptiveMap(origin=origin, root=rvec, dims=dims, max_level=D,
                        leaf_level=leaf_level, leaf_ijk=leaf_ijk, vkeys=store_k, vE=vE,
-                       vvalid=store_v)
+                       vvalid=store_v, leaf_hard=hard)
     ind = np.concatenate([c[0] for c in ind_cells]) if ind_cells else np.zeros(0)
     lev = np.concatenate([c[1] for c in ind_cells]) if ind_cells else np.zeros(0, np.int64)
     amap.info = {"points": int(len(store_k)), "cost": float(spent), "leaves": int(len(leaf_level)),

@@ -32,6 +32,7 @@ class RainParams:
     wind: tuple[float, float] = (0.0, 0.0)  # m/s, horizontal wind (paper's assumption 1)
     lattice_spacing: float = 0.5           # m (the near region is only metres deep)
     map_mode: str = "ADAPTIVE"             # 'ADAPTIVE' octree (bake_adaptive) or 'UNIFORM' lattice
+    map_exact: bool = True                 # adaptive: cast directly in the leaves it cannot resolve
     direction_count: int = 384             # rays per point: <= ~0.6% of E worst case at walls
     seed: int = 0
     max_lattice_points: int = 2_000_000
@@ -59,7 +60,7 @@ class RainParams:
 MAP_FIELDS = (
     "rain_rate", "sky_illuminance", "sky_reference", "aerosol_extinction", "extinction_model",
     "extinction_a", "extinction_b", "extinction_linear", "cloud_base_model", "cloud_base_height", "ground_level",
-    "lattice_spacing", "direction_count", "seed", "map_mode",
+    "lattice_spacing", "direction_count", "seed", "map_mode", "map_exact",
 )
 
 _LIMITS = {
@@ -105,6 +106,8 @@ def validate(p: RainParams) -> None:
     for name, choices in _CHOICES.items():
         if getattr(p, name) not in choices:
             raise RainError(f"{name} must be one of {choices}, got {getattr(p, name)!r}")
+    if not isinstance(p.map_exact, bool):
+        raise RainError(f"map_exact must be True or False, got {p.map_exact!r}")
     for i, w in enumerate(p.wind):
         if not math.isfinite(w) or abs(w) > 100:
             raise RainError(f"wind[{i}] = {w} m/s must be finite and within ±100 m/s")

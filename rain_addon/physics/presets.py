@@ -32,6 +32,7 @@ _HEADER_KEYS = {"name": True, "description": False, "kind": True, "source": Fals
 _FIELDS = {f.name: f for f in dataclasses.fields(RainParams)}
 #: Fields whose value must be an integer (the rest of the numeric fields take int or float).
 _INT_FIELDS = {"direction_count", "seed", "max_lattice_points", "drop_budget"}
+_BOOL_FIELDS = {f for f, d in _FIELDS.items() if d.type in (bool, "bool")}
 #: Limits of fields that params._LIMITS does not bound (an IntProperty's range).
 _EXTRA_LIMITS = {"seed": (0, 2**31 - 1, "")}
 
@@ -90,6 +91,10 @@ def _check_value(key: str, v, where: str):
         if not all(math.isfinite(x) and abs(x) <= 100 for x in w):
             raise RainError(f"{where}: 'wind' = {list(w)} m/s must be within ±100 m/s")
         return w
+    if key in _BOOL_FIELDS:
+        if not isinstance(v, bool):
+            raise RainError(f"{where}: '{key}' must be true or false, got {v!r}")
+        return v
     if key in _CHOICES:
         if v not in _CHOICES[key]:
             raise RainError(f"{where}: '{key}' must be one of {', '.join(_CHOICES[key])}, "
@@ -254,6 +259,8 @@ def _toml_str(s: str) -> str:
 def _toml_value(v) -> str:
     if isinstance(v, str):
         return _toml_str(v)
+    if isinstance(v, bool):
+        return "true" if v else "false"
     if isinstance(v, (tuple, list)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, float):

@@ -38,33 +38,56 @@ def _measure(scene, amap, p, Q, directions=2048, of="E_soc"):
     return float(np.sqrt(np.mean(e ** 2))), float(np.abs(e).max())
 
 
-def test_city_map_beats_the_uniform_lattice_at_its_cost_and_knows_its_error(scene):
-    """At the uniform lattice's own cost (equal_cost_options) the adaptive map is more accurate
-    than the uniform 2 m lattice on a box city; at the default budget (refining to its
-    tolerance) it is more accurate again, for more rays. Its own estimate is within
-    0.5x-3x of the measured RMS both times. (Measured, 4 mm/h, fractions of E_soc; E_open(ground)
-    = 0.48 E_soc: uniform 1.45% / 10.2% RMS / max; equal cost 1.0% / 9.5%; default 0.68% /
-    3.8% for 3.8x the uniform lattice's rays.)"""
+def test_city_target_at_the_uniform_lattice_cost_and_the_estimate(scene):
+    """Issue 6's target on its box city (3x3 blocks, 2 m lattice): at no more rays than the
+    uniform 2 m lattice (equal_cost_options), the map with exact answers in its hard leaves is
+    within 1% of E RMS and 5% at worst at street points (E = E_open at the ground), where the
+    uniform lattice errs by several times that; so is the default bake. The interpolant alone
+    (exact=False) is what the hard leaves fix. The bake's own estimate is within 0.5x-3x of the
+    measured RMS. (Measured, 400 points, 2048-direction reference, fractions of E_open: uniform
+    3.7% / 34%; equal cost 0.41% / 1.4% with 66% of the points cast, interpolant alone 2.8% /
+    32%; default 0.34% / 1.2% with 19% cast.)"""
     from rain_addon.blender import bake
-    c = build_city(scene, seed=0, blocks=2)
-    umap = _run(bake.bake_iter(scene, api_params(scene), bounds=c["bounds"]))
-    Q = street_points(600, c["bounds"], c["boxes"])
-    urms, uworst = _measure(scene, umap, api_params(scene), Q)
     from rain_addon.blender.bake_adaptive import equal_cost_options
+    c = build_city(scene, seed=0, blocks=3)
+    p = api_params(scene)
+    umap = _run(bake.bake_iter(scene, p, bounds=c["bounds"]))
+    Q = street_points(400, c["bounds"], c["boxes"], seed=8)
+    urms, uworst = _measure(scene, umap, p, Q, of="E")
     for budget in ("uniform", "default"):
         kw = equal_cost_options(2.0) if budget == "uniform" else {}
         amap, p = _bake(scene, c["bounds"], **kw)
-        rms, worst = _measure(scene, amap, p, Q)
-        print(f"city ({budget} budget): adaptive rms {rms:.4f} max {worst:.4f} estimate "
-              f"{amap.info['error_rms']:.4f} rays {amap.info['rays_cast']}; uniform rms "
-              f"{urms:.4f} max {uworst:.4f} rays {umap.info['rays_cast']}")
+        rms, worst = _measure(scene, amap, p, Q, of="E")
+        irms, iworst = _measure(scene, _interpolant(amap), p, Q, of="E")
+        cast = float(amap.hard(Q).mean())
+        print(f"city ({budget}): rms {rms:.4f} max {worst:.4f} ({cast:.0%} cast; interpolant "
+              f"alone {irms:.4f} / {iworst:.4f}); estimate {amap.info['error_rms']:.4f} of E_soc;"
+              f" rays {amap.info['rays_cast']:,} vs uniform {umap.info['rays_cast']:,} "
+              f"({urms:.4f} / {uworst:.4f})")
+        assert rms <= 0.01 and worst <= 0.05
+        assert urms > 3 * rms and uworst > 5 * worst
+        assert irms > 2 * rms  # the hard leaves are where the interpolant fails
         if budget == "uniform":
-            assert amap.info["rays_cast"] <= 1.1 * umap.info["rays_cast"]
-            assert rms < 0.9 * urms and worst < uworst
+            assert amap.info["rays_cast"] <= umap.info["rays_cast"]
         else:
-            assert amap.info["rays_cast"] <= 16 * 1.1 * umap.info["rays_cast"]
-            assert rms < 0.6 * urms and worst < 0.6 * uworst
-        assert 0.5 * rms <= amap.info["error_rms"] <= 3.0 * rms
+            assert amap.info["rays_cast"] <= 16 * umap.info["rays_cast"]
+        est = amap.info["error_rms"] * p.sky_illuminance / _e_open(p)
+        assert 0.5 * rms <= est <= 3.0 * rms, (est, rms)
+
+
+class _interpolant:
+    """A map's interpolant alone (its exact answers off)."""
+
+    def __init__(self, amap):
+        self.amap = amap
+
+    def sample(self, P):
+        return self.amap.sample(P, exact=False)
+
+
+def _e_open(p):
+    from rain_addon.physics.sky import open_sky_illuminance
+    return float(open_sky_illuminance(p.ground_level, p)[0])
 
 
 def api_params(scene):
@@ -73,6 +96,8 @@ def api_params(scene):
 
 
 def test_refines_near_edges_and_stays_coarse_in_the_open(scene):
+    """The pure map (Exact Near Walls off): cut cells refine to the finest level."""
+    scene.rain.map_exact = False
     scenes.box(scene, "Block", (-3, -3, 0), (3, 3, 6))
     bounds = ((-12, -12, 0.0), (12, 12, 8.0))
     amap, p = _bake(scene, bounds, budget=None, tolerance=0.01, root=4.0, min_cell=0.25)
@@ -196,3 +221,84 @@ def test_bad_tolerance_and_time_limit_refused(scene):
     p = api.params_from_scene(scene)
     with pytest.raises(RainError, match="min on this machine"):
         _run(bake_adaptive.bake_iter(scene, p, bounds=((-50, -50, 0), (50, 50, 5))))
+
+
+# --- Exact Near Walls: hard leaves answered by direct casts -----------------------------------
+
+def test_hard_leaves_answer_with_the_direct_estimate_and_open_ones_interpolate(scene):
+    from rain_addon import api
+    scenes.box(scene, "Block", (-3, -3, 0), (3, 3, 6))
+    bounds = ((-12, -12, 0.0), (12, 12, 8.0))
+    amap = api.bake_ambient_map(scene, bounds=bounds)
+    assert amap.info["exact"] and amap.info["hard_leaves"] > 0
+    near = np.array([[3.05, 0.0, 5.9], [0.0, -3.02, 5.5], [3.3, 3.3, 2.0], [-3.1, 1.0, 0.4]])
+    far = np.array([[-11.0, 11.0, 7.5], [11.0, -11.0, 6.5]])
+    assert amap.hard(near).all() and not amap.hard(far).any()
+    # near the block: exactly what direct casting with the bake's directions gives
+    np.testing.assert_allclose(amap.sample(near), api.sky_illuminance(near, scene),
+                               rtol=1e-12)
+    np.testing.assert_array_equal(amap.sample(far), amap.sample(far, exact=False))
+    # cut cells are not refined when they are answered exactly: fewer rays than the pure map
+    scene.rain.map_exact = False
+    pure = api.bake_ambient_map(scene, bounds=bounds)
+    assert not pure.info["exact"] and api.ambient_map(scene).exact is None
+    assert amap.info["rays_cast"] < 0.8 * pure.info["rays_cast"]
+    Q = region_points(400, bounds, seed=9)
+    Q = Q[~np.all((Q > (-3, -3, 0)) & (Q < (3, 3, 6)), axis=1)]
+    p = api.params_from_scene(scene)
+    rms_x, worst_x = _measure(scene, amap, p, Q)
+    rms_p, worst_p = _measure(scene, pure, p, Q)
+    print(f"block: exact near walls rms {rms_x:.4f} max {worst_x:.4f} rays "
+          f"{amap.info['rays_cast']:,}; pure map {rms_p:.4f} / {worst_p:.4f} rays "
+          f"{pure.info['rays_cast']:,}")
+    assert rms_x < rms_p and worst_x < worst_p
+
+
+def test_stored_map_reads_back_with_its_exact_answers_and_baked_settings(scene, tmp_path):
+    import bpy
+    from rain_addon import api
+    from rain_addon.blender import bake
+    c = build_city(scene, seed=3, blocks=1)
+    api.bake_ambient_map(scene, bounds=c["bounds"])
+    Q = street_points(300, c["bounds"], c["boxes"], seed=4)
+    m = api.ambient_map(scene)
+    h = m.hard(Q)
+    assert 0 < h.sum() < len(Q)
+    E = m.sample(Q)
+    direct = api.sky_illuminance(Q[h], scene)
+    np.testing.assert_allclose(E[h], direct, rtol=1e-12)
+    # every point alone gives what it gives in the batch (no dependence on the other drops)
+    np.testing.assert_array_equal(np.concatenate([m.sample(Q[i:i + 1]) for i in range(20)]),
+                                  E[:20])
+    # a changed setting makes the map stale, and the exact answers stay the baked ones
+    scene.rain.sky_illuminance *= 2.0
+    bake._LOADED.clear()
+    np.testing.assert_allclose(api.ambient_map(scene).sample(Q[h]), direct, rtol=1e-12)
+    assert api.map_status(scene)["state"] == "stale"
+    scene.rain.sky_illuminance /= 2.0
+    path = str(tmp_path / "exact.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    back = api.ambient_map(bpy.context.scene)
+    np.testing.assert_allclose(back.sample(Q[h]), direct, rtol=1e-12)
+    np.testing.assert_allclose(back.sample(Q), E, rtol=1e-5)  # interpolant stored as float32
+
+
+def test_streaks_near_walls_take_the_direct_estimate(scene):
+    from rain_addon import api
+    scenes.camera(scene, location=(0, -8, 1.6))
+    scene.render.resolution_x, scene.render.resolution_y = 640, 360
+    scene.rain.rain_rate = 50.0
+    scene.rain.lattice_spacing = 0.5
+    scenes.plane(scene, "Ground", (-40, -40), (40, 40), 0.0)
+    scenes.box(scene, "Wall", (-6, -12, 0), (-0.6, 30, 2.2))  # a building beside the street
+    api.bake_ambient_map(scene)
+    api.build_streaks(scene)
+    d = api.streaks_for_frame(scene, 1)
+    P = d["positions"]
+    m = api.ambient_map(scene)
+    h = m.hard(P)
+    assert d["light_source"] == "map" and h.sum() >= 5 and (~h).sum() >= 5
+    np.testing.assert_allclose(d["E_R"][h], api.sky_illuminance(P[h], scene), rtol=1e-12)
+    np.testing.assert_allclose(d["E_R"][~h], m.sample(P[~h], exact=False), rtol=1e-12)

@@ -174,6 +174,11 @@ def test_bake_state_of_the_default_adaptive_map(scene):
     lines = [t for _, t in ui.status_lines(st)]
     assert (f"{amap.info['points']:,} points (octree, cells 1 to 0.25 m), 64 rays each"
             in lines[2]), lines
+    assert amap.info["hard_leaves"] > 0 and lines[-1].startswith(
+        f"Exact near walls: {amap.info['hard_leaves']:,} cells, ~"), lines
+    sc.rain.map_exact = False
+    bake(sc)
+    assert not any("Exact near walls" in t for _, t in ui.status_lines(ui.map_state(sc)))
 
 
 def test_map_preview_of_the_default_adaptive_map(scene):

@@ -230,3 +230,73 @@ def test_screened_refinement_keeps_passing_cells_whole_and_stays_continuous():
     la, lb = m1.locate(P - 1e-9 * N)[0], m1.locate(P + 1e-9 * N)[0]
     assert (m1.leaf_level[la] != m1.leaf_level[lb]).sum() > 500
     assert np.abs(a - b).max() < 1e-7
+
+
+# --- Hard leaves: what the lattice cannot resolve, answered by an exact evaluator ------------
+
+def _cell_boxes(m, leaves):
+    lo = m.origin + m.leaf_ijk[leaves] * m.unit
+    return lo, lo + m.leaf_sizes()[leaves]
+
+
+def test_cut_leaves_are_hard_and_not_split_without_split_cut():
+    """A leaf whose test points straddle the wall is hard; with split_cut=False such cells are
+    never refined (their queries will be cast), while the singular roof edge in free space
+    still refines the cells above it."""
+    m = drive(refine_iter(LO, HI, 4.0, 0.25, tol=0.01, split_cut=False), wall_field, inside_wall)
+    lo, hi = _cell_boxes(m, np.arange(len(m.leaf_level)))
+    straddles = (lo[:, 0] < 0.0) & (hi[:, 0] > 0.0) & (lo[:, 2] < 6.0)
+    assert straddles.any() and m.leaf_hard[straddles].all()
+    # not refined: every cut leaf is one level below its tested parent, not at the finest level
+    assert m.leaf_level[straddles].max() < m.max_level
+    far = lo[:, 0] >= 8.0  # deep in the street the field is smooth: nothing hard there
+    assert far.any() and not m.leaf_hard[far].any()
+    # with split_cut (the pure map) the same cells refine to the finest level
+    m2 = drive(refine_iter(LO, HI, 4.0, 0.25, tol=0.01), wall_field, inside_wall)
+    v = m2.vvalid[m2._corner_index(np.arange(len(m2.leaf_level)))]
+    cut2 = v.any(axis=1) & ~v.all(axis=1)
+    assert cut2.any() and np.median(m2.leaf_level[cut2]) == m2.max_level
+
+
+def test_exact_evaluator_answers_hard_queries_only():
+    m = drive(refine_iter(LO, HI, 4.0, 0.25, tol=0.01, split_cut=False), wall_field, inside_wall)
+    Q = street_points(3000, seed=11)
+    interp = m.sample(Q)
+    calls = []
+
+    def exact(P):
+        calls.append(len(P))
+        return wall_field(P)
+    m.attach_exact(exact)
+    h = m.hard(Q)
+    assert 0 < h.sum() < len(Q)
+    out = m.sample(Q)
+    np.testing.assert_array_equal(out[h], wall_field(Q[h]))
+    np.testing.assert_array_equal(out[~h], interp[~h])
+    assert calls == [int(h.sum())]
+    np.testing.assert_array_equal(m.sample(Q, exact=False), interp)
+    # the exact answers fix what the cut leaves got wrong: beside the wall the error drops
+    err_i = np.abs(interp - wall_field(Q)).max()
+    err_x = np.abs(out - wall_field(Q)).max()
+    assert err_x < 0.5 * err_i, (err_x, err_i)
+    # a point's value does not depend on the batch it comes in (fast-lookup batch or not)
+    single = np.array([m.sample(Q[i:i + 1])[0] for i in range(0, len(Q), 150)])
+    np.testing.assert_allclose(single, out[::150], rtol=1e-12, atol=1e-12)
+
+
+def test_hard_lookup_grid_agrees_with_the_octree_and_round_trips():
+    m = drive(refine_iter(LO, HI, 4.0, 0.25, tol=0.01, split_cut=False), wall_field, inside_wall)
+    Q = np.concatenate([street_points(2000, seed=3), np.random.default_rng(2).uniform(
+        LO, HI, (2000, 3))])
+    leaf, _ = m.locate(Q)
+    np.testing.assert_array_equal(m.hard(Q), m.leaf_hard[leaf])
+    assert not m.hard(np.array([[HI[0] + 5.0, 0.0, 1.0]])).any()  # outside: never hard
+    d = m.to_dict()
+    m2 = AdaptiveMap.from_dict(d)
+    np.testing.assert_array_equal(m2.leaf_hard, m.leaf_hard)
+    assert m2.exact is None  # an evaluator is never stored; the reader attaches one
+    d.pop("leaf_hard")  # a map stored before hard leaves existed: none is hard
+    assert not AdaptiveMap.from_dict(d).leaf_hard.any()
+    d["leaf_hard"] = np.zeros(3, np.int32)
+    with pytest.raises(RainError, match="hard-leaf flag"):
+        AdaptiveMap.from_dict(d)

@@ -9,7 +9,7 @@ from rain_addon.physics.params import RainParams
 @pytest.mark.parametrize("field,value", [
     ("rain_rate", float("nan")), ("rain_rate", -1.0), ("sky_illuminance", float("inf")),
     ("lattice_spacing", 0.0), ("direction_count", 0), ("aerosol_extinction", -0.1),
-    ("extinction_model", "CUBIC"), ("drop_min_diameter", 7.0),
+    ("extinction_model", "CUBIC"), ("drop_min_diameter", 7.0), ("map_exact", 1),
 ])
 def test_bad_values_refused_with_the_field_named(field, value):
     with pytest.raises(RainError) as e:

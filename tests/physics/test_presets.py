@@ -169,7 +169,7 @@ def test_merge_checks_the_whole_set(tmp_path):
 
 def test_dump_round_trips_every_field(tmp_path):
     base = RainParams(rain_rate=12.5, wind=(1.5, -0.25), method="CONVENTIONAL", seed=7,
-                      direction_count=96)
+                      direction_count=96, map_exact=False)
     settings = {k: getattr(base, k) for k in pr.KIND_KEYS["full"]}
     text = pr.dump_preset('My "wet" day\\', "full", settings, description="línea 1\nline 2")
     p = pr.parse_preset(text, "mine.toml")
@@ -179,6 +179,9 @@ def test_dump_round_trips_every_field(tmp_path):
         pr.dump_preset("x", "rain", {"rain_rate": 1e9})
     with pytest.raises(RainError, match="kind"):
         pr.dump_preset("x", "weather", {"rain_rate": 1.0})
+    assert "map_exact = false" in text
+    with pytest.raises(RainError, match="'map_exact' must be true or false"):
+        pr.dump_preset("x", "full", {"map_exact": 1})
 
 
 def test_kind_keys_are_real_fields():
