@@ -99,7 +99,10 @@ def main() -> None:
             Q = street_points(scene, occ, 400, blo, bhi, seed=5)
             bq, _ = occ.visibility(Q, ref_dirs)
             Eq, _ = illuminance(Q[:, 2], ref_dirs, bq, p)
-            d = amap.sample(Q) - Eq
+            t = time.perf_counter()
+            Em = amap.sample(Q)
+            t_q = time.perf_counter() - t
+            d = Em - Eq
             rms, mx = np.sqrt(np.mean(d * d)), np.abs(d).max()
             print(f"  {i['points']:,} points x {i['directions']} directions, "
                   f"{i['rays_cast']:,} rays cast, {dt:.2f} s wall ({os.cpu_count()} cores)")
@@ -109,17 +112,28 @@ def main() -> None:
             print(f"  the bake's own estimate: {i['error_rms'] * 100:.3f}% of E_soc (sampling "
                   f"{i['error_sampling_rms'] * 100:.3f}%, interpolation "
                   f"{i['error_interp_rms'] * 100:.3f}%)")
+            cast = None
+            if getattr(amap, "exact", None) is not None:
+                hq = amap.hard(Q)
+                di = amap.sample(Q, exact=False) - Eq
+                cast = t_q / max(int(hq.sum()), 1)
+                print(f"  exact near walls: {hq.mean() * 100:.1f}% of the points lie in hard "
+                      f"leaves and cast their own {i['directions']} rays ({cast * 1e3:.2f} ms "
+                      f"per cast point); the interpolant alone: RMS {np.sqrt(np.mean(di * di)) "
+                      f"/ Es * 100:.3f}%, max {np.abs(di).max() / Es * 100:.2f}% of E_soc")
             # What a frame of streaks pays to read it: 100k drops, the map as stored.
             D = blo + np.random.default_rng(3).random((100_000, 3)) * (bhi - blo)
             m = api.ambient_map(scene)
             ts = []
             for _ in range(4):
                 t = time.perf_counter()
-                m.sample(D)
+                m.sample(D, exact=False) if mode == "ADAPTIVE" else m.sample(D)
                 ts.append(time.perf_counter() - t)
             first = " (it builds its lookup lattice)" if mode == "ADAPTIVE" else ""
             print(f"  sampling 100k drops: {ts[0] * 1e3:.1f} ms the first time{first}, then "
-                  f"{np.median(ts[1:]) * 1e3:.1f} ms")
+                  f"{np.median(ts[1:]) * 1e3:.1f} ms" + (
+                      " (the interpolant; drops in hard leaves add the cast time above each)"
+                      if cast is not None else ""))
     scene.rain.map_mode = "ADAPTIVE"
     rain_addon.unregister()
 

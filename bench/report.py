@@ -17,7 +17,9 @@ street points (outside geometry) and measures, against it, as fractions of E_soc
   directions, the same lattice with the default sampler (bake.bake_iter), and the adaptive map
   (bake_adaptive.bake_iter) at the uniform lattice's cost (equal_cost_options) and with the
   add-on's defaults: bake time, RMS, p99 and
-  maximum error at the street points, and each bake's own error estimate.
+  maximum error at the street points, each bake's own error estimate, and for adaptive maps the
+  share of the points answered by direct casts in hard leaves, the time to sample the points,
+  and the interpolant's error alone.
 
 Then the per-frame costs of haze and streaks (frame_costs: runs bench/bench_haze.py and
 bench/bench_streaks.py when they exist). Every figure in report.md comes from this run.
@@ -26,6 +28,7 @@ bench/bench_streaks.py when they exist). Every figure in report.md comes from th
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import multiprocessing
 import os
 import subprocess
@@ -467,30 +470,59 @@ def _run(it):
     return api.run_to_end(it)
 
 
+#: The uniform lattice and the adaptive map at its cost are timed as the median of this many
+#: bakes (one bake's wall time on this shared machine scatters by +-20%).
+TIME_REPEATS = 3
+
+
 def map_rows(sc, occ, lo, hi, P, Eref, p):
-    """[(method, seconds, points, rays, rms, p99, max, estimate)] of the maps at P; the bake's
-    own estimate (a fraction of E_soc in .info) converted to a fraction of E_open too."""
+    """[(method, seconds, points, rays, rms, p99, max, estimate, cast, query_seconds,
+    interp_rms, interp_max)] of the maps at P; the bake's own estimate (a fraction of E_soc in
+    .info) converted to a fraction of E_open too. For adaptive maps with exact answers: cast, the
+    share of P in hard leaves (answered by direct casts); query_seconds, the time to sample all
+    of P (casts included); interp_rms/max, the interpolant alone (exact answers off)."""
     Es = e_ref(p)
     out = []
 
     def add(name, m):
-        e = np.abs(m.sample(P) - Eref) / Es
+        t0 = time.perf_counter()
+        E = m.sample(P)
+        tq = time.perf_counter() - t0
+        e = np.abs(E - Eref) / Es
         est = m.info.get("error_rms")
+        cast = ei = None
+        if getattr(m, "exact", None) is not None:
+            cast = float(m.hard(P).mean())
+            ei = np.abs(m.sample(P, exact=False) - Eref) / Es
         out.append((name, m.info["bake_seconds"], m.info["points"], m.info.get("rays_cast"),
                     float(np.sqrt(np.mean(e ** 2))), float(np.percentile(e, 99)),
-                    float(e.max()), None if est is None else est * p.sky_illuminance / Es))
+                    float(e.max()), None if est is None else est * p.sky_illuminance / Es,
+                    cast, tq, None if ei is None else float(np.sqrt(np.mean(ei ** 2))),
+                    None if ei is None else float(ei.max())))
+
+    def timed(make, repeats=TIME_REPEATS):
+        """The bake made `repeats` times: the last map, with the median bake time."""
+        ts = []
+        for _ in range(repeats):
+            m = make()
+            ts.append(m.info["bake_seconds"])
+        m.info["bake_seconds"] = float(np.median(ts))
+        return m
 
     h = p.lattice_spacing
     add(f"uniform {h:g} m, uniform random dirs ({p.direction_count})",
         uniform_lattice_random_dirs(occ, lo, hi, h, p.direction_count, p))
-    add(f"uniform {h:g} m, default sampler ({p.direction_count})",
-        _run(bake.bake_iter(sc, p, bounds=(lo, hi))))
+    add(f"uniform {h:g} m, default sampler ({p.direction_count}; median of {TIME_REPEATS} "
+        "bakes)", timed(lambda: _run(bake.bake_iter(sc, p, bounds=(lo, hi)))))
     add(f"uniform {h / 2:g} m, default sampler ({p.direction_count})",
         _run(bake.bake_iter(sc, p, bounds=(lo, hi), spacing=h / 2)))
-    add("adaptive at the uniform lattice's cost (equal_cost_options)",
-        _run(bake_adaptive.bake_iter(sc, p, bounds=(lo, hi),
-                                     **bake_adaptive.equal_cost_options(h))))
+    add(f"adaptive at the uniform lattice's cost (equal_cost_options; median of {TIME_REPEATS} "
+        "bakes)", timed(lambda: _run(bake_adaptive.bake_iter(
+            sc, p, bounds=(lo, hi), **bake_adaptive.equal_cost_options(h)))))
     add("adaptive (the add-on's default)", _run(bake_adaptive.bake_iter(sc, p, bounds=(lo, hi))))
+    add("adaptive, Exact Near Walls off (the pure map, default budget)",
+        _run(bake_adaptive.bake_iter(sc, dataclasses.replace(p, map_exact=False),
+                                     bounds=(lo, hi))))
     return out
 
 
@@ -700,19 +732,25 @@ def main(argv=None):
                             f"directions; its fitted RMS ~ n^{x['k']:.2f} there.")
         sec += ["",
                 "Maps, sampled at the same points:", "",
-                "| map | bake (s) | points | rays | RMS | p99 | max | bake's estimate |",
-                "|---|---:|---:|---:|---:|---:|---:|---:|"]
+                f"| map | bake (s) | points | rays | RMS | p99 | max | bake's estimate | points "
+                f"cast at query (exact near walls) | sampling the {len(Q)} points (s) | "
+                "interpolant alone: RMS, max |",
+                "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for r in maps:
             est = f"{r[7] * 100:.2f}%" if r[7] is not None else "-"
             rays = f"{r[3]:,}" if r[3] is not None else "-"
+            cast = f"{r[8] * 100:.0f}%" if r[8] is not None else "-"
+            alone = f"{r[10] * 100:.2f}%, {r[11] * 100:.1f}%" if r[10] is not None else "-"
             sec.append(f"| {r[0]} | {r[1]:.2f} | {r[2]:,} | {rays} | {r[4] * 100:.2f}% | "
-                       f"{r[5] * 100:.2f}% | {r[6] * 100:.1f}% | {est} |")
+                       f"{r[5] * 100:.2f}% | {r[6] * 100:.1f}% | {est} | {cast} | {r[9]:.3f} | "
+                       f"{alone} |")
         sections.append("\n".join(sec))
         ad = next(r for r in maps if r[0].startswith("adaptive at the uniform"))
         df = next(r for r in maps if r[0].startswith("adaptive (the add-on"))
         un = next(r for r in maps if "default sampler" in r[0]
                   and r[0].startswith(f"uniform {p.lattice_spacing:g} m"))
         adaptive_summary.append((name, un, ad, df))
+    os.makedirs(a.out, exist_ok=True)
     png = os.path.join(a.out, "report.png")
     plot(png, panels)
     frames = [] if a.no_frames else frame_costs(a.quick)
@@ -729,15 +767,25 @@ def main(argv=None):
           "Squares: maps; green uniform lattice + default sampler, red adaptive, purple uniform "
           "lattice + uniform random directions. Grey: 0.5% RMS.", "",
           "## Targets", "",
-          "| scene | default sampler speed-up at 0.5% RMS (target >= 10x) | uniform map: time, "
-          "RMS, max | adaptive map at the uniform map's cost: time, RMS, max (target <= uniform "
-          "time, <= 1%, <= 5%) | adaptive map, the add-on's default: time, RMS, max |",
+          "| scene | default sampler speed-up at 0.5% RMS (target >= 10x) | uniform map: bake "
+          "time, RMS, max | adaptive map at the uniform map's cost: bake time, RMS, max (target "
+          "<= uniform time, <= 1%, <= 5%); points cast at query | adaptive map, the add-on's "
+          "default: bake time, RMS, max; points cast |",
           "|---|---:|---|---|---|"]
+
+    def cast_txt(r):
+        return f"; {r[8] * 100:.0f}% cast" if r[8] is not None else ""
     for (name, tu, xu, ts, xs), (_, un, ad, df) in zip(speedups, adaptive_summary):
         md.append(f"| {name} | {speedup_text(tu, xu, ts, xs)} | "
                   f"{un[1]:.2f} s, {un[4] * 100:.2f}%, {un[6] * 100:.1f}% | "
-                  f"{ad[1]:.2f} s, {ad[4] * 100:.2f}%, {ad[6] * 100:.1f}% | "
-                  f"{df[1]:.2f} s, {df[4] * 100:.2f}%, {df[6] * 100:.1f}% |")
+                  f"{ad[1]:.2f} s, {ad[4] * 100:.2f}%, {ad[6] * 100:.1f}%{cast_txt(ad)} | "
+                  f"{df[1]:.2f} s, {df[4] * 100:.2f}%, {df[6] * 100:.1f}%{cast_txt(df)} |")
+    md += ["", "Adaptive maps answer the points in their hard leaves (cut by geometry, or still "
+           "varying when refinement stopped) by direct casts with the bake's own directions "
+           "(Exact Near Walls, the default): 'cast' is the share of the street points that took "
+           "that path, and the scene tables give the time to sample all the points with it and "
+           "the interpolant's error without it. Each cast point costs one point of the bake "
+           "(the map's direction count)."]
     md += ["", "## How the per-point speed-up is measured", "",
            "Both per-point methods are Monte Carlo estimators of E_h, so their error is a random "
            "variable over the directions drawn. Cast with one direction set shared by every "

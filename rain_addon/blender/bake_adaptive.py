@@ -234,42 +234,43 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     rays0 = occ.rays_cast
     errs: list[np.ndarray] = []
     step = 0
-    yield 0.0, "adaptive bake: root lattice"
-    try:
-        pts = next(gen)
-        while True:
-            E, valid, err, r = evaluate(occ, pts, dirs, p, per_point=True)
-            rays += int(r.sum())
-            errs.append(err)
-            step += 1
-            yield min(0.9, step / (D + 2)), f"level {step - 1}: {len(pts):,} points"
-            Eo = open_sky_illuminance(pts[:, 2], p)
-            shade = 1.0 - np.divide(E, Eo, out=np.ones_like(E), where=Eo > 0)
-            pts = gen.send((E, valid, err, shade, r + 1.0))
-            while isinstance(pts, tuple):
-                if pts[0] == "screen":  # a level's test points, with a few directions
-                    Ps = pts[1]
-                    yield min(0.9, (step + 0.5) / (D + 2)), f"screening {len(Ps):,} points"
-                    E, valid, err, r = evaluate(occ, Ps, sdirs, p, per_point=True)
-                    Eo = open_sky_illuminance(Ps[:, 2], p)
-                    shade = 1.0 - np.divide(E, Eo, out=np.ones_like(E), where=Eo > 0)
-                    pts = gen.send((E, valid, err, shade, r + 1.0))
-                    continue
-                # ("segments", U, V): where the surface is
-                _, U, Vv = pts
-                yield 0.85, f"surface values on {len(U):,} cut edges"
-                t, W = surface_points(occ, U, Vv)
-                Ew, _, _, _ = evaluate(occ, W, dirs, p)
-                pts = gen.send((t, Ew))
-    except StopIteration as stop:
-        amap: AdaptiveMap = stop.value
-    # Per-point sampling error, in the order the points were evaluated -> map order.
-    err_all = np.concatenate(errs) if errs else np.zeros(0)
-    amap_err = _reorder_errors(amap, err_all, errs)
-    if p.map_exact:
-        amap.attach_exact(exact_evaluator(occ, dirs, p))
-    yield 0.92, "checking the map against direct ray casts"
-    info = error_estimate(amap, occ, dirs, p, lo, hi, amap_err)
+    with occ.pool():  # one fork for all the levels and the check
+        yield 0.0, "adaptive bake: root lattice"
+        try:
+            pts = next(gen)
+            while True:
+                E, valid, err, r = evaluate(occ, pts, dirs, p, per_point=True)
+                rays += int(r.sum())
+                errs.append(err)
+                step += 1
+                yield min(0.9, step / (D + 2)), f"level {step - 1}: {len(pts):,} points"
+                Eo = open_sky_illuminance(pts[:, 2], p)
+                shade = 1.0 - np.divide(E, Eo, out=np.ones_like(E), where=Eo > 0)
+                pts = gen.send((E, valid, err, shade, r + 1.0))
+                while isinstance(pts, tuple):
+                    if pts[0] == "screen":  # a level's test points, with a few directions
+                        Ps = pts[1]
+                        yield min(0.9, (step + 0.5) / (D + 2)), f"screening {len(Ps):,} points"
+                        E, valid, err, r = evaluate(occ, Ps, sdirs, p, per_point=True)
+                        Eo = open_sky_illuminance(Ps[:, 2], p)
+                        shade = 1.0 - np.divide(E, Eo, out=np.ones_like(E), where=Eo > 0)
+                        pts = gen.send((E, valid, err, shade, r + 1.0))
+                        continue
+                    # ("segments", U, V): where the surface is
+                    _, U, Vv = pts
+                    yield 0.85, f"surface values on {len(U):,} cut edges"
+                    t, W = surface_points(occ, U, Vv)
+                    Ew, _, _, _ = evaluate(occ, W, dirs, p)
+                    pts = gen.send((t, Ew))
+        except StopIteration as stop:
+            amap: AdaptiveMap = stop.value
+        # Per-point sampling error, in the order the points were evaluated -> map order.
+        err_all = np.concatenate(errs) if errs else np.zeros(0)
+        amap_err = _reorder_errors(amap, err_all, errs)
+        if p.map_exact:
+            amap.attach_exact(exact_evaluator(occ, dirs, p))
+        yield 0.92, "checking the map against direct ray casts"
+        info = error_estimate(amap, occ, dirs, p, lo, hi, amap_err)
     amap.info.update(info)
     amap.info.update({
         "kind": "adaptive",

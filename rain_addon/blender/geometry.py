@@ -7,6 +7,7 @@ run in forked workers that inherit the prebuilt tree (BVHTree cannot be pickled)
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import multiprocessing
 import os
@@ -127,6 +128,28 @@ class Occluder:
         # triangle (a 2 km wall resolves ~0.1 mm): they are stepped over, not counted.
         self.eps = 1e-6 * max(self.extent, 1e-3)
         self.rays_cast = 0  # running count of rays actually cast
+        self._pool = None   # a fork pool kept open by pool(), its workers' copy of this tree
+
+    @contextlib.contextmanager
+    def pool(self, workers=None):
+        """Keep one fork pool for every visibility query in the block: a bake of many small
+        batches (the adaptive map's levels, its checks) forks once instead of per batch, and
+        batches from POOL_MIN_RAYS up use it. Without fork, or with one worker, a no-op."""
+        n = _worker_count(workers, 1 << 62)
+        if self._pool is not None or n <= 1 or self.bvh is None:
+            yield self
+            return
+        global _POOL_OCC
+        _POOL_OCC = self
+        pool = multiprocessing.get_context("fork").Pool(n)
+        self._pool = (pool, n)
+        try:
+            yield self
+        finally:
+            self._pool = None
+            _POOL_OCC = None
+            pool.terminate()
+            pool.join()
 
     @property
     def top(self) -> float:
@@ -170,9 +193,20 @@ class Occluder:
             yield 0, N, z, z
             return
         Pl = P - self.origin
+        if self._pool is not None and N * M >= POOL_MIN_RAYS:
+            pool, n = self._pool
+            per = max(1, min(chunk_rays // max(M, 1), -(-N // n)))
+            chunks = [(s, min(N, s + per)) for s in range(0, N, per)]
+            jobs = [(Pl[s:e], D, max_dist) for s, e in chunks]
+            for (s, e), (b, bf, n_cast) in zip(chunks, pool.imap(_cast_pooled, jobs)):
+                self.rays_cast += n_cast
+                yield s, e, b, bf
+            return
         per = max(1, chunk_rays // max(M, 1))
         chunks = [(s, min(N, s + per)) for s in range(0, N, per)]
         workers = _worker_count(workers, N * M)
+        if self._pool is not None:
+            workers = 1  # a small batch inside a pool's block: in-process
         global _JOB
         _JOB = (self, Pl, D, max_dist)
         pool = None
@@ -204,6 +238,16 @@ class Occluder:
 
 
 _JOB = None
+_POOL_OCC = None
+#: Inside Occluder.pool(), batches of at least this many rays go to the open pool (no fork to
+#: pay); smaller ones are cast in-process.
+POOL_MIN_RAYS = 20_000
+
+
+def _cast_pooled(job):
+    """A pool worker's chunk: the points (local frame), directions and segment lengths."""
+    P, D, max_dist = job
+    return _cast(_POOL_OCC, P, D, max_dist)
 
 
 def _worker_count(requested: int | None, n_rays: int) -> int:
@@ -216,12 +260,17 @@ def _worker_count(requested: int | None, n_rays: int) -> int:
 
 
 def _cast_chunk(span):
-    """Cast the rays of points [s, e): the one per-ray Python loop of the add-on."""
-    from mathutils import Vector
-
+    """Cast the rays of points [s, e) of the current job."""
     occ, Pl, D, max_dist = _JOB
     s, e = span
-    P = Pl[s:e]
+    return _cast(occ, Pl[s:e], D, max_dist)
+
+
+def _cast(occ, P, D, max_dist):
+    """(blocked, backface, rays cast) of points P (local frame) along D: the one per-ray Python
+    loop of the add-on."""
+    from mathutils import Vector
+
     dist = occ.candidate_distances(P, D)
     if max_dist is not None:  # segments, not rays
         dist = np.minimum(dist, max_dist)

@@ -721,7 +721,10 @@ def format_summary(s: dict) -> str:
                         f"{b['spacing_m'][0]:g} m")
             L.append(f"bake for ({key}): {b['time_s']:.2f} s, {grid} "
                      f"({b.get('points')} points x {b.get('directions')} directions), error "
-                     f"estimate {100 * b.get('error_rms', nan):.2f}% of E RMS")
+                     f"estimate {100 * b.get('error_rms', nan):.2f}% of E RMS"
+                     + (f"; exact near walls: {b.get('hard_leaves')} cells, "
+                        f"{100 * b.get('hard_fraction', nan):.0f}% of the region's points cast "
+                        "directly" if b.get("exact") else ""))
     L.append("images (mean luminance of the picture; far building: mean, window contrast; "
              "sky above it):")
     for key, c in s["cases"].items():

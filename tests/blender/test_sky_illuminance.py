@@ -136,3 +136,34 @@ def test_modifiers_and_collection_instances_occlude(scene):
     E_inst, E_origin, E_direct = api.sky_illuminance([(50, 0, 0), (0, 0, 0), (-50, 0, 0)], scene)
     assert E_origin == E and E_direct < 0.5 * E
     assert abs(E_inst - E_direct) < 0.01 * E
+
+
+def test_an_open_pool_gives_the_same_casts_and_closes(scene, monkeypatch):
+    """Occluder.pool(): every batch inside the block, large or small, gives exactly the casts and
+    ray counts of the plain per-call path, and the workers are gone after it."""
+    import multiprocessing
+
+    from rain_addon.blender import geometry
+    from rain_addon.physics.directions import overcast_directions
+    monkeypatch.setenv("AMBIENT_RAIN_WORKERS", "2")
+    box(scene, "Block", (-2, -2, 0), (2, 2, 5))
+    occ = api.occluder(scene)
+    dirs = overcast_directions(384, 0)
+    P = np.random.default_rng(1).uniform((-6, -6, 0), (6, 6, 6), (700, 3))
+    n0 = occ.rays_cast
+    want = [occ.visibility(P[:n], dirs, workers=1) for n in (700, 30)]
+    n_want = occ.rays_cast - n0
+    n0 = occ.rays_cast
+    with occ.pool() as o:
+        assert o is occ and occ._pool is not None
+        got = [occ.visibility(P[:n], dirs) for n in (700, 30)]  # pooled, then in-process
+        n_got = occ.rays_cast - n0
+        with occ.pool():  # nested: the same pool
+            got.append(occ.visibility(P, dirs, max_dist=0.5))
+    assert occ._pool is None and not multiprocessing.active_children()
+    for (b, bk), (gb, gbk) in zip(want, got):
+        np.testing.assert_array_equal(gb, b)
+        np.testing.assert_array_equal(gbk, bk)
+    np.testing.assert_array_equal(got[2][0], occ.visibility(P, dirs, workers=1,
+                                                             max_dist=0.5)[0])
+    assert n_got == n_want > 0 and 30 * 384 < geometry.POOL_MIN_RAYS < 700 * 384

@@ -498,6 +498,7 @@ def test_frames_3_4_alone_equal_1_to_4_in_other_processes(scene, tmp_path):
     cam.keyframe_insert("location", frame=4)
     scene.frame_set(1)
     box(scene, "roof", (-0.05, -7.5, 1.7), (0.05, -6.0, 1.8))
+    api.bake_ambient_map(scene)  # adaptive: drops by the roof take direct casts in each worker
     api.build_streaks(scene)
     r = scene.render
     r.engine = "CYCLES"
@@ -526,6 +527,8 @@ def test_frames_3_4_alone_equal_1_to_4_in_other_processes(scene, tmp_path):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     n = len(a["ids_4"])
     assert n > 10 and not np.array_equal(a["mesh_3"], a["mesh_4"])
+    m = api.ambient_map(scene)
+    assert m.exact is not None and m.hard(a["positions_4"]).any()
     np.testing.assert_allclose(a["mesh_4"].reshape(-1, 4, 3)[:n], a["ref_4"], atol=1e-5)
     pix = []
     for start in (3, 1):
