@@ -117,10 +117,11 @@ def main() -> None:
                 hq = amap.hard(Q)
                 di = amap.sample(Q, exact=False) - Eq
                 cast = t_q / max(int(hq.sum()), 1)
+                irms = np.sqrt(np.mean(di * di)) / Es
                 print(f"  exact near walls: {hq.mean() * 100:.1f}% of the points lie in hard "
                       f"leaves and cast their own {i['directions']} rays ({cast * 1e3:.2f} ms "
-                      f"per cast point); the interpolant alone: RMS {np.sqrt(np.mean(di * di)) "
-                      f"/ Es * 100:.3f}%, max {np.abs(di).max() / Es * 100:.2f}% of E_soc")
+                      f"per cast point); the interpolant alone: RMS {irms * 100:.3f}%, max "
+                      f"{np.abs(di).max() / Es * 100:.2f}% of E_soc")
             # What a frame of streaks pays to read it: 100k drops, the map as stored.
             D = blo + np.random.default_rng(3).random((100_000, 3)) * (bhi - blo)
             m = api.ambient_map(scene)

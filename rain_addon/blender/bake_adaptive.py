@@ -28,7 +28,10 @@ from .geometry import Occluder, geometry_digest, scene_triangles
 
 #: Defaults relative to the lattice spacing h: root cells h, finest cells h/4. (Measured on the
 #: demo street, bench/bench_map.py: a root of 2h misses the eaves between its test points, and
-#: cells below h/4 cost more rays than the interpolation error they remove.)
+#: cells below h/4 cost more rays than the interpolation error they remove. With exact answers
+#: a root of 2h halves the bake, 640x360 street 4.1 s against 9.2 s, and casts 18% of the
+#: points instead of 10%, but its leaves of size h hide errors between their test points: 7%
+#: of E_open at one of 400 city points, against 1.1% at worst with a root of h.)
 ROOT_FACTOR = 1.0
 MIN_FACTOR = 1.0 / 4.0
 #: Split a cell when its coarse-fine difference exceeds this fraction of E_open(ground).
