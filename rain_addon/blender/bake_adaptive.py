@@ -68,6 +68,9 @@ SCREEN_FRACTION = 1.0 / 4.0
 SURFACE = True
 #: Inside-geometry pre-test: every INSIDE_STRIDE-th direction.
 INSIDE_STRIDE = 16
+#: The error check measures the exact answers of hard points at this share of them.
+HARD_CHECK_FRACTION = 0.25
+HARD_CHECK_MIN = 32
 
 
 def evaluate(occ: Occluder, P: np.ndarray, dirs: np.ndarray, p: RainParams, workers=None,
@@ -345,11 +348,11 @@ def error_estimate(amap: AdaptiveMap, occ, dirs, p, lo, hi, verr) -> dict:
     directions (a different lattice): unbiased for sampling and interpolation together (the
     reference's own noise, ~0.7x the map's sampling noise, adds in quadrature); at points in
     hard leaves when the map answers them exactly (an exact evaluator is attached), the direct
-    estimate's own standard error from interleaved subsets (it is the same estimator as the
-    bake's points; conservative for a low-discrepancy set), so those points cost one cast, not
-    two. error_max_check: the largest of those differences (twice the standard error for hard
-    points). hard_fraction: the share of the points in hard leaves. error_sampling_rms: the
-    standard error of the vertices, averaged over the region by leaf volume; error_interp_rms:
+    answer against the same reference at HARD_CHECK_FRACTION of them (at least HARD_CHECK_MIN),
+    their mean square standing for all of them (the others are only tested for being inside
+    geometry; their error is the direct estimator's alone). error_max_check: the largest
+    difference measured. hard_fraction: the share of the points in hard leaves.
+    error_sampling_rms: the standard error of the vertices, averaged over the region by leaf volume; error_interp_rms:
     what remains of error_rms after it.
     """
     Es = max(p.sky_illuminance, 1e-12)
@@ -362,14 +365,21 @@ def error_estimate(amap: AdaptiveMap, occ, dirs, p, lo, hi, verr) -> dict:
     dirs2 = overcast_directions(2 * len(dirs), p.seed + 1)
     Eq, vq, _, _ = evaluate(occ, Q[~ex], dirs2, p)
     d = (amap.sample(Q[~ex], exact=False) - Eq)[vq] / Es
-    _, vh, eh, _ = evaluate(occ, Q[ex], dirs, p)
-    sh = eh[vh] / Es
-    valid = np.concatenate([vq, vh])
-    hard_frac = (float(np.concatenate([hq[~ex], hq[ex]])[valid].mean()) if valid.any()
-                 else 0.0)
-    n = len(d) + len(sh)
-    rms = float(np.sqrt((np.sum(d ** 2) + np.sum(sh ** 2)) / n)) if n else 0.0
-    worst = float(max(np.abs(d).max(initial=0.0), 2.0 * sh.max(initial=0.0)))
+    # Hard points: the exact answer against the reference at a subsample, validity at the rest.
+    Qh = Q[ex]
+    pick = np.zeros(len(Qh), bool)
+    if len(Qh):
+        k = min(len(Qh), max(HARD_CHECK_MIN, int(np.ceil(HARD_CHECK_FRACTION * len(Qh)))))
+        pick[np.unique(np.linspace(0, len(Qh) - 1, k).round().astype(np.int64))] = True
+    Er, vr, _, _ = evaluate(occ, Qh[pick], dirs2, p)
+    dh = ((np.asarray(amap.exact(Qh[pick])) - Er)[vr] / Es) if pick.any() else np.zeros(0)
+    _, vo, _, _ = evaluate(occ, Qh[~pick], dirs[::INSIDE_STRIDE], p)  # inside geometry or not
+    n_hard = int(vr.sum() + vo.sum())
+    n = len(d) + n_hard
+    hard_frac = n_hard / n if n else 0.0
+    mh2 = float(np.mean(dh ** 2)) if len(dh) else 0.0
+    rms = float(np.sqrt((np.sum(d ** 2) + n_hard * mh2) / n)) if n else 0.0
+    worst = float(max(np.abs(d).max(initial=0.0), np.abs(dh).max(initial=0.0)))
     # Volume-weighted sampling error over leaves that have a valid corner.
     j = amap._corner_index(np.arange(len(amap.leaf_level)))
     vol = amap.leaf_sizes().prod(axis=1)
