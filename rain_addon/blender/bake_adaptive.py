@@ -313,10 +313,7 @@ def attach_scene_exact(amap: AdaptiveMap, scene, p: RainParams) -> None:
     map was baked with (a stale map stays consistent until it is baked again)."""
     if not (amap.info.get("exact") and amap.leaf_hard.any()):
         return
-    baked = json.loads(amap.info.get("map_params", "{}"))
-    if "wind" in baked:
-        baked["wind"] = tuple(baked["wind"])
-    p = dataclasses.replace(p, **baked)
+    p = dataclasses.replace(p, **json.loads(amap.info.get("map_params", "{}")))
     dirs = overcast_directions(int(amap.info.get("directions", p.direction_count)), p.seed)
     state = {}
 
@@ -351,17 +348,16 @@ def error_estimate(amap: AdaptiveMap, occ, dirs, p, lo, hi, verr) -> dict:
     answer against the same reference at HARD_CHECK_FRACTION of them (at least HARD_CHECK_MIN),
     their mean square standing for all of them (the others are only tested for being inside
     geometry; their error is the direct estimator's alone). error_max_check: the largest
-    difference measured. hard_fraction: the share of the points in hard leaves.
-    error_sampling_rms: the standard error of the vertices, averaged over the region by leaf volume; error_interp_rms:
-    what remains of error_rms after it.
+    difference measured. hard_fraction: the share of the points answered by direct casts.
+    error_sampling_rms: the standard error of the vertices, averaged over the region by leaf
+    volume; error_interp_rms: what remains of error_rms after it.
     """
     Es = max(p.sky_illuminance, 1e-12)
     rng = np.random.default_rng([p.seed, 11])
     lo = np.asarray(lo, float)
     hi = np.asarray(hi, float)
     Q = lo + rng.random((CHECK_POINTS // 2, 3)) * (hi - lo)
-    hq = amap.hard(Q)
-    ex = hq if amap.exact is not None else np.zeros(len(Q), bool)
+    ex = amap.hard(Q) if amap.exact is not None else np.zeros(len(Q), bool)
     dirs2 = overcast_directions(2 * len(dirs), p.seed + 1)
     Eq, vq, _, _ = evaluate(occ, Q[~ex], dirs2, p)
     d = (amap.sample(Q[~ex], exact=False) - Eq)[vq] / Es

@@ -472,7 +472,7 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
     active = g.reshape(-1, 3)
     leaves_l: list[np.ndarray] = []
     leaves_ijk: list[np.ndarray] = []
-    leaves_u: list[np.ndarray] = []  # per leaf: hard (cut, or still above tol)
+    leaves_hard: list[np.ndarray] = []  # per leaf: hard (cut, or still above tol)
     ind_cells: list[tuple[np.ndarray, np.ndarray]] = []  # (indicator, level) of tested cells
     zexact = (exact_above - origin[2]) / unit[2]
     for L in range(D):
@@ -483,7 +483,7 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
         if above.any():
             leaves_l.append(np.full(int(above.sum()), L))
             leaves_ijk.append(active[above])
-            leaves_u.append(np.zeros(int(above.sum()), bool))
+            leaves_hard.append(np.zeros(int(above.sum()), bool))
             active = active[~above]
             if len(active) == 0:
                 break
@@ -545,12 +545,12 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
             if acc.any():  # an accepted cell is one leaf: its corners are known
                 leaves_l.append(np.full(int(acc.sum()), L))
                 leaves_ijk.append(active[acc])
-                leaves_u.append(hard[acc])
+                leaves_hard.append(hard[acc])
             if L + 1 >= D:  # the finest level: the refined cells' children are the leaves
                 if split.any():
                     leaves_l.append(np.full(int(split.sum()) * 8, L + 1))
                     leaves_ijk.append(children[split].reshape(-1, 3))
-                    leaves_u.append(np.repeat(hard[split], 8))
+                    leaves_hard.append(np.repeat(hard[split], 8))
                 active = np.zeros((0, 3), np.int64)
             else:
                 active = children[split].reshape(-1, 3)
@@ -558,12 +558,12 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
         if acc.any():
             leaves_l.append(np.full(int(acc.sum()) * 8, L + 1))
             leaves_ijk.append(children[acc].reshape(-1, 3))
-            leaves_u.append(np.repeat(hard[acc], 8))
+            leaves_hard.append(np.repeat(hard[acc], 8))
         active = children[split].reshape(-1, 3)
     if D == 0 and len(active):
         leaves_l.append(np.zeros(len(active), np.int64))
         leaves_ijk.append(active)
-        leaves_u.append(np.zeros(len(active), bool))
+        leaves_hard.append(np.zeros(len(active), bool))
     leaf_level = np.concatenate(leaves_l) if leaves_l else np.zeros(0, np.int64)
     leaf_ijk = np.concatenate(leaves_ijk) if leaves_ijk else np.zeros((0, 3), np.int64)
     cut = None
@@ -575,7 +575,7 @@ def refine_iter(lo, hi, root: float, min_cell: float, tol: float, exact_above: f
             t, Ew = (yield ("segments", U, V))
             cut = (ui, vi, np.asarray(t, np.float64), np.asarray(Ew, np.float64))
     vE = finalize(keys, D, leaf_level, leaf_ijk, store_k, store_E, store_v, cut)
-    hard = np.concatenate(leaves_u) if leaves_u else np.zeros(0, bool)
+    hard = np.concatenate(leaves_hard) if leaves_hard else np.zeros(0, bool)
     amap = AdaptiveMap(origin=origin, root=rvec, dims=dims, max_level=D,
                        leaf_level=leaf_level, leaf_ijk=leaf_ijk, vkeys=store_k, vE=vE,
                        vvalid=store_v, leaf_hard=hard)
