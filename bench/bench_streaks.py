@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 
 import rain_addon  # noqa: E402
 from rain_addon import api  # noqa: E402
-from rain_addon.blender import bake, streaks  # noqa: E402
+from rain_addon.blender import map_store, streaks  # noqa: E402
 from rain_addon.physics.ambient_map import AmbientMap  # noqa: E402
 
 
@@ -82,7 +82,7 @@ def build_scene(res, rate: float = 100.0, lens: float = 50.0,
                       E=np.zeros(shape), valid=np.ones(shape, bool))
     g = amap.points()
     amap.E[:] = (4000 + 30 * g[:, 0] + 200 * g[:, 2]).reshape(shape)
-    bake.store_map(sc, amap)
+    map_store.store_map(sc, amap)
     return sc
 
 

@@ -1,21 +1,23 @@
-"""The public Python API: operators, the batch entry and the tests all go through here.
+"""The public Python API: the operators, the batch entry and the tests all go through here.
 
 Every function takes ``scene=None`` for the context scene. Errors in the input raise
-``RainError`` with a message for the user; nothing is changed in the scene then.
+``RainError`` with a message for the user; nothing is changed in the scene then. This module
+only delegates: the work is done in blender/ (bpy) and physics/ (numpy), which never call back.
 """
 
 from __future__ import annotations
 
-import sys
+import dataclasses
 import time
 
 import numpy as np
 
+from .blender import (bake, bake_adaptive, compositor, keys, map_preview, map_store, settings,
+                      sky_light, streaks, world)
+from .log import LOG
 from .physics.ambient_map import AmbientMap
-from .physics.directions import overcast_directions
 from .physics.errors import RainError
-from .physics.illuminance import illuminance
-from .physics.params import MAP_FIELDS, RainParams
+from .physics.params import RainParams
 
 __all__ = [
     "RainError", "RainParams", "AmbientMap", "params_from_scene", "sky_illuminance",
@@ -34,64 +36,34 @@ def _scene(scene):
 
 def params_from_scene(scene=None) -> RainParams:
     """Scene.rain as a validated RainParams (raises RainError on NaN or out-of-range values)."""
-    s = _scene(scene).rain
-    return RainParams(
-        rain_rate=s.rain_rate, sky_illuminance=s.sky_illuminance, sky_reference=s.sky_reference,
-        aerosol_extinction=s.aerosol_extinction, extinction_model=s.extinction_model,
-        extinction_a=s.extinction_a, extinction_b=s.extinction_b,
-        extinction_linear=s.extinction_linear, cloud_base_model=s.cloud_base_model,
-        cloud_base_height=s.cloud_base_height, ground_level=s.ground_level,
-        ground_albedo=s.ground_albedo, wind=tuple(float(w) for w in s.wind),
-        lattice_spacing=s.lattice_spacing, direction_count=s.direction_count, seed=s.seed,
-        map_mode=s.map_mode, map_exact=bool(s.map_exact),
-        max_lattice_points=s.max_lattice_points, max_bake_minutes=s.max_bake_minutes,
-        drop_reflectance=s.drop_reflectance,
-        drop_k=s.drop_k, drop_min_diameter=s.drop_min_diameter,
-        drop_max_diameter=s.drop_max_diameter, drop_budget=s.drop_budget,
-        streak_light=s.streak_light, method=s.method,
-    )
+    return settings.params_from_scene(_scene(scene))
 
 
 def occluder(scene=None):
     """A BVHTree occluder of the scene's evaluated, rendered geometry."""
-    from .blender.geometry import Occluder, scene_triangles
-    V, T = scene_triangles(_scene(scene))
-    return Occluder(V, T)
+    return sky_light.occluder(_scene(scene))
 
 
 def sky_illuminance(points, scene=None, directions=None, occluder_=None) -> np.ndarray:
     """E_h (lux) at world points (N, 3) by direct ray casting with the scene's settings."""
-    scene = _scene(scene)
-    p = params_from_scene(scene)
-    P = np.asarray(points, np.float64).reshape(-1, 3)
-    if not np.all(np.isfinite(P)):
-        raise RainError("points must be finite")
-    M = int(p.direction_count if directions is None else directions)
-    if M < 1:
-        raise RainError("direction count must be at least 1")
-    occ = occluder_ or occluder(scene)
-    dirs = overcast_directions(M, p.seed)
-    blocked, _ = occ.visibility(P, dirs)
-    E, _ = illuminance(P[:, 2], dirs, blocked, p)
-    return E
+    return sky_light.sky_illuminance(_scene(scene), points, directions, occluder_)
 
+
+# --- The ambient-light map (blender/bake*.py, blender/map_store.py) ------------------------
 
 def bake_iter(scene=None, bounds=None, spacing=None, directions=None):
     """Generator form of bake_ambient_map: yields (fraction, message); stores at the end."""
-    from .blender import bake
     scene = _scene(scene)
     p = params_from_scene(scene)
+    if spacing is not None:
+        p = dataclasses.replace(p, lattice_spacing=spacing)
+    if directions is not None:
+        p = dataclasses.replace(p, direction_count=directions)
     if p.map_mode == "ADAPTIVE":
-        import dataclasses
-        from .blender import bake_adaptive
-        if spacing is not None:
-            p = dataclasses.replace(p, lattice_spacing=float(spacing))
-        amap = yield from bake_adaptive.bake_iter(scene, p, bounds, directions)
+        amap = yield from bake_adaptive.bake_iter(scene, p, bounds)
     else:
-        amap = yield from bake.bake_iter(scene, p, bounds, spacing, directions)
-    bake.store_map(scene, amap)
-    from .blender import handlers
-    handlers.map_changed(scene)
+        amap = yield from bake.bake_iter(scene, p, bounds)
+    map_store.store_map(scene, amap)
     return amap
 
 
@@ -99,14 +71,12 @@ def bake_ambient_map(scene=None, bounds=None, spacing=None, directions=None,
                      progress=None) -> AmbientMap:
     """Bake the ambient-light map and store it in the scene (saved with the .blend).
 
-    ``progress(fraction, message)`` is called as the bake goes; by default progress is printed
-    in background mode. Raises RainError on bad input, leaving any previous map in place.
+    ``progress(fraction, message)`` is called as the bake goes; by default progress is logged
+    (printed in background mode). Raises RainError on bad input, leaving any previous map in
+    place.
     """
-    import bpy
-    scene = _scene(scene)
-    if progress is None and bpy.app.background:
-        progress = _print_progress()
-    return run_to_end(bake_iter(scene, bounds, spacing, directions), progress)
+    return run_to_end(bake_iter(_scene(scene), bounds, spacing, directions),
+                      progress or _log_progress())
 
 
 def run_to_end(it, progress=None):
@@ -121,7 +91,7 @@ def run_to_end(it, progress=None):
         return stop.value
 
 
-def _print_progress():
+def _log_progress():
     t0 = time.perf_counter()
     last = [-1.0]
 
@@ -131,96 +101,25 @@ def _print_progress():
         last[0] = frac
         el = time.perf_counter() - t0
         left = el * (1 - frac) / frac if frac > 0 else float("nan")
-        print(f"Ambient Rain: bake {frac * 100:5.1f}%  {msg}  ({el:.1f} s elapsed, "
-              f"{left:.1f} s left)", file=sys.stderr, flush=True)
+        LOG.info(f"bake {frac * 100:5.1f}%  {msg}  ({el:.1f} s elapsed, {left:.1f} s left)")
     return report
 
 
 def ambient_map(scene=None) -> AmbientMap | None:
     """The map stored in the scene, or None: an AmbientMap (uniform lattice) or, for the default
     map type, an AdaptiveMap; both have .sample(points), .bounds, .points() and .info."""
-    from .blender import bake
-    return bake.load_map(_scene(scene))
+    return map_store.load_map(_scene(scene))
 
 
 def clear_ambient_map(scene=None) -> None:
     """Delete the stored map (the haze, preview and streaks are told, as after a bake)."""
-    from .blender import bake, handlers
-    scene = _scene(scene)
-    bake.clear_map(scene)
-    handlers.map_changed(scene)
+    map_store.clear_map(_scene(scene))
 
 
 def map_status(scene=None, check_geometry: bool = True) -> dict:
     """{'state': 'missing'|'fresh'|'stale', 'reasons': [...], **info} of the stored map."""
-    from .blender.geometry import geometry_digest, scene_triangles
-    scene = _scene(scene)
-    amap = ambient_map(scene)
-    if amap is None:
-        return {"state": "missing", "reasons": ["no map baked"]}
-    info = dict(amap.info)
-    reasons = []
-    try:
-        p = params_from_scene(scene)
-        if info.get("settings_digest") != p.digest(MAP_FIELDS):
-            reasons.append("settings changed")
-    except RainError as e:
-        reasons.append(f"invalid settings: {e}")
-    if check_geometry:
-        V, T = scene_triangles(scene)
-        if info.get("geometry_digest") != geometry_digest(V, T):
-            reasons.append("geometry changed")
-    info.update(state="stale" if reasons else "fresh", reasons=reasons)
-    return info
+    return map_store.map_status(_scene(scene), check_geometry)
 
-
-# --- Haze and world (blender/compositor.py, blender/world.py) -------------------------------
-
-def build_haze(scene=None):
-    """Add (or update) the add-on's haze node group in the scene's compositor tree; idempotent.
-    The user's own compositor nodes stay and stay connected around it."""
-    from .blender import compositor
-    return compositor.build_haze(_scene(scene))
-
-
-def remove_haze(scene=None) -> None:
-    """Remove the haze group and restore the user's compositor tree as it was."""
-    from .blender import compositor
-    compositor.remove_haze(_scene(scene))
-
-
-def setup_sky_world(scene=None):
-    """Set the world to the CIE overcast sky scaled from sky_illuminance (the user's world is kept
-    and can be restored with restore_world)."""
-    from .blender import world
-    return world.setup_sky_world(_scene(scene))
-
-
-def restore_world(scene=None) -> None:
-    from .blender import world
-    world.restore_world(_scene(scene))
-
-
-# --- Streaks (blender/streaks.py) ------------------------------------------------------------
-
-def build_streaks(scene=None):
-    """Create the streak layer (collection, view layer, material, frame handler)."""
-    from .blender import streaks
-    return streaks.build_streaks(_scene(scene))
-
-
-def remove_streaks(scene=None) -> None:
-    from .blender import streaks
-    streaks.remove_streaks(_scene(scene))
-
-
-def streaks_for_frame(scene, frame):
-    """The drops of a frame as numpy arrays (positions, velocities, diameters, E_R, opacity)."""
-    from .blender import streaks
-    return streaks.streaks_for_frame(_scene(scene), frame)
-
-
-# --- The whole chain (the panel's Set up / Remove buttons and the batch entry) ---------------
 
 def map_bounds(scene=None):
     """The bake region Scene.rain asks for: the custom box, or None for the camera near region."""
@@ -230,33 +129,70 @@ def map_bounds(scene=None):
     return None
 
 
-def _put_back_map(scene, old: AmbientMap | None) -> None:
-    from .blender import bake, handlers
-    if old is None:
-        bake.clear_map(scene)
-    else:
-        bake.store_map(scene, old)
-    handlers.map_changed(scene)
+# --- Haze and world (blender/compositor.py, blender/world.py) -------------------------------
 
+def build_haze(scene=None):
+    """Add (or update) the add-on's haze node group in the scene's compositor tree; idempotent.
+    The user's own compositor nodes stay and stay connected around it."""
+    return compositor.build_haze(_scene(scene))
+
+
+def remove_haze(scene=None) -> None:
+    """Remove the haze group and restore the user's compositor tree as it was."""
+    compositor.remove_haze(_scene(scene))
+
+
+def setup_sky_world(scene=None):
+    """Set the world to the CIE overcast sky scaled from sky_illuminance (the user's world is kept
+    and can be restored with restore_world)."""
+    return world.setup_sky_world(_scene(scene))
+
+
+def restore_world(scene=None) -> None:
+    world.restore_world(_scene(scene))
+
+
+# --- Streaks (blender/streaks.py) ------------------------------------------------------------
+
+def build_streaks(scene=None):
+    """Create the streak layer (collection, view layer, material, frame handler)."""
+    return streaks.build_streaks(_scene(scene))
+
+
+def remove_streaks(scene=None) -> None:
+    streaks.remove_streaks(_scene(scene))
+
+
+def streaks_for_frame(scene, frame):
+    """The drops of a frame as numpy arrays (positions, velocities, diameters, E_R, opacity)."""
+    return streaks.streaks_for_frame(_scene(scene), frame)
+
+
+# --- The whole chain (the panel's Set up / Remove buttons and the batch entry) ---------------
 
 def rain_parts(scene=None) -> list[str]:
     """Which parts of the rain set-up the scene holds now: 'sky world', 'map', 'haze',
     'streaks', 'map preview' (for the panel, Remove's poll and set-up's undo)."""
-    from .blender import compositor, map_preview, streaks, world
-    from .blender.bake import MAP_KEY
     scene = _scene(scene)
     parts = []
-    if scene.world is not None and scene.world.get(world.OWNED_KEY):
+    if scene.world is not None and scene.world.get(keys.SKY_WORLD):
         parts.append("sky world")
-    if MAP_KEY in scene:
+    if map_store.has_map(scene):
         parts.append("map")
     if compositor.haze_node(scene) is not None:
         parts.append("haze")
-    if streaks.OBJECT_KEY in scene or streaks.STATE_KEY in scene:
+    if keys.STREAKS_OBJECT in scene or keys.STREAKS_STATE in scene:
         parts.append("streaks")
     if map_preview.preview_object(scene) is not None:
         parts.append("map preview")
     return parts
+
+
+def _put_back_map(scene, old: AmbientMap | None) -> None:
+    if old is None:
+        map_store.clear_map(scene)
+    else:
+        map_store.store_map(scene, old)
 
 
 def setup_rain(scene=None, bake: bool = True) -> None:
@@ -296,7 +232,7 @@ def setup_rain(scene=None, bake: bool = True) -> None:
             try:
                 step(scene)
             except Exception as e2:  # keep undoing the rest; the first error is the news
-                print(f"Ambient Rain: while undoing a failed set-up: {e2}", file=sys.stderr)
+                LOG.warning(f"while undoing a failed set-up: {e2}")
         if isinstance(e, RainError):
             raise
         raise RainError(f"setting up rain failed: {type(e).__name__}: {e}") from e
@@ -308,16 +244,10 @@ def remove_rain(scene=None) -> None:
 
     Every part is attempted; if any fails, RainError lists what was left.
     """
-    from .blender import handlers, map_preview
     scene = _scene(scene)
     errors = []
-
-    def clear(sc):
-        clear_ambient_map(sc)
-        handlers.map_changed(sc)
-
-    for name, step in (("streaks", remove_streaks), ("haze", remove_haze),
-                       ("world", restore_world), ("map", clear),
+    for name, step in (("streaks", streaks.remove_streaks), ("haze", compositor.remove_haze),
+                       ("world", world.restore_world), ("map", map_store.clear_map),
                        ("map preview", map_preview.remove_preview)):
         try:
             step(scene)

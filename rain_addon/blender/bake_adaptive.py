@@ -10,9 +10,7 @@ of the directions first and get no further rays.
 from __future__ import annotations
 
 import dataclasses
-import datetime
 import json
-import os
 import time
 
 import numpy as np
@@ -23,7 +21,8 @@ from ..physics.errors import RainError
 from ..physics.illuminance import illuminance
 from ..physics.params import MAP_FIELDS, RainParams
 from ..physics.sky import open_sky_illuminance
-from .bake import CHECK_POINTS, RAYS_PER_SECOND_PER_CORE, confirm_inside, near_region_bounds
+from .bake_common import (CHECK_POINTS, bake_bounds, bake_info, confirm_inside, cores,
+                          rays_per_second, refuse_if_too_long)
 from .geometry import Occluder, geometry_digest, scene_triangles
 
 #: Defaults relative to the lattice spacing h: root cells h, finest cells h/4. (Measured on the
@@ -93,7 +92,7 @@ def evaluate(occ: Occluder, P: np.ndarray, dirs: np.ndarray, p: RainParams, work
     Pt = P[todo]
     # The pre-test is short per point: use every core once it is worth a fork.
     w1 = workers if workers is not None else (1 if len(Pt) * len(first) < 40_000
-                                              else _all_cores())
+                                              else cores())
     n0 = occ.rays_cast
     b, bk = occ.visibility(Pt, dirs[first], w1)
     blocked[:, first], back[:, first] = b, bk
@@ -146,10 +145,6 @@ def surface_points(occ: Occluder, U: np.ndarray, V: np.ndarray):
     return t, W
 
 
-def _all_cores() -> int:
-    return os.cpu_count() or 1
-
-
 def _rays(occ, P, D, chunk=4096):
     """Rays each point casts (those that can reach the geometry's box), (N,)."""
     n = np.zeros(len(P))
@@ -197,10 +192,7 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     tol = float(TOLERANCE if tolerance is None else tolerance)
     if not (np.isfinite(tol) and tol > 0):
         raise RainError(f"adaptive map tolerance must be positive, got {tol}")
-    if bounds is None:
-        lo, hi = near_region_bounds(scene, p)
-    else:
-        lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
+    lo, hi = bake_bounds(scene, p, bounds)
     check_size(lo, hi, root, min_cell, p.max_lattice_points)
     if occluder is None:
         V, T = scene_triangles(scene)
@@ -213,19 +205,14 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     # The tolerance is a fraction of E_open at the ground: the largest E the map holds here.
     Es = max(float(open_sky_illuminance(p.ground_level, p)[0]), 1e-12)
     ucost = uniform_cost(occ, lo, hi, h, dirs)
-    seconds = ucost / (RAYS_PER_SECOND_PER_CORE * (os.cpu_count() or 1))
-    if seconds > p.max_bake_minutes * 60.0:
-        raise RainError(f"the bake would cast about {ucost:,.0f} rays, roughly "
-                        f"{seconds / 60:.0f} min on this machine, more than the limit of "
-                        f"{p.max_bake_minutes:g} min: use a larger lattice spacing, fewer "
-                        "directions or smaller bounds")
+    refuse_if_too_long(ucost, p.max_bake_minutes)
     if isinstance(budget, str):
         if budget not in ("default", "uniform"):
             raise RainError(f"unknown adaptive budget {budget!r}")
         budget = (BUDGET if budget == "default" else UNIFORM_BUDGET) * ucost
     # Refinement also stops at the time limit (in rays at the assumed speed): the root lattice
     # was checked against it above, the rest refines worst cells first until it is spent.
-    limit_rays = p.max_bake_minutes * 60.0 * RAYS_PER_SECOND_PER_CORE * (os.cpu_count() or 1)
+    limit_rays = p.max_bake_minutes * 60.0 * rays_per_second()
     budget = limit_rays if budget is None else min(float(budget), limit_rays)
     gen = refine_iter(lo, hi, root, min_cell, tol * Es, exact_above=occ.top,
                       surface=SURFACE and not p.map_exact,
@@ -278,22 +265,14 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
         yield 0.92, "checking the map against direct ray casts"
         info = error_estimate(amap, occ, dirs, p, lo, hi, amap_err)
     amap.info.update(info)
+    amap.info.update(bake_info(t0, p, M, occ.rays_cast - rays0, occ.n_triangles, gdig, lo, hi))
     amap.info.update({
         "kind": "adaptive",
-        "baked_at": datetime.datetime.now().isoformat(timespec="seconds"),
-        "bake_seconds": time.perf_counter() - t0,
-        "directions": M,
-        "rays_cast": int(occ.rays_cast - rays0),
-        "triangles": occ.n_triangles,
         "tolerance": tol,
         "exact": bool(p.map_exact),
         # what the exact answers need to match the bake when the map is read back
         "map_params": json.dumps({k: getattr(p, k) for k in MAP_FIELDS}),
         "hard_leaves": int(amap.leaf_hard.sum()),
-        "settings_digest": dataclasses.replace(p, direction_count=M).digest(MAP_FIELDS),
-        "geometry_digest": gdig,
-        "bounds_min": [float(v) for v in lo],
-        "bounds_max": [float(v) for v in hi],
     })
     yield 1.0, "done"
     return amap

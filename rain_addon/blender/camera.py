@@ -19,8 +19,10 @@ def render_resolution(scene) -> tuple[int, int]:
             max(1, int(r.resolution_y * r.resolution_percentage / 100)))
 
 
-def camera_model(scene, camera=None) -> CameraModel:
-    """The scene camera (or ``camera``) as a CameraModel at the current frame."""
+def camera_model(scene, camera=None, depsgraph=None) -> CameraModel:
+    """The scene camera (or ``camera``) as a CameraModel at the current frame, evaluated in
+    ``depsgraph`` (default: the context's; a freshly moved object has no up-to-date
+    matrix_world otherwise, and in render_pre the original still holds the previous frame)."""
     cam = camera or scene.camera
     if cam is None:
         raise RainError("the scene has no camera: add one and make it the scene camera")
@@ -28,19 +30,42 @@ def camera_model(scene, camera=None) -> CameraModel:
         raise RainError(f"'{cam.name}' is not a camera")
     if cam.data.type != "PERSP":
         raise RainError(f"camera '{cam.name}' must be perspective for rain streaks and the map")
-    corners = [tuple(v) for v in cam.data.view_frame(scene=scene)]
-    c = np.array(corners)
+    import bpy
+    ev = cam.evaluated_get(depsgraph or bpy.context.evaluated_depsgraph_get())
+    c = np.array([tuple(v) for v in ev.data.view_frame(scene=scene)])
     zc = -c[:, 2]
     sx, sy = c[:, 0] / zc, c[:, 1] / zc
-    res = render_resolution(scene)
+    return CameraModel(matrix=np.array(ev.matrix_world, dtype=np.float64),
+                       frame=(float(sx.min()), float(sx.max()), float(sy.min()),
+                              float(sy.max())),
+                       resolution=render_resolution(scene), clip_start=float(ev.data.clip_start),
+                       clip_end=float(ev.data.clip_end))
+
+
+def camera_position(scene) -> np.ndarray:
+    """The scene camera's world position at the scene's current frame (evaluated: in render_pre
+    of an animation render the original camera still holds the previous frame's transform)."""
     import bpy
-    # The evaluated camera: a freshly moved object has no up-to-date matrix_world otherwise.
-    dg = bpy.context.evaluated_depsgraph_get()
-    M = np.array(cam.evaluated_get(dg).matrix_world, dtype=np.float64)
-    return CameraModel(matrix=M, frame=(float(sx.min()), float(sx.max()), float(sy.min()),
-                                        float(sy.max())),
-                       resolution=res, clip_start=float(cam.data.clip_start),
-                       clip_end=float(cam.data.clip_end))
+    cam = scene.camera
+    ctx = bpy.context
+    if getattr(ctx, "scene", None) == scene and getattr(ctx, "view_layer", None) is not None:
+        cam = cam.evaluated_get(ctx.evaluated_depsgraph_get())
+    return np.array(cam.matrix_world.translation, np.float64)
+
+
+def is_animated(cam) -> bool:
+    """Whether the camera can move or change over frames: animation or constraints on it or a
+    parent, or animated camera data (lens, clipping)."""
+    if cam is None:
+        return False
+    if cam.data is not None and getattr(cam.data, "animation_data", None) is not None:
+        return True
+    ob = cam
+    while ob is not None:
+        if ob.animation_data is not None or ob.constraints:
+            return True
+        ob = ob.parent
+    return False
 
 
 @contextlib.contextmanager
@@ -60,8 +85,7 @@ def camera_models_over_frames(scene, max_samples: int = 48) -> list[CameraModel]
     """Camera models over the scene's frame range (at most max_samples frames, ends included)."""
     f0, f1 = scene.frame_start, scene.frame_end
     cam = scene.camera
-    animated = cam is not None and _is_animated(cam)
-    if not animated or f1 <= f0:
+    if not is_animated(cam) or f1 <= f0:
         return [camera_model(scene)]
     frames = np.unique(np.round(np.linspace(f0, f1, min(max_samples, f1 - f0 + 1))).astype(int))
     out = []
@@ -72,9 +96,18 @@ def camera_models_over_frames(scene, max_samples: int = 48) -> list[CameraModel]
     return out
 
 
-def _is_animated(ob) -> bool:
-    while ob is not None:
-        if ob.animation_data is not None or ob.constraints:
-            return True
-        ob = ob.parent
-    return False
+def camera_track(scene):
+    """(frames, positions (F, 3), clip_end (F,)) of an animated camera over the frame range, or
+    None for a still camera (or a one-frame range)."""
+    cam = scene.camera
+    if not is_animated(cam) or scene.frame_end <= scene.frame_start:
+        return None
+    frames = np.arange(scene.frame_start, scene.frame_end + 1)
+    P = np.empty((len(frames), 3))
+    clip = np.empty(len(frames))
+    with frames_sampled(scene):
+        for i, f in enumerate(frames):
+            scene.frame_set(int(f))
+            P[i] = cam.matrix_world.translation
+            clip[i] = cam.data.clip_end
+    return frames, P, clip

@@ -26,14 +26,14 @@ unchanged; the 'CONVENTIONAL' method and use_haze = False set sigma = 0. Depth i
 so Sigma is sigma (1/m) times unit_settings.scale_length.
 
 E_hv (the horizontal sky illuminance at the camera) is read from the stored ambient-light map
-when the camera is inside the map's box, else cast directly (api.sky_illuminance).
+when the camera is inside the map's box, else cast directly (sky_light.sky_illuminance).
 
 Tree handling: with no compositor tree, the add-on makes its own ("Ambient Rain Compositor":
 Render Layers -> haze -> Group Output) and removal unsets and deletes it. With a user tree, the
 haze node goes right after the Render Layers Image output: every link from RL.Image is rewired to
 come from the haze node; removal links RL.Image back to the same sockets and deletes only the
 add-on's nodes. What removal restores (pass flags, film transparency, use_compositing) is kept as
-custom properties on the add-on's nodes, which are marked with ROLE_KEY.
+custom properties on the add-on's nodes, which are marked with keys.ROLE.
 """
 
 from __future__ import annotations
@@ -42,13 +42,16 @@ import bpy
 import numpy as np
 
 from ..physics import haze as hz
+from ..log import LOG
 from ..physics.errors import RainError
+from . import camera, keys, map_store
 from .nodes import math_node
+from .settings import params_from_scene
+from .sky_light import sky_illuminance
 
 GROUP_NAME = "Ambient Rain Haze"
 TREE_NAME = "Ambient Rain Compositor"
 #: Custom property naming the role of each node the add-on adds to a compositor tree.
-ROLE_KEY = "ambient_rain_role"
 #: Bumped when the group's inside changes, so an old file's group is rebuilt.
 GROUP_VERSION = 1
 
@@ -68,7 +71,7 @@ def haze_group() -> bpy.types.NodeTree:
     """The add-on's haze node group, created (or rebuilt if from an older version) on demand."""
     ng = bpy.data.node_groups.get(GROUP_NAME)
     if ng is not None and ng.bl_idname == "CompositorNodeTree" \
-            and ng.get("ambient_rain_version") == GROUP_VERSION:
+            and ng.get(keys.HAZE_VERSION) == GROUP_VERSION:
         return ng
     if ng is None or ng.bl_idname != "CompositorNodeTree":
         ng = bpy.data.node_groups.new(GROUP_NAME, "CompositorNodeTree")
@@ -113,7 +116,7 @@ def _build_group(ng) -> None:
     L.new(next(s for s in mix.outputs if s.identifier == "Result_Color"), sa.inputs["Image"])
     L.new(gi.outputs["Alpha"], sa.inputs["Alpha"])
     L.new(sa.outputs["Image"], go.inputs["Image"])
-    ng["ambient_rain_version"] = GROUP_VERSION
+    ng[keys.HAZE_VERSION] = GROUP_VERSION
 
 
 # --- Finding the add-on's nodes -------------------------------------------------------------------
@@ -121,7 +124,7 @@ def _build_group(ng) -> None:
 def _role(tree, role: str):
     if tree is None:
         return None
-    return next((n for n in tree.nodes if n.get(ROLE_KEY) == role), None)
+    return next((n for n in tree.nodes if n.get(keys.ROLE) == role), None)
 
 
 def haze_node(scene):
@@ -131,7 +134,7 @@ def haze_node(scene):
 
 def _main_rlayers(tree, scene):
     rls = [n for n in tree.nodes if n.bl_idname == "CompositorNodeRLayers"
-           and n.get(ROLE_KEY) is None and (n.scene is None or n.scene == scene)]
+           and n.get(keys.ROLE) is None and (n.scene is None or n.scene == scene)]
     if not rls:
         return None
     linked = [n for n in rls if n.outputs["Image"].is_linked]
@@ -147,11 +150,10 @@ def _view_layer(scene, rl):
 def camera_illuminance(scene, positions) -> np.ndarray:
     """E_hv (lux) at world positions (N, 3): the stored map inside its box, else cast directly
     (one occluder for all the positions)."""
-    from .. import api
     P = np.asarray(positions, np.float64).reshape(-1, 3)
     E = np.empty(len(P))
     rest = np.ones(len(P), bool)
-    amap = api.ambient_map(scene)
+    amap = map_store.load_map(scene)
     if amap is not None:
         lo, hi = amap.bounds
         tol = 1e-6 * float(np.max(amap.spacing))
@@ -160,47 +162,8 @@ def camera_illuminance(scene, positions) -> np.ndarray:
             E[inside] = amap.sample(P[inside])
         rest = ~inside
     if rest.any():
-        E[rest] = api.sky_illuminance(P[rest], scene)
+        E[rest] = sky_illuminance(scene, P[rest])
     return E
-
-
-def camera_position(scene) -> np.ndarray:
-    """The scene camera's world position at the scene's current frame.
-
-    Read from the evaluated depsgraph, which evaluates the current frame first: in render_pre
-    of an animation render the original camera still holds the previous frame's transform."""
-    cam = scene.camera
-    ctx = bpy.context
-    if getattr(ctx, "scene", None) == scene and getattr(ctx, "view_layer", None) is not None:
-        cam = cam.evaluated_get(ctx.evaluated_depsgraph_get())
-    return np.array(cam.matrix_world.translation, np.float64)
-
-
-def _animated(ob) -> bool:
-    while ob is not None:
-        if ob.animation_data is not None or ob.constraints:
-            return True
-        ob = ob.parent
-    return False
-
-
-def camera_track(scene):
-    """(frames, positions (F, 3), clip_end (F,)) of an animated camera over the frame range, or
-    None for a still camera (or a one-frame range)."""
-    from . import camera as cam_mod
-    cam = scene.camera
-    if not (_animated(cam) or cam.data.animation_data is not None) \
-            or scene.frame_end <= scene.frame_start:
-        return None
-    frames = np.arange(scene.frame_start, scene.frame_end + 1)
-    P = np.empty((len(frames), 3))
-    clip = np.empty(len(frames))
-    with cam_mod.frames_sampled(scene):
-        for i, f in enumerate(frames):
-            scene.frame_set(int(f))
-            P[i] = cam.matrix_world.translation
-            clip[i] = cam.data.clip_end
-    return frames, P, clip
 
 
 def haze_values(scene, track: bool = True) -> dict:
@@ -208,15 +171,14 @@ def haze_values(scene, track: bool = True) -> dict:
     unit_settings.scale_length), 'airlight', 'background_depth' and 'E_hv' at the current frame,
     and for an animated camera (with track=True) 'frames' with per-frame 'airlight_track' and
     'background_track'. Raises RainError for invalid settings or a missing camera."""
-    from .. import api
-    p = api.params_from_scene(scene)
+    p = params_from_scene(scene)
     cam = scene.camera
     if cam is None or cam.type != "CAMERA":
         raise RainError("the haze needs a scene camera (its position sets the airlight)")
     scale = float(scene.unit_settings.scale_length) or 1.0
     sigma = hz.haze_extinction(p) * scale if scene.rain.use_haze else 0.0
-    tr = camera_track(scene) if track else None
-    P = camera_position(scene).reshape(1, 3)
+    tr = camera.camera_track(scene) if track else None
+    P = camera.camera_position(scene).reshape(1, 3)
     if tr is not None:
         P = np.concatenate([P, tr[1]])
     E = camera_illuminance(scene, P)
@@ -318,7 +280,7 @@ def build_haze(scene):
     values = haze_values(scene)
     node = haze_node(scene)
     if node is not None and node.node_tree is not None \
-            and node.node_tree.get("ambient_rain_version") != GROUP_VERSION:
+            and node.node_tree.get(keys.HAZE_VERSION) != GROUP_VERSION:
         remove_haze(scene)  # a group from an older version: put the tree back, then rebuild
         node = None
     if node is not None:
@@ -339,14 +301,14 @@ def build_haze(scene):
         go = tree.nodes.new("NodeGroupOutput")
         go.location = (400, 0)
         tree.links.new(rl.outputs["Image"], go.inputs[0])
-        tree["ambient_rain_owned"] = True
+        tree[keys.OWNED] = True
     else:
         rl = _main_rlayers(tree, scene)
     node = tree.nodes.new("CompositorNodeGroup")
     node.node_tree = group
     node.name = node.label = GROUP_NAME
     node.location = (rl.location.x + 300, rl.location.y)
-    node[ROLE_KEY] = "haze"
+    node[keys.ROLE] = "haze"
     node["own_tree"] = own
     node["rlayers"] = rl.name
     vl = _view_layer(scene, rl)
@@ -384,7 +346,7 @@ def remove_haze(scene) -> None:
     scene.render.use_compositing = bool(node.get("prev_use_compositing", True))
     if node.get("own_tree"):
         scene.compositing_node_group = None
-        if tree.users == 0 and tree.get("ambient_rain_owned"):
+        if tree.users == 0 and tree.get(keys.OWNED):
             bpy.data.node_groups.remove(tree)
     else:
         targets = [lk.to_socket for lk in node.outputs["Image"].links]
@@ -430,11 +392,11 @@ def set_streak_layer(scene, view_layer_name: str | None):
     L = tree.links
     srl = tree.nodes.new("CompositorNodeRLayers")
     srl.scene, srl.layer = scene, view_layer_name
-    srl[ROLE_KEY] = "streak_rlayers"
+    srl[keys.ROLE] = "streak_rlayers"
     srl.location = (node.location.x, node.location.y - 350)
     over = tree.nodes.new("CompositorNodeAlphaOver")
     over.name = over.label = "Ambient Rain Streaks Over"
-    over[ROLE_KEY] = "streak_over"
+    over[keys.ROLE] = "streak_over"
     over.location = (node.location.x + 250, node.location.y)
     over.inputs["Straight Alpha"].default_value = False
     targets = [lk.to_socket for lk in node.outputs["Image"].links]
@@ -454,7 +416,7 @@ def set_streak_layer(scene, view_layer_name: str | None):
         env = tree.nodes.new("ShaderNodeMix")
         env.data_type, env.blend_type, env.clamp_factor = "RGBA", "ADD", False
         env.name = env.label = "Ambient Rain Background"
-        env[ROLE_KEY] = "env_over"
+        env[keys.ROLE] = "env_over"
         env.location = (node.location.x - 150, node.location.y + 200)
         sock = {s.identifier: s for s in env.inputs}
         sock["Factor_Float"].default_value = 1.0
@@ -495,13 +457,12 @@ def _remove_streak(scene, tree, over) -> None:
 # --- Hooks and handlers -------------------------------------------------------------------------
 
 def _hook(scene) -> None:
-    from . import camera
     if camera.SAMPLING_FRAMES or haze_node(scene) is None:
         return
     try:
         update_haze(scene)
     except RainError as e:  # invalid settings while typing: keep the last good values
-        print(f"Ambient Rain: haze not updated: {e}")
+        LOG.warning(f"haze not updated: {e}")
 
 
 @bpy.app.handlers.persistent
@@ -510,7 +471,6 @@ def _on_render_pre(scene, depsgraph=None) -> None:
     values of a still camera moved since the last update. Never the keyframes: stepping frames
     during a render is not allowed. In the UI, render_pre runs on the render thread, where
     evaluating meshes for a ray cast is unsafe; there _on_depsgraph keeps the values current."""
-    from . import camera
     node = haze_node(scene)
     if not bpy.app.background or camera.SAMPLING_FRAMES or node is None \
             or "track_frames" in node:
@@ -518,7 +478,7 @@ def _on_render_pre(scene, depsgraph=None) -> None:
     try:
         update_haze(scene, track=False)
     except RainError as e:
-        print(f"Ambient Rain: haze not updated: {e}")
+        LOG.warning(f"haze not updated: {e}")
 
 
 #: Scenes whose camera changed, waiting for the debounced update.
@@ -540,7 +500,6 @@ def _run_pending() -> None:
 @bpy.app.handlers.persistent
 def _on_depsgraph(scene, depsgraph=None) -> None:
     """The camera (object or data) moved or changed: schedule one update once edits settle."""
-    from . import camera
     cam = scene.camera
     if depsgraph is None or cam is None or camera.SAMPLING_FRAMES or haze_node(scene) is None:
         return

@@ -15,11 +15,13 @@ import os
 import bpy
 import numpy as np
 
+from . import keys
+
 #: Collection holding the add-on's own objects; they never occlude the sky.
 RAIN_COLLECTION = "Rain (Ambient Rain)"
-OWNED_KEY = "ambient_rain_owned"
 
-_GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META", "CURVES", "POINTCLOUD"}
+#: Object types whose evaluated geometry occludes the sky.
+GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META", "CURVES", "POINTCLOUD"}
 
 
 def _render_hidden_objects(scene) -> set:
@@ -37,9 +39,9 @@ def _render_hidden_objects(scene) -> set:
     return {o.name for o in scene.objects} - visible
 
 
-def _is_own(ob) -> bool:
+def is_own(ob) -> bool:
     ob = ob.original if hasattr(ob, "original") else ob
-    if ob.get(OWNED_KEY):
+    if ob.get(keys.OWNED):
         return True
     return any(c.name == RAIN_COLLECTION for c in ob.users_collection)
 
@@ -56,11 +58,11 @@ def scene_triangles(scene, depsgraph=None) -> tuple[np.ndarray, np.ndarray]:
     n = 0
     for inst in depsgraph.object_instances:
         ob = inst.object
-        if ob.type not in _GEOMETRY_TYPES or ob.type in {"CURVES", "POINTCLOUD"}:
+        if ob.type not in GEOMETRY_TYPES or ob.type in {"CURVES", "POINTCLOUD"}:
             continue
         orig = ob.original
         src = inst.parent.original if inst.is_instance and inst.parent else orig
-        if orig.hide_render or src.hide_render or src.name in hidden or _is_own(orig):
+        if orig.hide_render or src.hide_render or src.name in hidden or is_own(orig):
             continue
         key = (ob.data.name if ob.data else ob.name, ob.name, inst.is_instance)
         if key not in local_cache:

@@ -1,7 +1,7 @@
 """The map in the viewport (markers coloured by E) and a watcher that flags geometry edits.
 
 The preview is a mesh of small octahedra, one per lattice point, marked as the add-on's own
-(OWNED_KEY), so it never occludes the sky, and hidden from renders. It has a collection of its
+(keys.OWNED), so it never occludes the sky, and hidden from renders. It has a collection of its
 own: the streak layer excludes RAIN_COLLECTION from the main view layer, which would hide it.
 Colour: E over the open sky's E at that height, through a dark-blue (sky blocked) to yellow
 (open sky) ramp, as a FLOAT_COLOR point attribute shown by its material and by Solid shading
@@ -12,20 +12,17 @@ from __future__ import annotations
 
 import bpy
 import numpy as np
-from bpy.app.handlers import persistent
 
-from .. import api
 from ..physics.errors import RainError
 from ..physics.sky import open_sky_illuminance
-from . import camera as cam_mod
-from .geometry import OWNED_KEY, _is_own
+from . import handlers, keys, map_store
+from .settings import params_from_scene
 
 PREVIEW_NAME = "Rain Map Preview"
 PREVIEW_COLLECTION = "Rain Map Preview (Ambient Rain)"
 ATTRIBUTE = "rain_E"
 #: Most markers drawn; a larger lattice is shown at every k-th point along each axis.
 MAX_MARKERS = 20_000
-_GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
 # (E / E_soc, linear RGB): blocked sky dark blue, half sky magenta-red, open sky yellow
 _RAMP_T = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
 _RAMP_C = np.array([[0.01, 0.01, 0.15], [0.10, 0.02, 0.45], [0.60, 0.05, 0.30],
@@ -41,14 +38,14 @@ def colormap(t) -> np.ndarray:
 
 def preview_object(scene=None):
     ob = bpy.data.objects.get(PREVIEW_NAME)
-    return ob if ob is not None and ob.get(OWNED_KEY) else None
+    return ob if ob is not None and ob.get(keys.OWNED) else None
 
 
 def open_fraction(scene, P: np.ndarray, E: np.ndarray) -> np.ndarray:
     """E as a fraction of the unobstructed sky's E at the same height (1: open sky, 0: sky
     fully blocked): rain dims even the open sky, so E / E_soc alone would look uniformly dark."""
     try:
-        open_E = open_sky_illuminance(P[:, 2], api.params_from_scene(scene))
+        open_E = open_sky_illuminance(P[:, 2], params_from_scene(scene))
     except RainError:
         open_E = np.full(len(E), max(float(np.max(E, initial=0.0)), 1e-9))
     return E / np.maximum(open_E, 1e-9)
@@ -87,7 +84,7 @@ def _collection(scene):
     coll = bpy.data.collections.get(PREVIEW_COLLECTION)
     if coll is None:
         coll = bpy.data.collections.new(PREVIEW_COLLECTION)
-        coll[OWNED_KEY] = True
+        coll[keys.OWNED] = True
     if coll.name not in scene.collection.children:
         scene.collection.children.link(coll)
     return coll
@@ -95,10 +92,10 @@ def _collection(scene):
 
 def _material():
     mat = bpy.data.materials.get(PREVIEW_NAME)
-    if mat is not None and mat.get(OWNED_KEY):
+    if mat is not None and mat.get(keys.OWNED):
         return mat
     mat = bpy.data.materials.new(PREVIEW_NAME)
-    mat[OWNED_KEY] = True
+    mat[keys.OWNED] = True
     nt = mat.node_tree
     nt.nodes.clear()
     attr = nt.nodes.new("ShaderNodeAttribute")
@@ -114,7 +111,7 @@ def _material():
 def build_preview(scene=None, max_markers: int = MAX_MARKERS):
     """Create (or refresh) the preview of the scene's map; RainError when no map is baked."""
     scene = scene or bpy.context.scene
-    amap = api.ambient_map(scene)
+    amap = map_store.load_map(scene)
     if amap is None:
         raise RainError("no ambient-light map is baked: bake one first")
     P, E, step = preview_points(amap, max_markers)
@@ -138,9 +135,9 @@ def build_preview(scene=None, max_markers: int = MAX_MARKERS):
     me.color_attributes.active_color = a
     me.color_attributes.render_color_index = me.color_attributes.active_color_index
     me.materials.append(_material())
-    me[OWNED_KEY] = True
+    me[keys.OWNED] = True
     ob = bpy.data.objects.new(PREVIEW_NAME, me)
-    ob[OWNED_KEY] = True
+    ob[keys.OWNED] = True
     ob.hide_render = True
     ob.hide_select = True
     _collection(scene).objects.link(ob)
@@ -158,10 +155,10 @@ def remove_preview(scene=None, keep_material: bool = False) -> bool:
         if me is not None and me.users == 0:
             bpy.data.meshes.remove(me)
     mat = bpy.data.materials.get(PREVIEW_NAME)
-    if not keep_material and mat is not None and mat.get(OWNED_KEY) and mat.users == 0:
+    if not keep_material and mat is not None and mat.get(keys.OWNED) and mat.users == 0:
         bpy.data.materials.remove(mat)
     coll = bpy.data.collections.get(PREVIEW_COLLECTION)
-    if (coll is not None and not keep_material and coll.get(OWNED_KEY)
+    if (coll is not None and not keep_material and coll.get(keys.OWNED)
             and not coll.objects and not coll.children):
         bpy.data.collections.remove(coll)
     return removed
@@ -171,162 +168,17 @@ def _refresh(scene) -> None:
     """After a bake or clear: redraw the preview from the new map, or drop it with the map."""
     if preview_object(scene) is None:
         return
-    if api.ambient_map(scene) is None:
+    if map_store.load_map(scene) is None:
         remove_preview(scene)
     else:
         build_preview(scene)
 
 
-# --- Geometry watcher ----------------------------------------------------------------------
-
-#: scene name -> why the map's geometry looks changed, since the last bake or check (runtime).
-_GEOMETRY_CHANGED: dict[str, str] = {}
-
-
-def geometry_change(scene) -> str | None:
-    return _GEOMETRY_CHANGED.get(scene.name_full)
-
-
-def clear_geometry_change(scene) -> None:
-    _GEOMETRY_CHANGED.pop(scene.name_full, None)
-    _OBJECT_COUNTS[scene.name_full] = _geometry_object_count(scene)
-
-
-def check_geometry(scene) -> dict:
-    """The full map status (geometry hashed); the watcher's flag follows its verdict."""
-    st = api.map_status(scene, check_geometry=True)
-    if "geometry changed" in st.get("reasons", []):
-        _GEOMETRY_CHANGED.setdefault(scene.name_full, "geometry changed")
-    else:
-        clear_geometry_change(scene)
-    return st
-
-
-#: scene name -> number of the user's geometry objects when the watcher last looked (runtime),
-#: so that a deleted object, which sends no update of its own, is noticed too.
-_OBJECT_COUNTS: dict[str, int] = {}
-
-
-def _geometry_object_count(scene) -> int:
-    return sum(1 for ob in scene.objects if ob.type in _GEOMETRY_TYPES and not _is_own(ob))
-
-
-@persistent
-def _on_depsgraph_update(scene, depsgraph) -> None:
-    if cam_mod.SAMPLING_FRAMES or scene.name_full in _GEOMETRY_CHANGED:
-        return
-    from .bake import MAP_KEY
-    if MAP_KEY not in scene:
-        return
-    n = _geometry_object_count(scene)
-    before = _OBJECT_COUNTS.setdefault(scene.name_full, n)
-    if n != before:
-        _OBJECT_COUNTS[scene.name_full] = n
-        _GEOMETRY_CHANGED[scene.name_full] = (f"{abs(n - before)} object(s) "
-                                              f"{'added' if n > before else 'removed'} since "
-                                              "the bake")
-        return
-    for u in depsgraph.updates:
-        ob = u.id
-        if not isinstance(ob, bpy.types.Object) or ob.type not in _GEOMETRY_TYPES:
-            continue
-        if not (u.is_updated_geometry or u.is_updated_transform) or _is_own(ob):
-            continue
-        _GEOMETRY_CHANGED[scene.name_full] = f"'{ob.original.name}' changed since the bake"
-        return
-
-
-@persistent
-def _on_load(*_args) -> None:
-    _GEOMETRY_CHANGED.clear()
-    _OBJECT_COUNTS.clear()
-
-
-def _on_map(scene) -> None:
-    clear_geometry_change(scene)
-    _refresh(scene)
-
-
-# --- Operators -----------------------------------------------------------------------------
-
-class RAIN_OT_map_preview(bpy.types.Operator):
-    """Show or hide the ambient-light map in the viewport: a marker per lattice point, dark
-    blue where the sky is blocked, yellow under open sky (Solid shading: Color > Attribute)"""
-
-    bl_idname = "rain.map_preview"
-    bl_label = "Toggle Map Preview"
-    bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context) -> bool:
-        scene = context.scene
-        if scene is None:
-            return False
-        if preview_object(scene) is None and api.ambient_map(scene) is None:
-            cls.poll_message_set("Bake the ambient map first")
-            return False
-        return True
-
-    def execute(self, context) -> set[str]:
-        scene = context.scene
-        if preview_object(scene) is not None:
-            remove_preview(scene)
-            return {"FINISHED"}
-        try:
-            ob = build_preview(scene)
-        except RainError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
-        self.report({"INFO"}, f"Map preview: {len(ob.data.vertices) // 6:,} markers")
-        return {"FINISHED"}
-
-
-class RAIN_OT_check_map(bpy.types.Operator):
-    """Compare the scene's geometry and settings with those the map was baked from"""
-
-    bl_idname = "rain.check_map"
-    bl_label = "Check Map"
-    bl_options = {"REGISTER"}
-
-    @classmethod
-    def poll(cls, context) -> bool:
-        from .bake import MAP_KEY
-        if context.scene is None or MAP_KEY not in context.scene:
-            cls.poll_message_set("No map is baked")
-            return False
-        return True
-
-    def execute(self, context) -> set[str]:
-        try:
-            st = check_geometry(context.scene)
-        except RainError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
-        if st["state"] == "fresh":
-            self.report({"INFO"}, "The map is up to date")
-        else:
-            self.report({"WARNING"}, "The map is stale: " + "; ".join(st["reasons"]))
-        return {"FINISHED"}
-
-
-CLASSES = (RAIN_OT_map_preview, RAIN_OT_check_map)
-_register, _unregister = bpy.utils.register_classes_factory(CLASSES)
 
 
 def register() -> None:
-    from . import handlers
-    _register()
-    handlers.add_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update)
-    handlers.add_handler(bpy.app.handlers.load_post, _on_load)
-    if _on_map not in handlers.MAP_HOOKS:
-        handlers.MAP_HOOKS.append(_on_map)
+    handlers.add_handler(handlers.MAP_HOOKS, _refresh)
 
 
 def unregister() -> None:
-    from . import handlers
-    handlers.remove_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update)
-    handlers.remove_handler(bpy.app.handlers.load_post, _on_load)
-    handlers.MAP_HOOKS[:] = [h for h in handlers.MAP_HOOKS
-                             if getattr(h, "__qualname__", "") != _on_map.__qualname__
-                             or not h.__module__.endswith("map_preview")]
-    _unregister()
+    handlers.remove_handler(handlers.MAP_HOOKS, _refresh)

@@ -6,6 +6,8 @@ import bpy
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty,
                        IntProperty, PointerProperty)
 
+from ..physics.params import RainParams
+
 #: Functions ``f(scene)`` called after any setting changes (haze nodes, streaks, staleness).
 #: Modules append to it in their own register() and remove themselves in unregister().
 UPDATE_HOOKS: list = []
@@ -160,6 +162,26 @@ class RainSettings(bpy.types.PropertyGroup):
     # State kept so that removal restores what the user had (not shown in the UI)
     previous_world: PointerProperty(type=bpy.types.World, options={"HIDDEN"})
     previous_compositor: PointerProperty(type=bpy.types.NodeTree, options={"HIDDEN"})
+
+
+def params_from_scene(scene) -> RainParams:
+    """Scene.rain as a validated RainParams (raises RainError on NaN or out-of-range values)."""
+    s = scene.rain
+    return RainParams(
+        rain_rate=s.rain_rate, sky_illuminance=s.sky_illuminance, sky_reference=s.sky_reference,
+        aerosol_extinction=s.aerosol_extinction, extinction_model=s.extinction_model,
+        extinction_a=s.extinction_a, extinction_b=s.extinction_b,
+        extinction_linear=s.extinction_linear, cloud_base_model=s.cloud_base_model,
+        cloud_base_height=s.cloud_base_height, ground_level=s.ground_level,
+        ground_albedo=s.ground_albedo, wind=tuple(float(w) for w in s.wind),
+        lattice_spacing=s.lattice_spacing, direction_count=s.direction_count, seed=s.seed,
+        map_mode=s.map_mode, map_exact=bool(s.map_exact),
+        max_lattice_points=s.max_lattice_points, max_bake_minutes=s.max_bake_minutes,
+        drop_reflectance=s.drop_reflectance,
+        drop_k=s.drop_k, drop_min_diameter=s.drop_min_diameter,
+        drop_max_diameter=s.drop_max_diameter, drop_budget=s.drop_budget,
+        streak_light=s.streak_light, method=s.method,
+    )
 
 
 CLASSES = (RainSettings,)

@@ -4,7 +4,7 @@ The physics is in physics/drops.py (the rain field and the streaks) and physics/
 (no rain under roofs); this module only reads the scene and writes Blender data:
 
 - One mesh object in the scene's own add-on collection (named geometry.RAIN_COLLECTION, with
-  a number in a second scene; flagged OWNED_KEY and found by its role property), rendered
+  a number in a second scene; flagged keys.OWNED and found by its role property), rendered
   only in the view layer "Ambient Rain Streaks". In that layer every other top-level
   collection is a holdout, and the objects linked directly to the scene collection (whose
   layer collection cannot be a holdout) are also linked into an add-on collection that is,
@@ -34,27 +34,24 @@ import bpy
 import numpy as np
 
 from ..physics import drops as drops_mod
-from ..physics.camera import CameraModel
+from ..log import LOG
 from ..physics.errors import RainError
 from ..physics.rainshadow import (NO_BLOCKER, RainShadow, RainShadowSet, column_centres,
                                   column_rays, direction_classes, grid_for_bounds)
+from ..physics.photometry import LUMINOUS_EFFICACY
 from ..physics.sky import open_sky_illuminance
 from . import camera as cam_mod
-from .geometry import OWNED_KEY, RAIN_COLLECTION, Occluder, geometry_digest, scene_triangles
+from . import compositor, keys, map_store
+from .bake_common import near_region_bounds
+from .geometry import RAIN_COLLECTION, Occluder, geometry_digest, scene_triangles
+from .settings import params_from_scene
 
-try:  # the project's one photometric scale (lux -> Blender units)
-    from ..physics.photometry import LUMINOUS_EFFICACY
-except ImportError:  # pragma: no cover - kept equal to physics/photometry.py
-    LUMINOUS_EFFICACY = 110.0
 
 VIEW_LAYER = "Ambient Rain Streaks"
 HOLDOUT_COLLECTION = "Ambient Rain Holdout"
 OBJECT_NAME = "Ambient Rain Streaks"
 MATERIAL_NAME = "Ambient Rain Streaks"
 ALPHA_ATTR, EMISSION_ATTR = "rain_alpha", "rain_emission"
-OBJECT_KEY = "ambient_rain_streaks_object"     # scene -> the streak object
-SHADOW_KEY = "ambient_rain_rainshadow"         # scene -> the rain-shadow map
-STATE_KEY = "ambient_rain_streaks_state"       # scene -> what build_streaks changed
 #: Cycles transparent bounces needed where streaks overlap (raised, never lowered). Also the
 #: minimum transparent bounces: Cycles' Russian roulette on transparent bounces (its default
 #: min_transparent_bounces = 0) ends some paths behind a half-opaque streak, which with a
@@ -77,25 +74,6 @@ _BAKE_COUNT = itertools.count()
 
 # --- Reading the scene -----------------------------------------------------------------------
 
-def _camera_model(scene, depsgraph=None):
-    """CameraModel of the scene camera evaluated in ``depsgraph`` (default: the context's)."""
-    cam = scene.camera
-    if cam is None:
-        raise RainError("the scene has no camera: add one and make it the scene camera")
-    if cam.type != "CAMERA" or cam.data.type != "PERSP":
-        raise RainError(f"camera '{cam.name}' must be a perspective camera for rain streaks")
-    dg = depsgraph or bpy.context.evaluated_depsgraph_get()
-    ev = cam.evaluated_get(dg)
-    c = np.array([tuple(v) for v in ev.data.view_frame(scene=scene)])
-    zc = -c[:, 2]
-    sx, sy = c[:, 0] / zc, c[:, 1] / zc
-    return CameraModel(
-        matrix=np.array(ev.matrix_world, np.float64),
-        frame=(float(sx.min()), float(sx.max()), float(sy.min()), float(sy.max())),
-        resolution=cam_mod.render_resolution(scene), clip_start=float(ev.data.clip_start),
-        clip_end=float(ev.data.clip_end))
-
-
 def frame_time(scene, frame) -> float:
     """Seconds of a frame: frame / (fps / fps_base)."""
     r = scene.render
@@ -112,7 +90,7 @@ def exposure(scene) -> float:
 
 def load_shadow(scene) -> RainShadowSet | None:
     """The scene's rain-shadow maps (kept in memory between frames until the next bake)."""
-    d = scene.get(SHADOW_KEY)
+    d = scene.get(keys.RAINSHADOW)
     if d is None or "count" not in d:
         return None
     tag = str(d["info"].get("bake_id", "")) if "info" in d else ""
@@ -208,7 +186,7 @@ def bake_shadow(scene, p, bounds, depsgraph=None, parallel: bool = False) -> Rai
                              "bounds_min": [float(v) for v in bounds[0]],
                              "bounds_max": [float(v) for v in bounds[1]],
                              "bake_id": f"{time.time_ns()}-{next(_BAKE_COUNT)}"})
-    scene[SHADOW_KEY] = sh.to_dict()
+    scene[keys.RAINSHADOW] = sh.to_dict()
     _SHADOW_CACHE.pop(scene.as_pointer(), None)
     return sh
 
@@ -227,7 +205,7 @@ def shadow_for(scene, p, cam=None, depsgraph=None) -> RainShadowSet:
     if fresh and (cam is None or sh.covers(*_near_box(cam, p))):
         return sh
     if cam is None:
-        cam = _camera_model(scene, depsgraph)
+        cam = cam_mod.camera_model(scene, depsgraph=depsgraph)
     lo, hi = _near_box(cam, p)
     if fresh:
         lo = np.minimum(lo, sh.info.get("bounds_min", lo))
@@ -237,11 +215,10 @@ def shadow_for(scene, p, cam=None, depsgraph=None) -> RainShadowSet:
 
 def shadow_status(scene) -> str:
     """'missing', 'fresh' or 'stale' (fall directions or geometry changed since the bake)."""
-    from .. import api
     sh = load_shadow(scene)
     if sh is None:
         return "missing"
-    if not sh.matches(*_shadow_classes(api.params_from_scene(scene))):
+    if not sh.matches(*_shadow_classes(params_from_scene(scene))):
         return "stale"
     V, T = scene_triangles(scene)
     return "fresh" if sh.info.get("geometry_digest") == geometry_digest(V, T) else "stale"
@@ -264,12 +241,11 @@ def _sky_sampler(p, step: float = 0.25):
 
 
 def _layer(scene, frame, depsgraph=None, cam=None) -> dict:
-    from .. import api
     t0 = time.perf_counter()
-    p = api.params_from_scene(scene)
-    cam = cam or _camera_model(scene, depsgraph)
+    p = params_from_scene(scene)
+    cam = cam or cam_mod.camera_model(scene, depsgraph=depsgraph)
     sh = shadow_for(scene, p, cam, depsgraph)
-    amap = api.ambient_map(scene) if p.method == "PHYSICAL" else None
+    amap = map_store.load_map(scene) if p.method == "PHYSICAL" else None
     t1 = time.perf_counter()
     L = drops_mod.streak_layer(p, cam, frame_time(scene, frame), exposure(scene), shadow=sh,
                                sample_E=amap.sample if amap is not None else None,
@@ -290,11 +266,11 @@ def streaks_for_frame(scene, frame) -> dict:
     The scene's current frame is left as it is (it is stepped to ``frame`` and back with the
     add-on's handlers quiet when the camera is animated)."""
     frame = int(frame)
-    if frame == scene.frame_current or not _camera_animated(scene):
+    if frame == scene.frame_current or not cam_mod.is_animated(scene.camera):
         return _strip(_layer(scene, frame))
     with cam_mod.frames_sampled(scene):
         scene.frame_set(frame)
-        cam = _camera_model(scene)
+        cam = cam_mod.camera_model(scene)
     return _strip(_layer(scene, frame, cam=cam))
 
 
@@ -304,20 +280,12 @@ def _strip(L: dict) -> dict:
     return L
 
 
-def _camera_animated(scene) -> bool:
-    cam = scene.camera
-    return cam is not None and (cam_mod._is_animated(cam) or (
-        cam.data is not None and cam.data.animation_data is not None))
-
-
-# --- Blender data ----------------------------------------------------------------------------
-
 def _material():
     mat = bpy.data.materials.get(MATERIAL_NAME)
-    if mat is not None and mat.get(OWNED_KEY):
+    if mat is not None and mat.get(keys.OWNED):
         return mat
     mat = bpy.data.materials.new(MATERIAL_NAME)
-    mat[OWNED_KEY] = True
+    mat[keys.OWNED] = True
     if hasattr(mat, "surface_render_method"):
         mat.surface_render_method = "BLENDED"
     nt = mat.node_tree
@@ -344,7 +312,6 @@ def _material():
     return mat
 
 
-ROLE_KEY = "ambient_rain_role"
 _COLLECTION_NAMES = {"rain": RAIN_COLLECTION, "holdout": HOLDOUT_COLLECTION}
 
 
@@ -352,7 +319,7 @@ def _find_collection(scene, role: str):
     """This scene's own collection of a role ('rain' or 'holdout'), or None. Each scene has
     its own (a shared one would put one scene's streaks and objects into another scene)."""
     for coll in scene.collection.children:
-        if coll.get(ROLE_KEY) == role and coll.get(OWNED_KEY):
+        if coll.get(keys.ROLE) == role and coll.get(keys.OWNED):
             return coll
     return None
 
@@ -362,8 +329,8 @@ def _collection(scene, role: str):
     if coll is None:
         # The first gets RAIN_COLLECTION's exact name; Blender numbers the ones of other scenes.
         coll = bpy.data.collections.new(_COLLECTION_NAMES[role])
-        coll[OWNED_KEY] = True
-        coll[ROLE_KEY] = role
+        coll[keys.OWNED] = True
+        coll[keys.ROLE] = role
         scene.collection.children.link(coll)
     return coll
 
@@ -380,11 +347,11 @@ def _set_capacity(me, n_quads: int) -> None:
     for name in (ALPHA_ATTR, EMISSION_ATTR):
         if me.attributes.get(name) is None:
             me.attributes.new(name, "FLOAT", "FACE")
-    me[OWNED_KEY] = True
+    me[keys.OWNED] = True
 
 
 def _object(scene, create: bool = False):
-    ob = scene.get(OBJECT_KEY)
+    ob = scene.get(keys.STREAKS_OBJECT)
     if ob is not None and isinstance(ob, bpy.types.Object) and ob.name in bpy.data.objects:
         return ob
     if not create:
@@ -393,14 +360,14 @@ def _object(scene, create: bool = False):
     _set_capacity(me, MIN_CAPACITY)
     me.materials.append(_material())
     ob = bpy.data.objects.new(OBJECT_NAME, me)
-    ob[OWNED_KEY] = True
+    ob[keys.OWNED] = True
     # Streaks are seen by the camera only: no shadows, no light on anything else.
     for flag in ("visible_shadow", "visible_diffuse", "visible_glossy", "visible_transmission",
                  "visible_volume_scatter"):
         if hasattr(ob, flag):
             setattr(ob, flag, False)
     _collection(scene, "rain").objects.link(ob)
-    scene[OBJECT_KEY] = ob
+    scene[keys.STREAKS_OBJECT] = ob
     return ob
 
 
@@ -462,7 +429,7 @@ def update(scene, depsgraph=None, force: bool = True) -> bool:
     ob = _object(scene)
     if ob is None:
         return False
-    cam = _camera_model(scene, depsgraph)
+    cam = cam_mod.camera_model(scene, depsgraph=depsgraph)
     key = _key(scene, ob, cam)
     if not force and _WRITTEN.get(scene.as_pointer()) == key:
         return False
@@ -515,7 +482,7 @@ def _setup_view_layers(scene) -> None:
     hold = _collection(scene, "holdout")
     rain = _collection(scene, "rain")
     own = {rain.name, hold.name}
-    top = {o.name for o in scene.collection.objects if not o.get(OWNED_KEY)}
+    top = {o.name for o in scene.collection.objects if not o.get(keys.OWNED)}
     for ob in list(hold.objects):
         if ob.name not in top:            # moved away or unlinked from the scene since
             hold.objects.unlink(ob)
@@ -582,44 +549,32 @@ def build_streaks(scene):
     scene as holdout, compositor slot, rain-shadow map; then draw the current frame.
     Returns the streak object. Raises RainError (before changing anything) on bad settings or
     a missing or non-perspective camera."""
-    from .. import api
-    p = api.params_from_scene(scene)
-    cam = _camera_model(scene)
-    from .bake import near_region_bounds
+    p = params_from_scene(scene)
+    cam = cam_mod.camera_model(scene)
     lo, hi = near_region_bounds(scene, p)
     lo = np.minimum(lo, _near_box(cam, p)[0])
     hi = np.maximum(hi, _near_box(cam, p)[1])
     bake_shadow(scene, p, (lo, hi), parallel=True)
-    state = dict(scene.get(STATE_KEY, {}))
+    state = dict(scene.get(keys.STREAKS_STATE, {}))
     ob = _object(scene, create=True)
     _setup_view_layers(scene)
     _set_render_flags(scene, state)
-    scene[STATE_KEY] = state
-    _compositor(scene, VIEW_LAYER)
+    scene[keys.STREAKS_STATE] = state
+    compositor.set_streak_layer(scene, VIEW_LAYER)
     update(scene)
     return ob
 
 
-def _compositor(scene, layer) -> None:
-    try:
-        from . import compositor
-    except ImportError:
-        return
-    fn = getattr(compositor, "set_streak_layer", None)
-    if fn is not None:
-        fn(scene, layer)
-
-
 def remove_streaks(scene) -> None:
     """Remove everything build_streaks made and restore what it changed."""
-    _compositor(scene, None)
+    compositor.set_streak_layer(scene, None)
     ob = _object(scene)
     if ob is not None:
         me = ob.data
         bpy.data.objects.remove(ob)
         if me is not None and me.users == 0:
             bpy.data.meshes.remove(me)
-    for key in (OBJECT_KEY, SHADOW_KEY):
+    for key in (keys.STREAKS_OBJECT, keys.RAINSHADOW):
         if key in scene:
             del scene[key]
     vl = scene.view_layers.get(VIEW_LAYER)
@@ -637,12 +592,12 @@ def remove_streaks(scene) -> None:
         else:
             scene.collection.children.unlink(coll)
     mat = bpy.data.materials.get(MATERIAL_NAME)
-    if mat is not None and mat.get(OWNED_KEY) and mat.users == 0:
+    if mat is not None and mat.get(keys.OWNED) and mat.users == 0:
         bpy.data.materials.remove(mat)
-    state = scene.get(STATE_KEY)
+    state = scene.get(keys.STREAKS_STATE)
     if state is not None:
         _restore_render_flags(scene, state)
-        del scene[STATE_KEY]
+        del scene[keys.STREAKS_STATE]
 
 
 # --- Handlers --------------------------------------------------------------------------------
@@ -656,7 +611,7 @@ def _on_frame_change(scene, depsgraph=None) -> None:
     try:
         update(scene, depsgraph, force=False)
     except RainError as e:
-        print(f"Ambient Rain: streaks not updated: {e}")
+        LOG.warning(f"streaks not updated: {e}")
 
 
 @bpy.app.handlers.persistent
@@ -674,7 +629,7 @@ def _on_depsgraph_update(scene, depsgraph=None) -> None:
     try:
         update(scene, depsgraph, force=False)
     except RainError as e:
-        print(f"Ambient Rain: streaks not updated: {e}")
+        LOG.warning(f"streaks not updated: {e}")
 
 
 @bpy.app.handlers.persistent
@@ -701,7 +656,7 @@ def _hook(scene) -> None:
     try:
         update(scene)
     except RainError as e:
-        print(f"Ambient Rain: streaks not updated: {e}")
+        LOG.warning(f"streaks not updated: {e}")
 
 
 def _map_hook(scene) -> None:
@@ -712,13 +667,12 @@ def _map_hook(scene) -> None:
     try:
         sh = load_shadow(scene)
         if sh is not None and shadow_status(scene) == "stale":
-            from .. import api
-            p = api.params_from_scene(scene)
+            p = params_from_scene(scene)
             bake_shadow(scene, p, (np.asarray(sh.info["bounds_min"]),
                                    np.asarray(sh.info["bounds_max"])), parallel=True)
         update(scene)
     except RainError as e:
-        print(f"Ambient Rain: streaks not updated: {e}")
+        LOG.warning(f"streaks not updated: {e}")
 
 
 def _drop_hook(lst, hook) -> None:

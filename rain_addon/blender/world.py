@@ -39,18 +39,18 @@ import bpy
 import numpy as np
 
 from ..physics import photometry, sky
+from ..log import LOG
 from ..physics.errors import RainError
+from . import keys
 from .nodes import math_node
+from .settings import params_from_scene
 
 WORLD_NAME = "Ambient Rain Sky"
-OWNED_KEY = "ambient_rain_sky"
-PREV_EXPOSURE_KEY = "ambient_rain_prev_exposure"
 HORIZON_NODE = "Sky Horizon Radiance"
 GROUND_NODE = "Ground Radiance"
 DEPTH_NODE = "Sky Optical Depth"
 #: Bumped when the world's nodes change, so a world from an older file is rebuilt.
 WORLD_VERSION = 2
-VERSION_KEY = "ambient_rain_sky_version"
 
 
 def sky_radiances(E: float, albedo: float) -> tuple[float, float]:
@@ -82,7 +82,7 @@ def sky_values(p) -> tuple[float, float, float]:
 
 
 def _is_own(world) -> bool:
-    return world is not None and bool(world.get(OWNED_KEY))
+    return world is not None and bool(world.get(keys.SKY_WORLD))
 
 
 def _build(world) -> None:
@@ -118,7 +118,7 @@ def _build(world) -> None:
     L.new(bg.outputs["Background"], out.inputs["Surface"])
     for i, n in enumerate((tc, sep, hv, gv, dv, bg, out)):
         n.location = (-800 + 200 * i, 0)
-    world[VERSION_KEY] = WORLD_VERSION
+    world[keys.SKY_VERSION] = WORLD_VERSION
 
 
 def update_world(scene) -> bool:
@@ -126,9 +126,8 @@ def update_world(scene) -> bool:
     world = scene.world
     if not _is_own(world):
         return False
-    from .. import api
-    L_h, depth, L_g = sky_values(api.params_from_scene(scene))
-    if world.get(VERSION_KEY) != WORLD_VERSION or DEPTH_NODE not in world.node_tree.nodes:
+    L_h, depth, L_g = sky_values(params_from_scene(scene))
+    if world.get(keys.SKY_VERSION) != WORLD_VERSION or DEPTH_NODE not in world.node_tree.nodes:
         _build(world)  # a world saved by an older version of the add-on
     nodes = world.node_tree.nodes
     nodes[HORIZON_NODE].outputs[0].default_value = L_h
@@ -141,7 +140,7 @@ def sky_world() -> bpy.types.World:
     world = bpy.data.worlds.get(WORLD_NAME)
     if world is None or not _is_own(world):
         world = bpy.data.worlds.new(WORLD_NAME)
-        world[OWNED_KEY] = True
+        world[keys.SKY_WORLD] = True
         _build(world)
     return world
 
@@ -149,12 +148,11 @@ def sky_world() -> bpy.types.World:
 def setup_sky_world(scene):
     """Make the add-on's CIE overcast world the scene's world (idempotent) and set the fixed
     exposure; the user's world and exposure are kept for restore_world. Returns the world."""
-    from .. import api
-    sky_values(api.params_from_scene(scene))  # validate first
+    sky_values(params_from_scene(scene))  # validate first
     if not _is_own(scene.world):
         world = sky_world()
         scene.rain.previous_world = scene.world
-        scene[PREV_EXPOSURE_KEY] = float(scene.view_settings.exposure)
+        scene[keys.PREV_EXPOSURE] = float(scene.view_settings.exposure)
         scene.world = world
     scene.view_settings.exposure = photometry.EXPOSURE_EV
     update_world(scene)
@@ -168,9 +166,9 @@ def restore_world(scene) -> None:
     own = scene.world
     scene.world = scene.rain.previous_world
     scene.rain.previous_world = None
-    if PREV_EXPOSURE_KEY in scene:
-        scene.view_settings.exposure = float(scene[PREV_EXPOSURE_KEY])
-        del scene[PREV_EXPOSURE_KEY]
+    if keys.PREV_EXPOSURE in scene:
+        scene.view_settings.exposure = float(scene[keys.PREV_EXPOSURE])
+        del scene[keys.PREV_EXPOSURE]
     if own.users == 0:
         bpy.data.worlds.remove(own)
 
@@ -179,7 +177,7 @@ def _hook(scene) -> None:
     try:
         update_world(scene)
     except RainError as e:
-        print(f"Ambient Rain: sky not updated: {e}")
+        LOG.warning(f"sky not updated: {e}")
 
 
 def _drop_hook(lst) -> None:

@@ -257,7 +257,7 @@ def test_hard_leaves_answer_with_the_direct_estimate_and_open_ones_interpolate(s
 def test_stored_map_reads_back_with_its_exact_answers_and_baked_settings(scene, tmp_path):
     import bpy
     from rain_addon import api
-    from rain_addon.blender import bake
+    from rain_addon.blender import map_store
     c = build_city(scene, seed=3, blocks=1)
     api.bake_ambient_map(scene, bounds=c["bounds"])
     Q = street_points(300, c["bounds"], c["boxes"], seed=4)
@@ -272,7 +272,7 @@ def test_stored_map_reads_back_with_its_exact_answers_and_baked_settings(scene, 
                                   E[:20])
     # a changed setting makes the map stale, and the exact answers stay the baked ones
     scene.rain.sky_illuminance *= 2.0
-    bake._LOADED.clear()
+    map_store._LOADED.clear()
     np.testing.assert_allclose(api.ambient_map(scene).sample(Q[h]), direct, rtol=1e-12)
     assert api.map_status(scene)["state"] == "stale"
     scene.rain.sky_illuminance /= 2.0

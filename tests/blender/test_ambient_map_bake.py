@@ -204,14 +204,14 @@ def test_ground_corners_do_not_darken_drops_near_the_ground(scene):
 def test_loaded_map_is_reused_until_the_stored_map_changes(scene):
     """The streaks read the map every frame: the same bake gives the same object (an adaptive
     map keeps its lookup lattice), and any store or clear is seen at once."""
-    from rain_addon.blender import bake
+    from rain_addon.blender import map_store
     box(scene, "Block", (-1, -1, 0), (1, 1, 2))
     amap = api.bake_ambient_map(scene, bounds=((-3, -3, 0.5), (3, 3, 2.5)), spacing=1.0,
                                 directions=32)
     first = api.ambient_map(scene)
     assert api.ambient_map(scene) is first
     amap.E *= 0.5                       # same bake identity, other values: stored -> seen
-    bake.store_map(scene, amap)
+    map_store.store_map(scene, amap)
     np.testing.assert_allclose(api.ambient_map(scene).E, amap.E, rtol=1e-6)
     api.clear_ambient_map(scene)
     assert api.ambient_map(scene) is None

@@ -160,12 +160,13 @@ def test_scene_option_picks_the_scene(tmp_path):
     script = textwrap.dedent(f"""
         import bpy, rain_addon
         from rain_addon import batch
+        from rain_addon.demo.boxes import build_boxes_scene
         rain_addon.register()
         bpy.ops.wm.read_factory_settings(use_empty=True)
         main = bpy.context.scene
-        batch.build_boxes_scene(main)
+        build_boxes_scene(main)
         other = bpy.data.scenes.new("Street")
-        batch.build_boxes_scene(other)
+        build_boxes_scene(other)
         other.rain.rain_rate = 40.0
         bpy.data.scenes.new("Empty")
         bpy.ops.wm.save_as_mainfile(filepath={str(tmp_path / 'two.blend')!r})
@@ -283,7 +284,7 @@ def test_inside_blender_as_installed_extension(prepared, tmp_path):
                     "--samples", "2", "--output", {str(out)!r}]
         # the expression the README gives:
         import bl_ext.user_default.ambient_rain.rain_addon.batch as b; b.main()
-        from bl_ext.user_default.ambient_rain.rain_addon.blender import presets_ui
+        from bl_ext.user_default.ambient_rain.rain_addon.blender import presets as presets_ui
         print("USERDIR", presets_ui.user_dir(create=False))
         print("EXTDIR", bpy.utils.extension_path_user("bl_ext.user_default.ambient_rain",
                                                       path="presets"))

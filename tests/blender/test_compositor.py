@@ -9,6 +9,7 @@ import pytest
 
 from rain_addon import api
 from rain_addon.blender import compositor as comp
+from rain_addon.blender import keys
 from rain_addon.physics import haze as hz
 from rain_addon.physics.errors import RainError
 from rain_addon.physics.sky import extinction_per_m, open_sky_illuminance
@@ -82,7 +83,7 @@ def _links(tree):
 
 def _rl(tree):
     return next(n for n in tree.nodes if n.bl_idname == "CompositorNodeRLayers"
-                and n.get(comp.ROLE_KEY) is None)
+                and n.get(keys.ROLE) is None)
 
 
 def _values(node):
@@ -130,7 +131,7 @@ def test_build_twice_gives_one_group(scene):
     n2 = api.build_haze(scene)
     tree = scene.compositing_node_group
     assert n1 == n2
-    assert sum(n.get(comp.ROLE_KEY) == "haze" for n in tree.nodes) == 1
+    assert sum(n.get(keys.ROLE) == "haze" for n in tree.nodes) == 1
     assert [g.name for g in bpy.data.node_groups if g.name.startswith(comp.GROUP_NAME)] == \
         [comp.GROUP_NAME]
     assert _links(tree) == links
@@ -186,7 +187,7 @@ def test_user_nodes_preserved_and_restored_exactly(scene):
         sorted([("User Grade", "A_Color"), ("User Blur", "Image")])
     assert ("Render Layers", "Alpha", "User Grade", "Factor_Float") in _links(ng)
     api.build_haze(scene)
-    assert sum(n.get(comp.ROLE_KEY) == "haze" for n in ng.nodes) == 1
+    assert sum(n.get(keys.ROLE) == "haze" for n in ng.nodes) == 1
     api.remove_haze(scene)
     assert scene.compositing_node_group == ng
     assert _links(ng) == before
@@ -429,8 +430,8 @@ def test_streak_layer_over_haze_with_environment_background(scene, tmp_path):
     over = comp.set_streak_layer(scene, vl.name)
     node = comp.haze_node(scene)
     assert scene.render.film_transparent and vl0.use_pass_environment
-    env = next(n for n in tree.nodes if n.get(comp.ROLE_KEY) == "env_over")
-    srl = next(n for n in tree.nodes if n.get(comp.ROLE_KEY) == "streak_rlayers")
+    env = next(n for n in tree.nodes if n.get(keys.ROLE) == "env_over")
+    srl = next(n for n in tree.nodes if n.get(keys.ROLE) == "streak_rlayers")
     assert srl.layer == "Streaks"
     assert node.inputs["Image"].links[0].from_node == env
     assert not node.inputs["Alpha"].is_linked and node.inputs["Alpha"].default_value == 1.0
@@ -439,7 +440,7 @@ def test_streak_layer_over_haze_with_environment_background(scene, tmp_path):
     go = next(n for n in tree.nodes if n.bl_idname == "NodeGroupOutput")
     assert go.inputs[0].links[0].from_node == over
     assert comp.set_streak_layer(scene, vl.name) == over  # idempotent
-    assert sum(n.get(comp.ROLE_KEY) == "streak_over" for n in tree.nodes) == 1
+    assert sum(n.get(keys.ROLE) == "streak_over" for n in tree.nodes) == 1
     # Render: raw main passes and the streak layer, and the composite
     rl = _rl(tree)
     _raw_outputs(tree, rl, tmp_path, (("image", "RGBA", "Image"), ("depth", "FLOAT", "Depth"),
@@ -478,7 +479,7 @@ def test_streak_layer_with_user_transparent_film_and_remove_all(scene):
     ng, _ = _user_tree(scene)
     before = _links(ng)
     comp.set_streak_layer(scene, vl.name)
-    assert not any(n.get(comp.ROLE_KEY) == "env_over" for n in ng.nodes)
+    assert not any(n.get(keys.ROLE) == "env_over" for n in ng.nodes)
     assert not scene.view_layers[0].use_pass_environment
     node = comp.haze_node(scene)
     assert node.inputs["Alpha"].is_linked
@@ -487,7 +488,7 @@ def test_streak_layer_with_user_transparent_film_and_remove_all(scene):
     api.remove_haze(scene)  # removes the streak layer too
     assert _links(ng) == before
     assert scene.render.film_transparent
-    assert not any(n.get(comp.ROLE_KEY) for n in ng.nodes)
+    assert not any(n.get(keys.ROLE) for n in ng.nodes)
 
 
 def test_operators(scene):

@@ -170,28 +170,28 @@ def test_millimetre_city_matches_the_metre_city(scene, mode):
 @pytest.mark.parametrize("mode", MODES)
 def test_lattice_too_large_is_refused_and_nothing_stored(scene, mode):
     from rain_addon import api
-    from rain_addon.blender.bake import MAP_KEY
+    from rain_addon.blender import keys
     from rain_addon.physics.errors import RainError
     scenes.box(scene, "Block", (-2, -2, 0), (2, 2, 5))
     first = _bake(scene, mode, ((-5, -5, 0), (5, 5, 5)))
-    stored = dict(scene[MAP_KEY])["info"].to_dict()["baked_at"]
+    stored = dict(scene[keys.MAP])["info"].to_dict()["baked_at"]
     scene.rain.lattice_spacing = 0.001  # 1e4 x 1e4 x 5e3 points at 1 mm
     with pytest.raises(RainError, match="limit of 2,000,000"):
         _bake(scene, mode, ((-5000, -5000, 0), (5000, 5000, 10)))
-    assert dict(scene[MAP_KEY])["info"].to_dict()["baked_at"] == stored
+    assert dict(scene[keys.MAP])["info"].to_dict()["baked_at"] == stored
     assert type(api.ambient_map(scene)) is type(first)
 
 
 def test_adaptive_refinement_beyond_the_point_limit_is_refused(scene):
     from rain_addon import api
-    from rain_addon.blender.bake import MAP_KEY
+    from rain_addon.blender import keys
     from rain_addon.physics.errors import RainError
     scenes.box(scene, "Block", (-2, -2, 0), (2, 2, 5))
     scene.rain.map_mode = "ADAPTIVE"
     scene.rain.max_lattice_points = 200  # the 196 root points fit, their test points not
     with pytest.raises(RainError, match="more than 200 points"):
         api.bake_ambient_map(scene, bounds=((-6, -6, 0), (6, 6, 6)))
-    assert MAP_KEY not in scene
+    assert keys.MAP not in scene
 
 
 @pytest.mark.parametrize("mode", MODES)
@@ -200,7 +200,7 @@ def test_nan_and_negative_settings(scene, mode):
     FloatProperty and refused by validation; a negative value is clamped to the property's
     minimum (0), which validation refuses where 0 is not allowed (lattice spacing)."""
     from rain_addon import api
-    from rain_addon.blender.bake import MAP_KEY
+    from rain_addon.blender import keys
     from rain_addon.physics.errors import RainError
     scenes.box(scene, "Block", (-2, -2, 0), (2, 2, 5))
     scenes.camera(scene, location=(0, -8, 1.6))
@@ -222,8 +222,8 @@ def test_nan_and_negative_settings(scene, mode):
     scene.rain.map_padding = float("nan")  # not a RainParams field: the bounds catch it
     with pytest.raises(RainError, match="finite"):
         api.bake_ambient_map(scene)
-    assert MAP_KEY not in scene
+    assert keys.MAP not in scene
     scene.rain.property_unset("map_padding")
     with pytest.raises(RainError, match="finite"):
         api.bake_ambient_map(scene, bounds=((-5, float("nan"), 0), (5, 5, 5)))
-    assert MAP_KEY not in scene
+    assert keys.MAP not in scene

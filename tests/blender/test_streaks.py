@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 
 from rain_addon import api
-from rain_addon.blender import bake, streaks
-from rain_addon.blender.geometry import OWNED_KEY, RAIN_COLLECTION
+from rain_addon.blender import map_store, streaks
+from rain_addon.blender.camera import camera_model
+from rain_addon.blender import keys
+from rain_addon.blender.geometry import RAIN_COLLECTION
 from rain_addon.physics import drops as dr
 from rain_addon.physics.ambient_map import AmbientMap
 from rain_addon.physics.errors import RainError
@@ -74,7 +76,7 @@ def test_build_and_remove_restore_the_scene(scene):
     scene.render.use_lock_interface = False
     layers0 = [vl.name for vl in scene.view_layers]
     ob = api.build_streaks(scene)
-    assert ob.get(OWNED_KEY) and RAIN_COLLECTION in [c.name for c in ob.users_collection]
+    assert ob.get(keys.OWNED) and RAIN_COLLECTION in [c.name for c in ob.users_collection]
     vl = scene.view_layers[streaks.VIEW_LAYER]
     lcs = {lc.name: lc for lc in vl.layer_collection.children}
     assert lcs["Props"].holdout and not lcs[RAIN_COLLECTION].holdout
@@ -88,7 +90,7 @@ def test_build_and_remove_restore_the_scene(scene):
     # no Russian roulette inside the rain: alpha and emission stay in step (conventional test)
     assert scene.cycles.min_transparent_bounces == streaks.TRANSPARENT_BOUNCES
     assert scene.render.use_lock_interface
-    assert streaks.SHADOW_KEY in scene
+    assert keys.RAINSHADOW in scene
     assert len(ob.data.polygons) >= streaks.MIN_CAPACITY
     # A collection the user leaves out of the picture does not hold out the rain either.
     hidden = bpy.data.collections.new("Reference")
@@ -98,7 +100,7 @@ def test_build_and_remove_restore_the_scene(scene):
     assert vl.layer_collection.children["Reference"].exclude
     assert not vl.layer_collection.children["Props"].exclude
     # Idempotent: a second build keeps one object, one layer.
-    assert [o.name for o in bpy.data.objects if o.get(OWNED_KEY)] == [ob.name]
+    assert [o.name for o in bpy.data.objects if o.get(keys.OWNED)] == [ob.name]
     assert [v.name for v in scene.view_layers].count(streaks.VIEW_LAYER) == 1
     api.remove_streaks(scene)
     assert scene.view_layers[layers0[0]].layer_collection.children["Reference"].exclude
@@ -106,11 +108,11 @@ def test_build_and_remove_restore_the_scene(scene):
     assert scene.cycles.transparent_max_bounces == bounces0
     assert scene.cycles.min_transparent_bounces == min_bounces0
     assert not scene.render.use_lock_interface
-    assert not any(o.get(OWNED_KEY) for o in bpy.data.objects)
+    assert not any(o.get(keys.OWNED) for o in bpy.data.objects)
     assert RAIN_COLLECTION not in bpy.data.collections
     assert streaks.HOLDOUT_COLLECTION not in bpy.data.collections
     assert [c.name for c in bpy.data.objects["ground"].users_collection] == ["Scene Collection"]
-    assert streaks.SHADOW_KEY not in scene and streaks.OBJECT_KEY not in scene
+    assert keys.RAINSHADOW not in scene and keys.STREAKS_OBJECT not in scene
 
 
 def test_bad_input_changes_nothing(scene):
@@ -170,7 +172,7 @@ def test_no_drops_inside_a_closed_box_or_under_eaves_with_wind(scene):
     sh = streaks.load_shadow(scene)
     # With wind the small drops fall more slanted: several maps, one per slope class.
     assert len(sh.maps) > 1 and sh.directions[:, 0].max() > 0.5
-    bare = dr.field_drops(p, streaks._camera_model(scene), streaks.frame_time(scene, 7),
+    bare = dr.field_drops(p, camera_model(scene), streaks.frame_time(scene, 7),
                           streaks.exposure(scene))
     gone = ~np.isin(bare["ids"], d["ids"])
     assert gone.sum() > 200
@@ -218,7 +220,7 @@ def test_per_drop_E_R_is_the_map_interpolation(scene):
     street(scene)
     api.build_streaks(scene)
     amap = linear_map((-30, -20, -5), (30, 40, 10))
-    bake.store_map(scene, amap)
+    map_store.store_map(scene, amap)
     d = api.streaks_for_frame(scene, 3)
     P = d["positions"]
     assert d["light_source"] == "map" and len(P) > 500
@@ -270,7 +272,7 @@ def test_conventional_mode_is_constant_white_light(scene):
     scene.rain.method = "CONVENTIONAL"
     scene.rain.drop_reflectance = 0.066
     scene.rain.sky_illuminance = 6000.0
-    bake.store_map(scene, linear_map((-30, -20, -5), (30, 40, 10)))
+    map_store.store_map(scene, linear_map((-30, -20, -5), (30, 40, 10)))
     api.build_streaks(scene)
     d = api.streaks_for_frame(scene, 1)
     assert len(d["ids"]) > 10
@@ -324,7 +326,7 @@ def test_handler_writes_the_frame_with_an_animated_camera(scene):
     assert scene.frame_current == 1                 # the frame is left as it was
     scene.frame_set(11)
     Q, alpha, _ = mesh_quads(ob)
-    cm = streaks._camera_model(scene)
+    cm = camera_model(scene)
     np.testing.assert_allclose(cm.position, (1.0, -6.0, 1.7), atol=1e-6)
     ref = dr.streak_quads(cm, a["positions"], a["velocities"], a["diameters"], a["widths"],
                           a["exposure"])
@@ -336,7 +338,7 @@ def test_handler_writes_the_frame_with_an_animated_camera(scene):
     cam.location = (1.0, -6.0, 2.5)
     bpy.context.view_layer.update()
     a2 = api.streaks_for_frame(scene, 11)
-    cm2 = streaks._camera_model(scene)
+    cm2 = camera_model(scene)
     assert cm2.position[2] == pytest.approx(2.5)
     Q2 = mesh_quads(ob)[0]
     n2 = len(a2["ids"])
@@ -370,7 +372,7 @@ def test_rendered_streaks_hidden_behind_a_wall(scene):
     walls.objects.link(hi)
     # No new build_streaks: the render itself makes objects added since then holdouts.
     d = api.streaks_for_frame(scene, scene.frame_current)
-    cm = streaks._camera_model(scene)
+    cm = camera_model(scene)
     px, depth = cm.project(d["positions"])
     assert not np.any((depth < 0.2375) & (px[:, 0] < 34)), "no drop in front of the wall"
     hidden = render_layer(scene, "/tmp/rain_test_wall.exr")
@@ -484,7 +486,7 @@ SCRIPT = textwrap.dedent("""
     sc.frame_set(4)
     from rain_addon.physics.drops import streak_quads
     ob = streaks._object(sc)
-    out["ref_4"] = streak_quads(streaks._camera_model(sc), d["positions"], d["velocities"],
+    out["ref_4"] = streak_quads(camera_model(sc), d["positions"], d["velocities"],
                                 d["diameters"], d["widths"], d["exposure"], tuple(ob.location))
     np.savez({npz!r}, **out)
 """)

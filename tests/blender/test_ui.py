@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from rain_addon import api
-from rain_addon.blender import map_preview, presets_ui, settings, ui
-from rain_addon.blender.bake import MAP_KEY
+from rain_addon.blender import map_preview, settings
+from rain_addon.blender import presets as presets_ui
+from rain_addon.ui import panels as ui
+from rain_addon.blender import keys
 from rain_addon.blender.geometry import scene_triangles
 from rain_addon.physics.errors import RainError
 
@@ -438,7 +440,7 @@ def test_setup_is_all_or_nothing(scene, monkeypatch, failing):
     kept = api.ambient_map(scene)
     assert kept.info["baked_at"] == old.info["baked_at"]
     np.testing.assert_array_equal(kept.sample(old.points()), old.sample(old.points()))
-    assert MAP_KEY in scene
+    assert keys.MAP in scene
 
 
 def test_failed_setup_keeps_what_was_set_up_before(scene, monkeypatch):

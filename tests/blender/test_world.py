@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from rain_addon import api
+from rain_addon.blender import keys
 from rain_addon.blender import world as wo
 from rain_addon.physics import photometry as ph
 from rain_addon.physics import sky
@@ -96,9 +97,9 @@ def test_settings_update_without_rebuild(scene):
 def test_old_world_without_the_rain_node_is_rebuilt(scene):
     w = api.setup_sky_world(scene)
     w.node_tree.nodes.remove(w.node_tree.nodes[wo.DEPTH_NODE])
-    del w[wo.VERSION_KEY]
+    del w[keys.SKY_VERSION]
     scene.rain.rain_rate = 10.0
-    assert w[wo.VERSION_KEY] == wo.WORLD_VERSION
+    assert w[keys.SKY_VERSION] == wo.WORLD_VERSION
     _check(scene)
 
 

@@ -7,42 +7,11 @@ import bpy
 from .. import api
 from ..physics.errors import RainError
 from ..physics.sky import cloud_base_height, extinction_per_m, open_sky_illuminance
-from . import map_preview
-from .bake import MAP_KEY
+from ..blender import map_preview, map_store
 
 #: Koschmieder: visibility (2% contrast) = 3.912 / sigma.
 _KOSCHMIEDER = 3.912
-_status_cache: dict = {}
-
-
-def map_state(scene) -> dict:
-    """api.map_status without the geometry hash (cheap), plus the watcher's geometry flag.
-
-    Cached on the stored map's bake time and the current settings, so a redraw of the panel
-    does not unpack a large map again."""
-    d = scene.get(MAP_KEY)
-    if d is None:
-        st = {"state": "missing", "reasons": ["no map baked"]}
-    else:
-        info = d.get("info", {})
-        try:
-            digest = api.params_from_scene(scene).digest()
-        except RainError as e:
-            digest = str(e)
-        key = (scene.name_full, str(info.get("baked_at")), float(info.get("bake_seconds", 0.0)),
-               digest)
-        st = _status_cache.get(scene.name_full)
-        if st is None or st[0] != key:
-            st = (key, api.map_status(scene, check_geometry=False))
-            _status_cache[scene.name_full] = st
-        st = dict(st[1])
-        st["reasons"] = list(st.get("reasons", []))
-        st.setdefault("shape", tuple(int(n) for n in d.get("shape", ())))
-    why = map_preview.geometry_change(scene)
-    if why and st["state"] != "missing":
-        st["state"] = "stale"
-        st["reasons"].append(why)
-    return st
+map_state = map_store.cached_status
 
 
 def status_lines(st: dict) -> list[tuple[str, str]]:

@@ -7,7 +7,7 @@ import time
 import bpy
 
 from .. import api
-from ..physics.errors import RainError
+from . import reports_errors
 
 
 class RAIN_OT_bake_map(bpy.types.Operator):
@@ -30,31 +30,19 @@ class RAIN_OT_bake_map(bpy.types.Operator):
             return False
         return True
 
-    def _bounds(self, scene):
-        s = scene.rain
-        if s.map_bounds_mode == "CUSTOM":
-            return tuple(s.map_bounds_min), tuple(s.map_bounds_max)
-        return None
-
+    @reports_errors
     def execute(self, context) -> set[str]:
         t0 = time.perf_counter()
-        try:
-            amap = api.bake_ambient_map(context.scene, bounds=self._bounds(context.scene))
-        except RainError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        amap = api.bake_ambient_map(context.scene, bounds=api.map_bounds(context.scene))
         self._report_done(amap, time.perf_counter() - t0)
         return {"FINISHED"}
 
+    @reports_errors
     def invoke(self, context, event) -> set[str]:
         if bpy.app.background:
             return self.execute(context)
-        try:
-            self._it = api.bake_iter(context.scene, bounds=self._bounds(context.scene))
-            next(self._it)
-        except RainError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        self._it = api.bake_iter(context.scene, bounds=api.map_bounds(context.scene))
+        next(self._it)
         self._t0 = time.perf_counter()
         wm = context.window_manager
         wm.progress_begin(0, 100)
@@ -62,6 +50,7 @@ class RAIN_OT_bake_map(bpy.types.Operator):
         wm.modal_handler_add(self)
         return {"RUNNING_MODAL"}
 
+    @reports_errors
     def modal(self, context, event) -> set[str]:
         wm = context.window_manager
         if event.type == "ESC":
@@ -79,11 +68,11 @@ class RAIN_OT_bake_map(bpy.types.Operator):
             self._finish(context, close=False)
             self._report_done(stop.value, time.perf_counter() - self._t0)
             return {"FINISHED"}
-        except RainError as e:
-            self._finish(context)
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
         return {"RUNNING_MODAL"}
+
+    def _cancel(self, context) -> None:
+        if self._it is not None:
+            self._finish(context)
 
     def _finish(self, context, close: bool = True) -> None:
         if close and self._it is not None:
@@ -119,6 +108,7 @@ class RAIN_OT_clear_map(bpy.types.Operator):
             return False
         return True
 
+    @reports_errors
     def execute(self, context) -> set[str]:
         api.clear_ambient_map(context.scene)
         return {"FINISHED"}
@@ -136,12 +126,9 @@ class _ApiOperator(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
     _call = None
 
+    @reports_errors
     def execute(self, context) -> set[str]:
-        try:
-            type(self)._call(context.scene)
-        except RainError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        type(self)._call(context.scene)
         return {"FINISHED"}
 
 
@@ -210,13 +197,10 @@ class RAIN_OT_setup(bpy.types.Operator):
             return False
         return True
 
+    @reports_errors
     def execute(self, context) -> set[str]:
         t0 = time.perf_counter()
-        try:
-            api.setup_rain(context.scene, bake=self.bake)
-        except RainError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        api.setup_rain(context.scene, bake=self.bake)
         self.report({"INFO"}, f"Rain set up in {time.perf_counter() - t0:.1f} s")
         return {"FINISHED"}
 
@@ -238,12 +222,9 @@ class RAIN_OT_remove(bpy.types.Operator):
             return False
         return True
 
+    @reports_errors
     def execute(self, context) -> set[str]:
-        try:
-            api.remove_rain(context.scene)
-        except RainError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        api.remove_rain(context.scene)
         self.report({"INFO"}, "Rain removed")
         return {"FINISHED"}
 

@@ -1,0 +1,23 @@
+"""Every custom-property key the add-on writes into a user's file, in one place.
+
+The add-on finds what it made by these keys, never by names the user can change. The values are
+stored in .blend files: changing one orphans what older files hold.
+"""
+
+#: On each data-block the add-on created (objects, meshes, materials, collections).
+OWNED = "ambient_rain_owned"
+#: On nodes and collections of the set-up: which part it is ("haze", "streak_over", "rain", ...).
+ROLE = "ambient_rain_role"
+#: On the overcast-sky world the add-on created, and the version of its node layout.
+SKY_WORLD = "ambient_rain_sky"
+SKY_VERSION = "ambient_rain_sky_version"
+#: On the haze node group: the version of its node layout.
+HAZE_VERSION = "ambient_rain_version"
+#: Scene: the view exposure the user had before the sky world set its own.
+PREV_EXPOSURE = "ambient_rain_prev_exposure"
+#: Scene: the baked ambient-light map.
+MAP = "ambient_rain_map"
+#: Scene: the streak object, the rain-shadow map, and what build_streaks changed.
+STREAKS_OBJECT = "ambient_rain_streaks_object"
+RAINSHADOW = "ambient_rain_rainshadow"
+STREAKS_STATE = "ambient_rain_streaks_state"
