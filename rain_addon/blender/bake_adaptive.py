@@ -17,7 +17,8 @@ import time
 
 import numpy as np
 
-from ..physics.adaptive_map import AdaptiveMap, check_size, refine_iter
+from ..physics.adaptive_map import (AdaptiveMap, PointReply, SurfaceReply, SurfaceRequest,
+                                    check_size, refine_iter)
 from ..physics.directions import overcast_directions
 from ..physics.errors import RainError
 from ..physics.illuminance import illuminance
@@ -243,31 +244,27 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     with occ.pool():  # one fork for all the levels and the check
         yield 0.0, "adaptive bake: root lattice"
         try:
-            pts = next(gen)
+            req = next(gen)
             while True:
-                E, valid, err, r = evaluate(occ, pts, dirs, p, per_point=True)
-                rays += int(r.sum())
-                errs.append(err)
-                step += 1
-                yield min(0.9, step / (D + 2)), f"level {step - 1}: {len(pts):,} points"
+                if isinstance(req, SurfaceRequest):  # where the surface is on the cut edges
+                    yield 0.85, f"surface values on {len(req.outside):,} cut edges"
+                    t, W = surface_points(occ, req.outside, req.inside)
+                    Ew, _, _, _ = evaluate(occ, W, dirs, p)
+                    req = gen.send(SurfaceReply(t=t, E=Ew))
+                    continue
+                pts = req.points
+                if req.screen:  # a level's test points, with a few directions
+                    yield min(0.9, (step + 0.5) / (D + 2)), f"screening {len(pts):,} points"
+                    E, valid, err, r = evaluate(occ, pts, sdirs, p, per_point=True)
+                else:
+                    E, valid, err, r = evaluate(occ, pts, dirs, p, per_point=True)
+                    rays += int(r.sum())
+                    errs.append(err)
+                    step += 1
+                    yield min(0.9, step / (D + 2)), f"level {step - 1}: {len(pts):,} points"
                 Eo = open_sky_illuminance(pts[:, 2], p)
                 shade = 1.0 - np.divide(E, Eo, out=np.ones_like(E), where=Eo > 0)
-                pts = gen.send((E, valid, err, shade, r + 1.0))
-                while isinstance(pts, tuple):
-                    if pts[0] == "screen":  # a level's test points, with a few directions
-                        Ps = pts[1]
-                        yield min(0.9, (step + 0.5) / (D + 2)), f"screening {len(Ps):,} points"
-                        E, valid, err, r = evaluate(occ, Ps, sdirs, p, per_point=True)
-                        Eo = open_sky_illuminance(Ps[:, 2], p)
-                        shade = 1.0 - np.divide(E, Eo, out=np.ones_like(E), where=Eo > 0)
-                        pts = gen.send((E, valid, err, shade, r + 1.0))
-                        continue
-                    # ("segments", U, V): where the surface is
-                    _, U, Vv = pts
-                    yield 0.85, f"surface values on {len(U):,} cut edges"
-                    t, W = surface_points(occ, U, Vv)
-                    Ew, _, _, _ = evaluate(occ, W, dirs, p)
-                    pts = gen.send((t, Ew))
+                req = gen.send(PointReply(E=E, valid=valid, noise=err, shade=shade, cost=r + 1.0))
         except StopIteration as stop:
             amap: AdaptiveMap = stop.value
         # Per-point sampling error, in the order the points were evaluated -> map order.

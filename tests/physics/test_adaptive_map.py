@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from rain_addon.physics.adaptive_map import AdaptiveMap, cell_indicator, refine_iter
+from rain_addon.physics.adaptive_map import (AdaptiveMap, PointReply, SurfaceReply,
+                                             SurfaceRequest, cell_indicator, refine_iter)
 from rain_addon.physics.errors import RainError
 
 LO, HI = (-5.0, -4.0, 0.0), (15.0, 4.0, 10.0)
@@ -23,22 +24,17 @@ def inside_wall(P):
 
 def drive(gen, field, inside=None, count=None):
     """Answer a refine_iter generator's requests with an analytic field."""
-    pts = next(gen)
+    req = next(gen)
     n = 0
     try:
         while True:
-            if isinstance(pts, tuple) and pts[0] == "screen":  # cheap estimates: exact here
-                P = pts[1]
-                valid = np.ones(len(P), bool) if inside is None else ~inside(P)
-                pts = gen.send((field(P), valid))
+            if isinstance(req, SurfaceRequest):  # answer "no surface found"
+                req = gen.send(SurfaceReply(t=np.ones(len(req.outside)), E=field(req.outside)))
                 continue
-            if isinstance(pts, tuple):  # surface requests: answer "no surface found"
-                _, U, V = pts
-                pts = gen.send((np.ones(len(U)), field(U)))
-                continue
-            n += len(pts)
-            valid = np.ones(len(pts), bool) if inside is None else ~inside(pts)
-            pts = gen.send((field(pts), valid))
+            P = req.points  # screened (cheap) estimates are exact here too
+            n += 0 if req.screen else len(P)
+            valid = np.ones(len(P), bool) if inside is None else ~inside(P)
+            req = gen.send(PointReply(E=field(P), valid=valid))
     except StopIteration as stop:
         if count is not None:
             count.append(n)

@@ -1,0 +1,353 @@
+"""Refinement of the adaptive map: a generator that asks for E at lattice points and returns
+an AdaptiveMap (see adaptive_map for the structure).
+
+A cell is tested by evaluating E at its 27 half-spacing points (19 new ones, shared with
+neighbours): the error indicator is the largest difference between those values and the cell's
+own trilinear prediction (or, for a cell cut by geometry, the residual of a linear fit to its
+valid points). Cells above the indicator tolerance are split; the others keep their 8 children
+as leaves, so no evaluation is ever wasted and every leaf is one level finer than the level
+the indicator was measured at (a coarse-fine difference).
+
+The protocol. ``refine_iter`` yields requests and receives replies:
+PointRequest(points, screen) -> PointReply(E, valid, noise, shade, cost), and (with the
+``surface`` option, once, after refining) SurfaceRequest(outside, inside) ->
+SurfaceReply(t, E). Its return value (StopIteration.value) is the map.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .adaptive_finalize import cut_edges, finalize
+from .adaptive_lattice import _C8, _P27, _find, _Keys, cell_indicator, check_size, plan
+from .errors import RainError
+
+
+@dataclasses.dataclass(frozen=True)
+class PointRequest:
+    """Evaluate E at these points (in full, or a cheap estimate when ``screen``)."""
+
+    points: np.ndarray     # (N, 3) world m
+    #: True: a cheap estimate (e.g. fewer directions) is enough; a level's test points are
+    #: screened with it first when the ``screen`` option is on.
+    screen: bool = False
+
+
+@dataclasses.dataclass
+class PointReply:
+    """The answer to a PointRequest; missing arrays take their defaults (arrays after init)."""
+
+    E: np.ndarray                    # (N,) lux
+    valid: np.ndarray                # (N,) bool: False inside closed geometry
+    noise: np.ndarray | None = None  # (N,) lux, standard errors of E (None or NaN: 0)
+    shade: np.ndarray | None = None  # (N,) fraction of the sky blocked, 0..1 (None: 0)
+    cost: np.ndarray | None = None   # (N,) cost of each point, e.g. rays cast (None: 1)
+
+    def __post_init__(self):
+        self.E = np.asarray(self.E, np.float64)
+        self.valid = np.asarray(self.valid, bool)
+        n = len(self.E)
+        self.noise = np.nan_to_num(np.zeros(n) if self.noise is None
+                                   else np.asarray(self.noise, np.float64))
+        self.shade = np.zeros(n) if self.shade is None else np.asarray(self.shade, np.float64)
+        self.cost = np.ones(n) if self.cost is None else np.asarray(self.cost, np.float64)
+
+
+@dataclasses.dataclass(frozen=True)
+class SurfaceRequest:
+    """Locate the geometry's surface on leaf edges from a valid point to an invalid one."""
+
+    outside: np.ndarray    # (S, 3) world m, the valid ends
+    inside: np.ndarray     # (S, 3) world m, the invalid ends
+
+
+@dataclasses.dataclass
+class SurfaceReply:
+    """The answer to a SurfaceRequest."""
+
+    t: np.ndarray   # (S,) fraction of the way from outside to inside where the surface is (1: none)
+    E: np.ndarray   # (S,) lux just outside the surface
+
+    def __post_init__(self):
+        self.t = np.asarray(self.t, np.float64)
+        self.E = np.asarray(self.E, np.float64)
+
+
+@dataclasses.dataclass(frozen=True)
+class RefineOptions:
+    """refine_iter's options (keywords)."""
+
+    #: m: cells whose bottom is at or above it (the top of all geometry) are known exactly
+    #: (E_open(z)) and never split.
+    exact_above: float = np.inf
+    #: Refuse (RainError) a root lattice, or a refinement, of more points than this.
+    max_points: int = 2_000_000
+    #: Stop splitting (worst indicator first) once the evaluations have cost this much (the
+    #: replies' cost); None: no limit.
+    budget: float | None = None
+    #: m and fraction: a cell larger than force_size is split whatever its indicator when one
+    #: of its valid points has more than force_shade of its sky blocked (a point inside
+    #: geometry counts as fully blocked): between buildings a dark gap, or free space between
+    #: walls, can hide between test points.
+    force_size: float = 0.0
+    force_shade: float = 1.0
+    #: After refining, ask where the surface is on the leaf edges that cross it (one
+    #: SurfaceRequest): ghost values then extrapolate linearly through the surface value
+    #: instead of from the outside points alone.
+    surface: bool = False
+    #: Each level's new test points are first asked for as a cheap screen; the indicator is
+    #: measured on those, a cell that passes stays one leaf (its corners are already known),
+    #: and only the test points of the cells that refine are then asked for in full. Without
+    #: it every test point is a full evaluation and a passing cell's 8 children are the leaves.
+    screen: bool = False
+    #: Refine cells whose test points straddle geometry like any other (True), or leave them
+    #: as hard leaves (False, for maps whose hard leaves are answered exactly).
+    split_cut: bool = True
+
+
+class PointStore:
+    """The evaluated lattice points, sorted by key, and their keys in evaluation order."""
+
+    def __init__(self):
+        self.keys = np.zeros(0, np.int64)
+        self.E = np.zeros(0)        # lux
+        self.valid = np.zeros(0, bool)
+        self.noise = np.zeros(0)    # lux
+        self.shade = np.zeros(0)    # fraction of the sky blocked
+        self.order: list[np.ndarray] = []
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def add(self, keys: np.ndarray, reply: PointReply) -> None:
+        """Add the points of keys (none of them stored yet) with their reply."""
+        o = np.argsort(np.concatenate([self.keys, keys]), kind="stable")
+        for name, new in (("keys", keys), ("E", reply.E), ("valid", reply.valid),
+                          ("noise", reply.noise), ("shade", reply.shade)):
+            setattr(self, name, np.concatenate([getattr(self, name), new])[o])
+        self.order.append(keys)
+
+    def find(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Indices of keys in the store, and whether each is stored."""
+        return _find(self.keys, keys)
+
+    def values(self, j: np.ndarray) -> tuple[np.ndarray, ...]:
+        """E, valid, noise and shade at store indices j."""
+        return self.E[j], self.valid[j], self.noise[j], self.shade[j]
+
+
+class _Leaves:
+    """The leaves chosen so far: level, min corner (finest units) and hard flag of each."""
+
+    def __init__(self):
+        self.level: list[np.ndarray] = []
+        self.ijk: list[np.ndarray] = []
+        self.hard: list[np.ndarray] = []
+
+    def add(self, level: int, ijk: np.ndarray, hard: np.ndarray | None = None) -> None:
+        self.level.append(np.full(len(ijk), level))
+        self.ijk.append(ijk)
+        self.hard.append(np.zeros(len(ijk), bool) if hard is None else hard)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not self.level:
+            return np.zeros(0, np.int64), np.zeros((0, 3), np.int64), np.zeros(0, bool)
+        return (np.concatenate(self.level), np.concatenate(self.ijk),
+                np.concatenate(self.hard))
+
+
+def refine_iter(lo, hi, root: float, min_cell: float, tol: float, **options):
+    """Generator building an AdaptiveMap over the box [lo, hi] (m) with root cells of at most
+    ``root`` and finest cells of at most ``min_cell`` (m): yields PointRequest (and, with the
+    ``surface`` option, one SurfaceRequest), receives PointReply (SurfaceReply); returns the
+    map. ``tol`` (lux): cells whose indicator exceeds it are split. ``options``: the fields
+    of RefineOptions."""
+    return _Refinement(lo, hi, root, min_cell, tol, RefineOptions(**options)).run()
+
+
+class _Refinement:
+    """One refinement: the lattice, the evaluated points, the leaves so far and the cost."""
+
+    def __init__(self, lo, hi, root, min_cell, tol, opts: RefineOptions):
+        self.args = (lo, hi, root, min_cell)
+        self.tol = tol
+        self.opts = opts
+
+    def run(self):
+        """The generator: plans the lattice (errors surface at the first next()), then refines
+        level by level."""
+        lo, hi, root, min_cell = self.args
+        self.dims, self.rvec, self.D, self.origin = plan(lo, hi, root, min_cell)
+        self.keys = _Keys(self.dims * 2 ** self.D)
+        self.unit = self.rvec / 2 ** self.D
+        check_size(lo, hi, root, min_cell, self.opts.max_points)
+        self.budget = np.inf if self.opts.budget is None else float(self.opts.budget)
+        self.spent = 0.0
+        self.last_cost = 1.0  # mean cost of a point at the latest level
+        self.store = PointStore()
+        self.leaves = _Leaves()
+        self.indicators: list[tuple[np.ndarray, np.ndarray]] = []  # (indicator, level)
+        active = yield from self._root_level()
+        for L in range(self.D):
+            if len(active) == 0:
+                break
+            active = yield from self._level(L, active)
+        if self.D == 0 and len(active):
+            self.leaves.add(0, active)
+        leaves = self.leaves.arrays()
+        cut = (yield from self._surface(leaves)) if self.opts.surface else None
+        return self._build(leaves, cut)
+
+    def _world(self, ijk: np.ndarray) -> np.ndarray:
+        return self.origin + ijk * self.unit
+
+    def _ask(self, ks: np.ndarray, screen: bool = False):
+        reply = yield PointRequest(self._world(self.keys.unpack(ks)), screen)
+        if not isinstance(reply, PointReply):
+            raise TypeError(f"refine_iter expects a PointReply, got {type(reply).__name__}")
+        self.spent += reply.cost.sum()
+        return reply
+
+    def _evaluate(self, ks: np.ndarray, level: bool = True):
+        """Full values for the points of keys ks, added to the store; ``level``: they are a
+        level's test points (their mean cost prices the next splits)."""
+        reply = yield from self._ask(ks)
+        if level:
+            self.last_cost = max(float(reply.cost.mean()), 1e-9)
+        self.store.add(ks, reply)
+
+    def _root_level(self):
+        """Evaluate the root lattice; returns the root cells (min corners)."""
+        s0 = 2 ** self.D
+        g = np.stack(np.meshgrid(*[np.arange(n + 1) * s0 for n in self.dims], indexing="ij"), -1)
+        yield from self._evaluate(self.keys(g.reshape(-1, 3)), level=False)
+        g = np.stack(np.meshgrid(*[np.arange(n) * s0 for n in self.dims], indexing="ij"), -1)
+        return g.reshape(-1, 3)
+
+    def _level(self, L: int, active: np.ndarray):
+        """Test the cells of level L (min corners ``active``), record the leaves they make and
+        return the cells of level L + 1 to test."""
+        s = 2 ** (self.D - L)
+        zexact = (self.opts.exact_above - self.origin[2]) / self.unit[2]
+        above = active[:, 2] >= zexact
+        if above.any():
+            self.leaves.add(L, active[above])
+            active = active[~above]
+            if len(active) == 0:
+                return active
+        pk = self.keys(active[:, None, :] + (s // 2) * _P27[None])
+        E27, v27, n27, s27 = yield from self._test_values(pk)
+        ind = cell_indicator(E27, v27, n27)
+        self.indicators.append((ind, np.full(len(ind), L)))
+        cut27 = ~v27.all(axis=1)
+        hard = (ind > self.tol) | cut27  # what a leaf here could not resolve
+        split = self._split(L, ind, cut27, v27, s27)
+        if self.opts.screen and split.any():
+            # Full precision for the test points of the refined cells (their children's
+            # corners); the screened values of the others are dropped.
+            need = np.unique(pk[split])
+            _, known = self.store.find(need)
+            if (~known).any():
+                yield from self._evaluate(need[~known])
+        return self._add_leaves(L, active, split, hard)
+
+    def _test_values(self, pk: np.ndarray):
+        """E, valid, noise and shade (C, 27) at the cells' test points (keys pk): the new ones
+        evaluated in full, or screened (cheap values, not stored) with the screen option."""
+        uk = np.unique(pk)
+        _, known = self.store.find(uk)
+        new = uk[~known]
+        if len(self.store) + len(new) > self.opts.max_points:
+            raise RainError(f"the adaptive map would need more than {self.opts.max_points:,} "
+                            "points: raise the tolerance or the minimum cell, or use smaller "
+                            "bounds")
+        scr = None
+        if len(new) and self.opts.screen:
+            # Screen the new test points cheaply first: only the cells that refine need them
+            # at full precision (they become vertices); an accepted cell stays one leaf.
+            scr = yield from self._ask(new, screen=True)
+        elif len(new):
+            yield from self._evaluate(new)
+        j, hit = self.store.find(pk)
+        vals = self.store.values(j)
+        if scr is None:
+            return vals
+        i2, _ = _find(new, pk)
+        return tuple(np.where(hit, a, b[i2]) for a, b in
+                     zip(vals, (scr.E, scr.valid, scr.noise, scr.shade)))
+
+    def _split(self, L, ind, cut27, v27, s27) -> np.ndarray:
+        """Which cells of level L to split (indicators ind, cut cells cut27, the test points'
+        valid flags and shade), within the budget (worst indicator first)."""
+        o = self.opts
+        s = 2 ** (self.D - L)
+        split = ind > self.tol
+        if not o.split_cut:
+            split &= ~cut27
+        if float(np.max(self.unit * s)) > o.force_size:
+            # a point inside geometry counts as fully shaded: free space may hide beside it
+            split |= (np.where(v27, s27, 1.0) > o.force_shade).any(axis=1)
+        if L + 1 >= self.D and not o.screen:
+            split[:] = False
+        if split.any() and np.isfinite(self.budget):
+            # A split cell's 8 children test 125 - 27 = 98 new points, ~60 with shared faces.
+            room = max(0, int((self.budget - self.spent) / (60 * self.last_cost)))
+            cand = np.nonzero(split)[0]
+            if len(cand) > room:
+                keep = cand[np.argsort(-ind[cand], kind="stable")[:room]]
+                split[:] = False
+                split[keep] = True
+        return split
+
+    def _add_leaves(self, L, active, split, hard) -> np.ndarray:
+        """Record the leaves level L's cells make and return the cells to test next.
+
+        Screened: an accepted cell is one leaf (its corners are known); at the finest level the
+        refined cells' children are leaves. Otherwise an accepted cell's 8 children are."""
+        h = 2 ** (self.D - L) // 2
+        children = (active[:, None, :] + h * _C8[None]).reshape(-1, 8, 3)
+        acc = ~split
+        if not self.opts.screen:
+            if acc.any():
+                self.leaves.add(L + 1, children[acc].reshape(-1, 3), np.repeat(hard[acc], 8))
+            return children[split].reshape(-1, 3)
+        if acc.any():
+            self.leaves.add(L, active[acc], hard[acc])
+        if L + 1 < self.D:
+            return children[split].reshape(-1, 3)
+        if split.any():
+            self.leaves.add(L + 1, children[split].reshape(-1, 3), np.repeat(hard[split], 8))
+        return np.zeros((0, 3), np.int64)
+
+    def _surface(self, leaves):
+        """Where the surface is on the leaf edges from a valid vertex to an invalid one:
+        (ui, vi, t, E_w) for finalize, or None when no edge is cut."""
+        ui, vi = cut_edges(self.keys, self.D, leaves[0], leaves[1], self.store.keys,
+                           self.store.valid)
+        if not len(ui):
+            return None
+        U = self._world(self.keys.unpack(self.store.keys[ui]))
+        V = self._world(self.keys.unpack(self.store.keys[vi]))
+        reply = yield SurfaceRequest(outside=U, inside=V)
+        if not isinstance(reply, SurfaceReply):
+            raise TypeError(f"refine_iter expects a SurfaceReply, got {type(reply).__name__}")
+        return ui, vi, reply.t, reply.E
+
+    def _build(self, leaves, cut):
+        from .adaptive_map import AdaptiveMap
+        leaf_level, leaf_ijk, hard = leaves
+        st = self.store
+        vE = finalize(self.keys, self.D, leaf_level, leaf_ijk, st.keys, st.E, st.valid, cut)
+        amap = AdaptiveMap(origin=self.origin, root=self.rvec, dims=self.dims,
+                           max_level=self.D, leaf_level=leaf_level, leaf_ijk=leaf_ijk,
+                           vkeys=st.keys, vE=vE, vvalid=st.valid, leaf_hard=hard)
+        amap.info = {"points": int(len(st)), "cost": float(self.spent),
+                     "leaves": int(len(leaf_level)), "max_level": int(self.D),
+                     "root_cell": float(self.rvec.max()), "min_cell": float(self.unit.max())}
+        ind = self.indicators
+        amap._indicators = (np.concatenate([c[0] for c in ind]) if ind else np.zeros(0),
+                            np.concatenate([c[1] for c in ind]) if ind else np.zeros(0, np.int64))
+        amap._eval_keys = np.concatenate(st.order)
+        return amap
