@@ -263,7 +263,7 @@ def _sky_sampler(p, step: float = 0.25):
     return sky_E
 
 
-def _layer(scene, frame, depsgraph=None, cam=None) -> dict:
+def _layer(scene, frame, depsgraph=None, cam=None) -> drops_mod.StreakLayer:
     from .. import api
     t0 = time.perf_counter()
     p = api.params_from_scene(scene)
@@ -274,7 +274,6 @@ def _layer(scene, frame, depsgraph=None, cam=None) -> dict:
     L = drops_mod.streak_layer(p, cam, frame_time(scene, frame), exposure(scene), shadow=sh,
                                sample_E=amap.sample if amap is not None else None,
                                sky_E=_sky_sampler(p), timings=LAST_TIMINGS)
-    L["camera"] = cam
     LAST_TIMINGS.update(inputs=t1 - t0, layer=time.perf_counter() - t1)
     return L
 
@@ -298,10 +297,10 @@ def streaks_for_frame(scene, frame) -> dict:
     return _strip(_layer(scene, frame, cam=cam))
 
 
-def _strip(L: dict) -> dict:
-    L.pop("camera", None)
-    L.pop("u_keep", None)
-    return L
+def _strip(L: drops_mod.StreakLayer) -> dict:
+    d = L.as_dict()
+    d.pop("u_keep", None)
+    return d
 
 
 def _camera_animated(scene) -> bool:
@@ -404,15 +403,14 @@ def _object(scene, create: bool = False):
     return ob
 
 
-def write_mesh(ob, L: dict) -> None:
+def write_mesh(ob, L: drops_mod.StreakLayer, cam) -> None:
     """Upload one frame's streaks: positions and the two face attributes (the mesh grows by
     doubling when needed, shrinking below a quarter; unused quads collapse onto the object's
     origin)."""
     t0 = time.perf_counter()
     me = ob.data
-    cam = L["camera"]
     origin = np.round(cam.position / 64.0) * 64.0  # float32 precision far from the origin
-    n = len(L["positions"])
+    n = len(L.positions)
     cap = len(me.polygons)
     if n > cap or (cap > MIN_CAPACITY and 4 * n < cap):
         # Grow by doubling; shrink only below a quarter (no rebuild back and forth), so
@@ -429,16 +427,16 @@ def write_mesh(ob, L: dict) -> None:
         _BUFFERS.clear()          # one streak mesh per scene; stale buffers are dropped
         _BUFFERS[me.as_pointer()] = buf
     pos, alpha, emis, used = buf
-    drops_mod.streak_quads(cam, L["positions"], L["velocities"], L["diameters"],
-                           L["widths"], L["exposure"], origin, out=pos)
+    drops_mod.streak_quads(cam, L.positions, L.velocities, L.diameters, L.widths,
+                           L.exposure, origin, out=pos)
     t1 = time.perf_counter()
     if used > n:                  # collapse the quads the last frame used and this one does not
         pos[n:used] = 0.0
         alpha[n:used] = 0.0
         emis[n:used] = 0.0
     buf[3] = n
-    alpha[:n] = L["opacity"]
-    np.multiply(L["emission"], 1.0 / LUMINOUS_EFFICACY, out=emis[:n], casting="unsafe")
+    alpha[:n] = L.opacity
+    np.multiply(L.emission, 1.0 / LUMINOUS_EFFICACY, out=emis[:n], casting="unsafe")
     me.attributes["position"].data.foreach_set("vector", pos.ravel())
     me.attributes[ALPHA_ATTR].data.foreach_set("value", alpha)
     me.attributes[EMISSION_ATTR].data.foreach_set("value", emis)
@@ -468,12 +466,10 @@ def update(scene, depsgraph=None, force: bool = True) -> bool:
         return False
     _WRITTEN.pop(scene.as_pointer(), None)
     if not scene.rain.use_streaks:
-        L = {"camera": cam, "positions": np.zeros((0, 3)),
-             "velocities": np.zeros((0, 3)), "diameters": np.zeros(0), "widths": np.zeros(0),
-             "exposure": 0.0, "opacity": np.zeros(0), "emission": np.zeros(0)}
+        L = drops_mod.StreakLayer.empty(lit=True)
     else:
         L = _layer(scene, scene.frame_current, depsgraph, cam=cam)
-    write_mesh(ob, L)
+    write_mesh(ob, L, cam)
     _WRITTEN[scene.as_pointer()] = key
     return True
 

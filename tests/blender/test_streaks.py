@@ -172,10 +172,10 @@ def test_no_drops_inside_a_closed_box_or_under_eaves_with_wind(scene):
     assert len(sh.maps) > 1 and sh.directions[:, 0].max() > 0.5
     bare = dr.field_drops(p, streaks._camera_model(scene), streaks.frame_time(scene, 7),
                           streaks.exposure(scene))
-    gone = ~np.isin(bare["ids"], d["ids"])
+    gone = ~np.isin(bare.ids, d["ids"])
     assert gone.sum() > 200
-    bins = bare["bins"]
-    pts = bare["positions"]
+    bins = bare.bins
+    pts = bare.positions
     # 1. Exact along each drop's class direction: a kept drop's upstream ray misses the
     # geometry, a removed drop's hits it, except where the 3x3 columns around it are mixed
     # (the 5 cm grid at an edge).
@@ -190,12 +190,12 @@ def test_no_drops_inside_a_closed_box_or_under_eaves_with_wind(scene):
     # in slope (here 0.56 / 8 = 0.070: bins of 1 to 6 mm drops in 4.1 m/s wind), so a column is off
     # by at most half that per metre below the roof: only drops near the edges differ.
     from rain_addon.physics.rainshadow import MAX_CLASSES, SLOPE_STEP
-    own = ray_hits(occ, pts, bare["velocities"])
+    own = ray_hits(occ, pts, bare.velocities)
     slope = lambda v: np.linalg.norm(v[:, :2], axis=1) / -v[:, 2]  # noqa: E731
     s_all = slope(dr.field_bins(p).velocity)
     width = max(SLOPE_STEP, (s_all.max() - s_all.min()) / MAX_CLASSES)
     assert width == pytest.approx(0.070, abs=1e-3)
-    assert np.all(np.abs(slope(class_dir) - slope(bare["velocities"])) <= width / 2 + 1e-9)
+    assert np.all(np.abs(slope(class_dir) - slope(bare.velocities)) <= width / 2 + 1e-9)
     assert np.mean(own != gone) < 0.02, np.mean(own != gone)
     # One map along the mean direction gets twice as many drops wrong here (1.2% vs 0.6%:
     # the near drops hang at most 2.5 m below the roof).

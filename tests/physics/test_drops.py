@@ -145,13 +145,13 @@ def test_coherence_across_frames_with_moving_camera():
     fps = 24.0
     a = dr.field_drops(p, camera((0, -10, 1.6), res=(1920, 1080)), 40 / fps, 1 / 48)
     b = dr.field_drops(p, camera((0.05, -9.95, 1.6), res=(1920, 1080)), 41 / fps, 1 / 48)
-    common, ia, ib = np.intersect1d(a["ids"], b["ids"], return_indices=True)
-    assert len(common) > 0.5 * len(a["ids"]) > 100
+    common, ia, ib = np.intersect1d(a.ids, b.ids, return_indices=True)
+    assert len(common) > 0.5 * len(a.ids) > 100
     # The same drop, moved by its velocity over one frame.
-    np.testing.assert_allclose(b["positions"][ib] - a["positions"][ia],
-                               a["velocities"][ia] / fps, atol=1e-9)
-    np.testing.assert_array_equal(a["diameters"][ia], b["diameters"][ib])
-    np.testing.assert_allclose(a["velocities"][ia, :2], np.broadcast_to((3.0, -1.0),
+    np.testing.assert_allclose(b.positions[ib] - a.positions[ia],
+                               a.velocities[ia] / fps, atol=1e-9)
+    np.testing.assert_array_equal(a.diameters[ia], b.diameters[ib])
+    np.testing.assert_allclose(a.velocities[ia, :2], np.broadcast_to((3.0, -1.0),
                                                                         (len(ia), 2)))
 
 
@@ -161,9 +161,9 @@ def test_determinism_and_seed():
     a = dr.field_drops(p, c, 3.0, 0.02)
     b = dr.field_drops(p, c, 3.0, 0.02)
     for k in ("positions", "ids", "diameters"):
-        np.testing.assert_array_equal(a[k], b[k])
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
     other = dr.field_drops(RainParams(rain_rate=10.0, seed=2), c, 3.0, 0.02)
-    assert len(np.intersect1d(a["ids"], other["ids"])) == 0
+    assert len(np.intersect1d(a.ids, other.ids)) == 0
 
 
 def test_field_does_not_repeat():
@@ -181,12 +181,12 @@ def test_near_region_culling():
     p = RainParams(rain_rate=25.0)
     c = camera(res=(1280, 720))
     d = dr.field_drops(p, c, 1.0, 0.0)
-    depth = -c.to_camera(d["positions"])[:, 2]
-    far = c.visible_distance(d["diameters"])
+    depth = -c.to_camera(d.positions)[:, 2]
+    far = c.visible_distance(d.diameters)
     assert np.all(depth >= c.clip_start) and np.all(depth <= far)
     # Inside the image up to the streak's own size on screen (zero exposure: D) plus a pixel.
-    px, _ = c.project(d["positions"])
-    slack = (d["diameters"] / depth) / c.pixel_angle + 1.0
+    px, _ = c.project(d.positions)
+    slack = (d.diameters / depth) / c.pixel_angle + 1.0
     assert np.all(px[:, 0] >= -slack) and np.all(px[:, 0] <= 1280 + slack)
     # Every drop of the field in that region is found: compare with the box generator.
     lo, hi = c.corners(c.clip_start, c.visible_distance(0.006)).min(0), \
@@ -196,7 +196,7 @@ def test_near_region_culling():
     pxb, _ = c.project(allb["positions"])
     inside = ((dep >= c.clip_start) & (dep <= c.visible_distance(allb["diameters"]))
               & (pxb[:, 0] >= 0) & (pxb[:, 0] <= 1280) & (pxb[:, 1] >= 0) & (pxb[:, 1] <= 720))
-    assert set(allb["ids"][inside].tolist()) <= set(d["ids"].tolist())
+    assert set(allb["ids"][inside].tolist()) <= set(d.ids.tolist())
     assert inside.sum() > 50
 
 
@@ -208,7 +208,7 @@ def test_expected_count_is_the_mean_count():
     p = RainParams(rain_rate=25.0)
     c = camera(res=(1920, 1080))
     T = 1 / 48
-    n = [len(dr.field_drops(p, c, 10.0 + k, T)["ids"]) for k in range(8)]
+    n = [len(dr.field_drops(p, c, 10.0 + k, T).ids) for k in range(8)]
     e = dr.expected_count(dr.field_bins(p), c, T)
     assert e > 3000
     assert abs(np.mean(n) - e) < 4 * np.sqrt(e / len(n)), (np.mean(n), e)
@@ -218,36 +218,36 @@ def test_budget_keeps_mean_contribution_and_is_coherent():
     p = RainParams(rain_rate=50.0, drop_budget=10**7)
     c = camera(res=(1280, 720))
     full = dr.streak_layer(p, c, 2.0, 1 / 48)
-    n = len(full["ids"])
+    n = len(full.ids)
     budget = n // 4
     pb = RainParams(rain_rate=50.0, drop_budget=budget)
     cut = dr.streak_layer(pb, c, 2.0, 1 / 48)
-    assert len(cut["ids"]) == budget
+    assert len(cut.ids) == budget
     # Exactly the budget's drops of the full layer: those with the smallest own uniforms.
-    order = np.argsort(full["u_keep"])[:budget]
-    np.testing.assert_array_equal(np.sort(cut["ids"]), np.sort(full["ids"][order]))
+    order = np.argsort(full.u_keep)[:budget]
+    np.testing.assert_array_equal(np.sort(cut.ids), np.sort(full.ids[order]))
     # The field was thinned before culling (keep = 1.25 budget / expected): count_total is
     # the thinned count / keep, Binomial(n, keep) / keep: std sqrt(n (1 - keep) / keep).
     keep = dr.PRETHIN_HEADROOM * budget / dr.expected_count(dr.field_bins(pb), c, 1 / 48)
     assert 0.2 < keep < 0.5
-    assert abs(cut["count_total"] - n) < 4 * np.sqrt(n * (1 - keep) / keep)
-    assert cut["budget_scale"] == pytest.approx(cut["count_total"] / budget)
+    assert abs(cut.count_total - n) < 4 * np.sqrt(n * (1 - keep) / keep)
+    assert cut.budget_scale == pytest.approx(cut.count_total / budget)
     # The summed light (opacity x emission) is kept to sampling accuracy (no opacity clips).
-    assert cut["opacity"].max() < 1.0
-    s_full = (full["opacity"] * full["emission"]).sum()
-    s_cut = (cut["opacity"] * cut["emission"]).sum()
-    rel = (np.std(full["opacity"]) / np.mean(full["opacity"]) / np.sqrt(budget)
+    assert cut.opacity.max() < 1.0
+    s_full = (full.opacity * full.emission).sum()
+    s_cut = (cut.opacity * cut.emission).sum()
+    rel = (np.std(full.opacity) / np.mean(full.opacity) / np.sqrt(budget)
            + np.sqrt((1 - keep) / keep / n))
     assert s_cut == pytest.approx(s_full, rel=4 * rel)
     # The same drops stay chosen from one frame to the next.
     nxt = dr.streak_layer(pb, c, 2.0 + 1 / 24, 1 / 48)
-    common_all = np.intersect1d(full["ids"], dr.streak_layer(p, c, 2.0 + 1 / 24, 1 / 48)["ids"])
-    kept_both = np.intersect1d(cut["ids"], nxt["ids"])
-    chosen = np.isin(common_all, cut["ids"])
+    common_all = np.intersect1d(full.ids, dr.streak_layer(p, c, 2.0 + 1 / 24, 1 / 48).ids)
+    kept_both = np.intersect1d(cut.ids, nxt.ids)
+    chosen = np.isin(common_all, cut.ids)
     assert len(kept_both) >= 0.95 * chosen.sum()
     # A budget of 0 draws nothing.
     assert len(dr.streak_layer(RainParams(rain_rate=50.0, drop_budget=0), c, 2.0,
-                               1 / 48)["ids"]) == 0
+                               1 / 48).ids) == 0
 
 
 def test_opacity_and_time_coverage():
@@ -302,32 +302,32 @@ def test_light_modes():
     amap.E[:] = (5000 + 100 * g[:, 0] + 300 * g[:, 2]).reshape(amap.E.shape)
     p = RainParams(rain_rate=25.0, sky_illuminance=8000.0, drop_reflectance=0.3)
     L = dr.streak_layer(p, c, 1.0, 0.02, sample_E=amap.sample)
-    P = L["positions"]
+    P = L.positions
     # Trilinear interpolation reproduces a linear field exactly.
-    np.testing.assert_allclose(L["E_R"], 5000 + 100 * P[:, 0] + 300 * P[:, 2], rtol=1e-9)
-    np.testing.assert_allclose(L["emission"], 0.13 * L["E_R"])
-    assert L["light_source"] == "map"
+    np.testing.assert_allclose(L.E_R, 5000 + 100 * P[:, 0] + 300 * P[:, 2], rtol=1e-9)
+    np.testing.assert_allclose(L.emission, 0.13 * L.E_R)
+    assert L.light_source == "map"
     pc = RainParams(rain_rate=25.0, sky_illuminance=8000.0, streak_light="CENTER")
     C = dr.streak_layer(pc, c, 1.0, 0.02, sample_E=amap.sample)
-    o = C["positions"].mean(axis=0)
-    np.testing.assert_allclose(C["E_R"], 5000 + 100 * o[0] + 300 * o[2], rtol=1e-9)
+    o = C.positions.mean(axis=0)
+    np.testing.assert_allclose(C.E_R, 5000 + 100 * o[0] + 300 * o[2], rtol=1e-9)
     conv = RainParams(rain_rate=25.0, sky_illuminance=8000.0, method="CONVENTIONAL",
                       drop_reflectance=0.9)
     K = dr.streak_layer(conv, c, 1.0, 0.02, sample_E=amap.sample)
-    assert np.all(K["E_R"] == 8000.0) and K["light_source"] == "constant"
-    speed = np.linalg.norm(K["velocities"], axis=1)
+    assert np.all(K.E_R == 8000.0) and K.light_source == "constant"
+    speed = np.linalg.norm(K.velocities, axis=1)
     # r = 0.5 whatever drop_reflectance says, and no Garg & Nayar time coverage: 0.5 D / width
     # (no drop budget binds here: scale 1), against the physical a r D / width.
-    assert K["budget_scale"] == 1.0
-    np.testing.assert_allclose(K["opacity"], 0.5 * K["diameters"] / K["widths"], rtol=1e-12)
-    np.testing.assert_allclose(K["opacity"], dr.streak_opacity(
-        K["diameters"], speed, K["widths"], 0.02, 0.5, coverage=False))
-    assert K["opacity"].max() == pytest.approx(0.5)   # drops wider than a pixel: exactly r
-    np.testing.assert_allclose(L["opacity"], np.minimum(1, 0.3 * dr.time_coverage(
-        L["diameters"], np.linalg.norm(L["velocities"], axis=1), 0.02)
-        * L["diameters"] / L["widths"]), rtol=1e-12)
-    assert L["opacity"].max() < 0.3 * 0.2      # D / (v T) < 0.2 for every drop at T = 0.02 s
-    np.testing.assert_array_equal(K["ids"], L["ids"])
+    assert K.budget_scale == 1.0
+    np.testing.assert_allclose(K.opacity, 0.5 * K.diameters / K.widths, rtol=1e-12)
+    np.testing.assert_allclose(K.opacity, dr.streak_opacity(
+        K.diameters, speed, K.widths, 0.02, 0.5, coverage=False))
+    assert K.opacity.max() == pytest.approx(0.5)   # drops wider than a pixel: exactly r
+    np.testing.assert_allclose(L.opacity, np.minimum(1, 0.3 * dr.time_coverage(
+        L.diameters, np.linalg.norm(L.velocities, axis=1), 0.02)
+        * L.diameters / L.widths), rtol=1e-12)
+    assert L.opacity.max() < 0.3 * 0.2      # D / (v T) < 0.2 for every drop at T = 0.02 s
+    np.testing.assert_array_equal(K.ids, L.ids)
 
 
 # --- Rain shadow -------------------------------------------------------------------------------
