@@ -26,18 +26,20 @@ def bake_bounds(scene, p: RainParams, bounds=None) -> tuple[np.ndarray, np.ndarr
     return np.asarray(bounds[0], float), np.asarray(bounds[1], float)
 
 
+def near_box(cam, p: RainParams, pad: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Box over one camera's near region: from its clip start (or half the far end) to where the
+    largest drop covers one pixel (at most clip_end), padded by ``pad`` (m)."""
+    far = float(min(cam.clip_end, cam.visible_distance(p.drop_max_diameter / 1000.0)))
+    c = cam.corners(min(cam.clip_start, far * 0.5), far)
+    return c.min(axis=0) - pad, c.max(axis=0) + pad
+
+
 def near_region_bounds(scene, p: RainParams) -> tuple[np.ndarray, np.ndarray]:
-    """Box over the camera's near region (clip_start to where the largest drop covers one pixel)
-    across the frame range, padded by Scene.rain.map_padding."""
-    models = cam_mod.camera_models_over_frames(scene)
-    pts = []
-    for m in models:
-        far = float(min(m.clip_end, m.visible_distance(p.drop_max_diameter / 1000.0)))
-        near = min(m.clip_start, far * 0.5)
-        pts.append(m.corners(near, far))
-    pts = np.concatenate(pts)
+    """Box over the camera's near region across the frame range, padded by
+    Scene.rain.map_padding."""
     pad = float(scene.rain.map_padding)
-    return pts.min(axis=0) - pad, pts.max(axis=0) + pad
+    boxes = [near_box(m, p, pad) for m in cam_mod.camera_models_over_frames(scene)]
+    return (np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0))
 
 
 #: Horizontal directions that confirm a point is inside closed geometry (horizontal: a floor

@@ -27,37 +27,29 @@ The physics is in physics/drops.py (the rain field and the streaks) and physics/
 
 from __future__ import annotations
 
-import itertools
 import time
 
 import bpy
 import numpy as np
 
-from ..physics import drops as drops_mod
 from ..log import LOG
+from ..physics import drops as drops_mod
 from ..physics.errors import RainError
-from ..physics.rainshadow import (NO_BLOCKER, RainShadow, RainShadowSet, column_centres,
-                                  column_rays, direction_classes, grid_for_bounds)
 from ..physics.photometry import LUMINOUS_EFFICACY
 from ..physics.sky import open_sky_illuminance
 from . import camera as cam_mod
-from . import compositor, keys, map_store
-from .bake_common import near_region_bounds
-from .geometry import RAIN_COLLECTION, Occluder, geometry_digest, scene_triangles
+from . import keys, map_store
+from .bake_common import near_box, near_region_bounds
+from .rain_shadow_bake import bake_shadow, load_shadow, shadow_for, shadow_status  # noqa: F401
 from .settings import params_from_scene
+from .streak_layer import (HOLDOUT_COLLECTION, TRANSPARENT_BOUNCES, VIEW_LAYER,  # noqa: F401
+                           collection, find_collection, restore_render_flags, set_render_flags,
+                           set_streak_layer, setup_view_layers)
 
 
-VIEW_LAYER = "Ambient Rain Streaks"
-HOLDOUT_COLLECTION = "Ambient Rain Holdout"
 OBJECT_NAME = "Ambient Rain Streaks"
 MATERIAL_NAME = "Ambient Rain Streaks"
 ALPHA_ATTR, EMISSION_ATTR = "rain_alpha", "rain_emission"
-#: Cycles transparent bounces needed where streaks overlap (raised, never lowered). Also the
-#: minimum transparent bounces: Cycles' Russian roulette on transparent bounces (its default
-#: min_transparent_bounces = 0) ends some paths behind a half-opaque streak, which with a
-#: transparent film overstates the layer's alpha against its emission (measured: rgb / (e alpha)
-#: down to 0.83 for opacity-0.5 streaks, tests/blender/test_streaks.py conventional test).
-TRANSPARENT_BOUNCES = 64
 MIN_CAPACITY = 1024
 
 #: Timings (s) of the last update, for the benchmark.
@@ -67,9 +59,6 @@ LAST_TIMINGS: dict = {}
 _WRITTEN: dict = {}
 #: Per streak mesh: reusable upload buffers (positions, alpha, emission, quads in use).
 _BUFFERS: dict = {}
-#: Per scene: (bake id, RainShadowSet) of the last loaded rain-shadow maps.
-_SHADOW_CACHE: dict = {}
-_BAKE_COUNT = itertools.count()
 
 
 # --- Reading the scene -----------------------------------------------------------------------
@@ -84,144 +73,6 @@ def exposure(scene) -> float:
     """Shutter time T (s) = motion_blur_shutter (frames) / fps; 0 is allowed."""
     r = scene.render
     return max(0.0, float(r.motion_blur_shutter)) * float(r.fps_base) / float(r.fps)
-
-
-# --- The rain-shadow map ---------------------------------------------------------------------
-
-def load_shadow(scene) -> RainShadowSet | None:
-    """The scene's rain-shadow maps (kept in memory between frames until the next bake)."""
-    d = scene.get(keys.RAINSHADOW)
-    if d is None or "count" not in d:
-        return None
-    tag = str(d["info"].get("bake_id", "")) if "info" in d else ""
-    hit = _SHADOW_CACHE.get(scene.as_pointer())
-    if hit is not None and hit[0] == tag and tag:
-        return hit[1]
-    sh = RainShadowSet.from_dict(d)
-    _SHADOW_CACHE[scene.as_pointer()] = (tag, sh)
-    return sh
-
-
-def _shadow_classes(p) -> tuple[np.ndarray, np.ndarray]:
-    """Fall directions the rain-shadow maps are baked along, and the class of each size bin."""
-    return direction_classes(drops_mod.field_bins(p).velocity)
-
-
-_JOB = None
-
-
-def _cast_span(span) -> np.ndarray:
-    """Local z of the first hit of rays [s, e) of the current job (NaN: no hit)."""
-    from mathutils import Vector
-
-    occ, starts, direction, dist = _JOB
-    s, e = span
-    d = Vector(direction)
-    rc = occ.bvh.ray_cast
-    out = np.full(e - s, np.nan)
-    for i, o in enumerate(starts[s:e].tolist()):
-        loc = rc(Vector(o), d, dist)[0]
-        if loc is not None:
-            out[i] = loc.z
-    return out
-
-
-def _cast_columns(occ: Occluder, starts: np.ndarray, direction, dist: float,
-                  parallel: bool = False) -> np.ndarray:
-    """Cast the column rays; with ``parallel``, in forked workers that inherit the tree when
-    there are many (BVHTree cannot be pickled; geometry.py does the same for the sky rays).
-    Never parallel from a frame handler: no fork in the middle of a render."""
-    import multiprocessing
-
-    from .geometry import _worker_count
-
-    global _JOB
-    n = len(starts)
-    workers = _worker_count(None, n) if parallel else 1
-    chunk = 50_000
-    spans = [(s, min(n, s + chunk)) for s in range(0, n, chunk)]
-    _JOB = (occ, starts, np.asarray(direction, np.float64), float(dist))
-    try:
-        if workers <= 1 or len(spans) < 2:
-            parts = [_cast_span(sp) for sp in spans]
-        else:
-            with multiprocessing.get_context("fork").Pool(min(workers, len(spans))) as pool:
-                parts = pool.map(_cast_span, spans)
-    finally:
-        _JOB = None
-    return np.concatenate(parts) if parts else np.zeros(0)
-
-
-def _bake_one(occ: Occluder, direction, bounds, parallel: bool = False) -> RainShadow:
-    """Cast one ray down each fall column of a grid over the columns of ``bounds``: the
-    height of its first hit is the highest occluder on the column."""
-    origin, h, shape = grid_for_bounds(bounds[0], bounds[1], direction)
-    heights = np.full(shape, NO_BLOCKER)
-    if occ.bvh is not None:
-        q = column_centres(origin, h, shape)
-        z_top = occ.hi[2] + 1.0
-        starts = column_rays(q, direction, z_top)
-        # Only columns that pass through the geometry's box can hit it.
-        end = column_rays(q, direction, occ.lo[2] - 1.0)
-        lo_xy, hi_xy = occ.lo[:2] - 1e-6, occ.hi[:2] + 1e-6
-        cand = np.nonzero(np.all(np.maximum(starts[:, :2], end[:, :2]) >= lo_xy, axis=1)
-                          & np.all(np.minimum(starts[:, :2], end[:, :2]) <= hi_xy, axis=1))[0]
-        dist = (z_top - occ.lo[2] + 1.0) / -direction[2]
-        hit = _cast_columns(occ, starts[cand] - occ.origin, direction, dist, parallel)
-        flat = heights.ravel()
-        flat[cand] = np.where(np.isnan(hit), NO_BLOCKER, hit + occ.origin[2])
-        heights = flat.reshape(shape)
-    return RainShadow(origin=origin, spacing=h, heights=heights, direction=np.asarray(direction))
-
-
-def bake_shadow(scene, p, bounds, depsgraph=None, parallel: bool = False) -> RainShadowSet:
-    """Bake one rain-shadow map per fall-direction class over the columns of ``bounds`` and
-    store them in the scene (one direction without wind)."""
-    directions, bin_class = _shadow_classes(p)
-    V, T = scene_triangles(scene, depsgraph)
-    occ = Occluder(V, T)
-    sh = RainShadowSet(maps=[_bake_one(occ, d, bounds, parallel) for d in directions],
-                       bin_class=bin_class,
-                       info={"geometry_digest": geometry_digest(V, T),
-                             "bounds_min": [float(v) for v in bounds[0]],
-                             "bounds_max": [float(v) for v in bounds[1]],
-                             "bake_id": f"{time.time_ns()}-{next(_BAKE_COUNT)}"})
-    scene[keys.RAINSHADOW] = sh.to_dict()
-    _SHADOW_CACHE.pop(scene.as_pointer(), None)
-    return sh
-
-
-def _near_box(cam, p):
-    far = float(min(cam.clip_end, cam.visible_distance(p.drop_max_diameter / 1000.0)))
-    c = cam.corners(cam.clip_start, far)
-    return c.min(axis=0) - 1.0, c.max(axis=0) + 1.0
-
-
-def shadow_for(scene, p, cam=None, depsgraph=None) -> RainShadowSet:
-    """The stored rain-shadow maps, re-baked when the fall directions changed or the camera's
-    near region leaves them (the grids are world-aligned, so a re-bake changes no column)."""
-    sh = load_shadow(scene)
-    fresh = sh is not None and sh.matches(*_shadow_classes(p))
-    if fresh and (cam is None or sh.covers(*_near_box(cam, p))):
-        return sh
-    if cam is None:
-        cam = cam_mod.camera_model(scene, depsgraph=depsgraph)
-    lo, hi = _near_box(cam, p)
-    if fresh:
-        lo = np.minimum(lo, sh.info.get("bounds_min", lo))
-        hi = np.maximum(hi, sh.info.get("bounds_max", hi))
-    return bake_shadow(scene, p, (lo, hi), depsgraph)
-
-
-def shadow_status(scene) -> str:
-    """'missing', 'fresh' or 'stale' (fall directions or geometry changed since the bake)."""
-    sh = load_shadow(scene)
-    if sh is None:
-        return "missing"
-    if not sh.matches(*_shadow_classes(params_from_scene(scene))):
-        return "stale"
-    V, T = scene_triangles(scene)
-    return "fresh" if sh.info.get("geometry_digest") == geometry_digest(V, T) else "stale"
 
 
 # --- The drops of a frame --------------------------------------------------------------------
@@ -311,29 +162,6 @@ def _material():
     return mat
 
 
-_COLLECTION_NAMES = {"rain": RAIN_COLLECTION, "holdout": HOLDOUT_COLLECTION}
-
-
-def _find_collection(scene, role: str):
-    """This scene's own collection of a role ('rain' or 'holdout'), or None. Each scene has
-    its own (a shared one would put one scene's streaks and objects into another scene)."""
-    for coll in scene.collection.children:
-        if coll.get(keys.ROLE) == role and coll.get(keys.OWNED):
-            return coll
-    return None
-
-
-def _collection(scene, role: str):
-    coll = _find_collection(scene, role)
-    if coll is None:
-        # The first gets RAIN_COLLECTION's exact name; Blender numbers the ones of other scenes.
-        coll = bpy.data.collections.new(_COLLECTION_NAMES[role])
-        coll[keys.OWNED] = True
-        coll[keys.ROLE] = role
-        scene.collection.children.link(coll)
-    return coll
-
-
 def _set_capacity(me, n_quads: int) -> None:
     """Rebuild the mesh as n_quads separate quads (4 vertices each) at the origin."""
     me.clear_geometry()
@@ -365,7 +193,7 @@ def _object(scene, create: bool = False):
                  "visible_volume_scatter"):
         if hasattr(ob, flag):
             setattr(ob, flag, False)
-    _collection(scene, "rain").objects.link(ob)
+    collection(scene, "rain").objects.link(ob)
     scene[keys.STREAKS_OBJECT] = ob
     return ob
 
@@ -441,103 +269,6 @@ def update(scene, depsgraph=None, force: bool = True) -> bool:
     return True
 
 
-# --- View layers -----------------------------------------------------------------------------
-
-def _layer_collection(root, name: str):
-    for lc in root.children:
-        if lc.name == name:
-            return lc
-        found = _layer_collection(lc, name)
-        if found is not None:
-            return found
-    return None
-
-
-def _main_view_layer(scene):
-    """The user's picture layer: the compositor's, else the first rendered other layer."""
-    others = [v for v in scene.view_layers if v.name != VIEW_LAYER]
-    for v in others:
-        if v.use:
-            return v
-    return others[0] if others else None
-
-
-def _mirror_exclude(lc, main_root) -> None:
-    """Give a user collection, and its children, the exclusion it has in the user's layer: a
-    collection left out of the picture must not hold out the rain either."""
-    ref = _layer_collection(main_root, lc.name)
-    if ref is not None:
-        _set(lc, "exclude", ref.exclude)
-    for child in lc.children:
-        _mirror_exclude(child, main_root)
-
-
-def _setup_view_layers(scene) -> None:
-    """Streak layer: everything the user's layer renders is a holdout, the rain is not. Other
-    layers: no rain collections."""
-    hold = _collection(scene, "holdout")
-    rain = _collection(scene, "rain")
-    own = {rain.name, hold.name}
-    top = {o.name for o in scene.collection.objects if not o.get(keys.OWNED)}
-    for ob in list(hold.objects):
-        if ob.name not in top:            # moved away or unlinked from the scene since
-            hold.objects.unlink(ob)
-    for ob in scene.collection.objects:
-        if ob.name in top and ob.name not in hold.objects:
-            hold.objects.link(ob)
-    vl = scene.view_layers.get(VIEW_LAYER)
-    if vl is None:
-        vl = scene.view_layers.new(VIEW_LAYER)
-    _set(vl, "use", True)
-    main = _main_view_layer(scene)
-    for lc in vl.layer_collection.children:
-        _set(lc, "holdout", lc.name != rain.name)
-        if lc.name in own:
-            _set(lc, "exclude", False)
-        elif main is not None:
-            _mirror_exclude(lc, main.layer_collection)
-    for other in scene.view_layers:
-        if other.name == VIEW_LAYER:
-            continue
-        for name in own:
-            lc = _layer_collection(other.layer_collection, name)
-            if lc is not None:
-                _set(lc, "exclude", True)
-
-
-def _set(owner, attr: str, value) -> None:
-    """Assign only a changed value (render_init runs this: no needless depsgraph rebuild)."""
-    if getattr(owner, attr) != value:
-        setattr(owner, attr, value)
-
-
-def _set_render_flags(scene, state: dict) -> None:
-    """Cycles transparent bounces for overlapping streaks, and a locked interface while
-    rendering (the frame handler writes a mesh; Blender's advice for handlers that change
-    data during renders from the UI). The old values go into ``state`` for removal."""
-    cy = getattr(scene, "cycles", None)
-    if cy is not None and hasattr(cy, "transparent_max_bounces"):
-        state.setdefault("transparent_max_bounces", int(cy.transparent_max_bounces))
-        if cy.transparent_max_bounces < TRANSPARENT_BOUNCES:
-            cy.transparent_max_bounces = TRANSPARENT_BOUNCES
-    if cy is not None and hasattr(cy, "min_transparent_bounces"):
-        state.setdefault("min_transparent_bounces", int(cy.min_transparent_bounces))
-        if cy.min_transparent_bounces < TRANSPARENT_BOUNCES:
-            cy.min_transparent_bounces = TRANSPARENT_BOUNCES
-    state.setdefault("use_lock_interface", bool(scene.render.use_lock_interface))
-    scene.render.use_lock_interface = True
-
-
-def _restore_render_flags(scene, state) -> None:
-    cy = getattr(scene, "cycles", None)
-    if cy is not None and "transparent_max_bounces" in state:
-        cy.transparent_max_bounces = int(state["transparent_max_bounces"])
-    if cy is not None and "min_transparent_bounces" in state:
-        cy.min_transparent_bounces = int(state["min_transparent_bounces"])
-    if "use_lock_interface" in state:
-        scene.render.use_lock_interface = bool(state["use_lock_interface"])
-
-
 # --- Build and remove ------------------------------------------------------------------------
 
 def build_streaks(scene):
@@ -548,22 +279,22 @@ def build_streaks(scene):
     p = params_from_scene(scene)
     cam = cam_mod.camera_model(scene)
     lo, hi = near_region_bounds(scene, p)
-    lo = np.minimum(lo, _near_box(cam, p)[0])
-    hi = np.maximum(hi, _near_box(cam, p)[1])
+    lo = np.minimum(lo, near_box(cam, p)[0])
+    hi = np.maximum(hi, near_box(cam, p)[1])
     bake_shadow(scene, p, (lo, hi), parallel=True)
     state = dict(scene.get(keys.STREAKS_STATE, {}))
     ob = _object(scene, create=True)
-    _setup_view_layers(scene)
-    _set_render_flags(scene, state)
+    setup_view_layers(scene)
+    set_render_flags(scene, state)
     scene[keys.STREAKS_STATE] = state
-    compositor.set_streak_layer(scene, VIEW_LAYER)
+    set_streak_layer(scene, VIEW_LAYER)
     update(scene)
     return ob
 
 
 def remove_streaks(scene) -> None:
     """Remove everything build_streaks made and restore what it changed."""
-    compositor.set_streak_layer(scene, None)
+    set_streak_layer(scene, None)
     ob = _object(scene)
     if ob is not None:
         me = ob.data
@@ -577,7 +308,7 @@ def remove_streaks(scene) -> None:
     if vl is not None and len(scene.view_layers) > 1:
         scene.view_layers.remove(vl)
     for role in ("holdout", "rain"):
-        coll = _find_collection(scene, role)
+        coll = find_collection(scene, role)
         if coll is None:
             continue
         if role == "holdout":
@@ -592,7 +323,7 @@ def remove_streaks(scene) -> None:
         bpy.data.materials.remove(mat)
     state = scene.get(keys.STREAKS_STATE)
     if state is not None:
-        _restore_render_flags(scene, state)
+        restore_render_flags(scene, state)
         del scene[keys.STREAKS_STATE]
 
 
@@ -642,7 +373,7 @@ def _on_render_init(scene, depsgraph=None) -> None:
     the streak layer too (and stay out of the user's layers)."""
     _on_load_or_render()
     if _object(scene) is not None and scene.view_layers.get(VIEW_LAYER) is not None:
-        _setup_view_layers(scene)
+        setup_view_layers(scene)
 
 
 def _hook(scene) -> None:

@@ -9,7 +9,7 @@ import pytest
 
 from rain_addon import api
 from rain_addon.blender import compositor as comp
-from rain_addon.blender import keys
+from rain_addon.blender import keys, streak_layer
 from rain_addon.physics import haze as hz
 from rain_addon.physics.errors import RainError
 from rain_addon.physics.sky import extinction_per_m, open_sky_illuminance
@@ -427,7 +427,7 @@ def test_streak_layer_over_haze_with_environment_background(scene, tmp_path):
     api.build_haze(scene)
     tree = scene.compositing_node_group
     before = _links(tree)
-    over = comp.set_streak_layer(scene, vl.name)
+    over = streak_layer.set_streak_layer(scene, vl.name)
     node = comp.haze_node(scene)
     assert scene.render.film_transparent and vl0.use_pass_environment
     env = next(n for n in tree.nodes if n.get(keys.ROLE) == "env_over")
@@ -439,7 +439,7 @@ def test_streak_layer_over_haze_with_environment_background(scene, tmp_path):
     assert over.inputs["Foreground"].links[0].from_node == srl
     go = next(n for n in tree.nodes if n.bl_idname == "NodeGroupOutput")
     assert go.inputs[0].links[0].from_node == over
-    assert comp.set_streak_layer(scene, vl.name) == over  # idempotent
+    assert streak_layer.set_streak_layer(scene, vl.name) == over  # idempotent
     assert sum(n.get(keys.ROLE) == "streak_over" for n in tree.nodes) == 1
     # Render: raw main passes and the streak layer, and the composite
     rl = _rl(tree)
@@ -460,7 +460,7 @@ def test_streak_layer_over_haze_with_environment_background(scene, tmp_path):
     ref = st + (1 - sa) * hazed
     np.testing.assert_allclose(out, ref, rtol=1e-3, atol=1e-5)
     # The streak-free pixels equal an opaque-film render of the same haze
-    comp.set_streak_layer(scene, None)
+    streak_layer.set_streak_layer(scene, None)
     assert not scene.render.film_transparent and not vl0.use_pass_environment
     assert _links(tree) == sorted(before + _links_of_raw(tree))
     opaque = _render(scene, tmp_path / "opaque.exr")
@@ -478,13 +478,13 @@ def test_streak_layer_with_user_transparent_film_and_remove_all(scene):
     scene.render.film_transparent = True
     ng, _ = _user_tree(scene)
     before = _links(ng)
-    comp.set_streak_layer(scene, vl.name)
+    streak_layer.set_streak_layer(scene, vl.name)
     assert not any(n.get(keys.ROLE) == "env_over" for n in ng.nodes)
     assert not scene.view_layers[0].use_pass_environment
     node = comp.haze_node(scene)
     assert node.inputs["Alpha"].is_linked
     with pytest.raises(RainError, match="no view layer"):
-        comp.set_streak_layer(scene, "Nope")
+        streak_layer.set_streak_layer(scene, "Nope")
     api.remove_haze(scene)  # removes the streak layer too
     assert _links(ng) == before
     assert scene.render.film_transparent
@@ -520,9 +520,9 @@ def test_moving_the_camera_schedules_one_update(scene):
 def test_streak_layer_alone_builds_the_haze_and_removing_it_keeps_the_haze(scene):
     _street(scene)
     vl = _streak_layer(scene)
-    comp.set_streak_layer(scene, vl.name)
+    streak_layer.set_streak_layer(scene, vl.name)
     assert comp.haze_node(scene) is not None and scene.render.film_transparent
-    comp.set_streak_layer(scene, None)
+    streak_layer.set_streak_layer(scene, None)
     assert comp.haze_node(scene) is not None
     assert not scene.render.film_transparent
     assert not scene.view_layers[0].use_pass_environment
