@@ -26,41 +26,25 @@ from .bake_common import (CHECK_POINTS, bake_bounds, bake_info, confirm_inside, 
                           rays_per_second, refuse_if_too_long)
 from .geometry import Occluder, geometry_digest, scene_triangles
 
-#: Defaults relative to the lattice spacing h: root cells h, finest cells h/4. (Measured on the
-#: demo street, bench/bench_map.py: a root of 2h misses the eaves between its test points, and
-#: cells below h/4 cost more rays than the interpolation error they remove. With exact answers
-#: a root of 2h halves the bake, 640x360 street 4.1 s against 9.2 s, and casts 18% of the
-#: points instead of 10%, but its leaves of size h hide errors between their test points: 7%
-#: of E_open at one of 400 city points, against 1.1% at worst with a root of h.)
+#: Defaults relative to the lattice spacing h: root cells h, finest cells h/4. A root of 2h
+#: misses eaves between its test points, and cells below h/4 cost more rays than the
+#: interpolation error they remove (bench/report.md measures both).
 ROOT_FACTOR = 1.0
 MIN_FACTOR = 1.0 / 4.0
 #: Split a cell when its coarse-fine difference exceeds this fraction of E_open(ground).
 TOLERANCE = 0.02
-#: Cells larger than FORCE_SIZE * h with a point whose sky is more than FORCE_SHADE blocked are
-#: split whatever their indicator. Off by default (a root of h already tests points h/2 apart;
-#: forcing split every cell under the arcade to the finest level for nothing).
-FORCE_SIZE = np.inf
-FORCE_SHADE = 0.3
 #: The default budget: at most this many times the rays of the uniform lattice at the lattice
-#: spacing (the refinement normally stops on its tolerance first: ~9x on the demo street).
+#: spacing (the refinement normally stops on its tolerance first).
 BUDGET = 16.0
-#: budget="uniform": issue 6's comparison at the cost of the uniform lattice at the lattice
-#: spacing: 60% of its rays for refinement (the root tests and the error check take the rest).
+#: budget="uniform": refinement at the cost of the uniform lattice at the lattice spacing: this
+#: share of its rays for refinement (the root tests and the error check take the rest).
 UNIFORM_BUDGET = 0.6
-
-
-def equal_cost_options(h: float) -> dict:
-    """bake_iter keywords for issue 6's comparison at the cost of the uniform lattice of
-    spacing h: root cells 2h whose 27-point tests are exactly that lattice's points, and no
-    level below (leaves of size h): the test only decides which leaves are hard."""
-    return {"root": 2.0 * h, "min_cell": h, "budget": "uniform", "screen": False}
 
 
 #: Screen each level's test points with SCREEN_FRACTION of the directions first; a cell that
 #: passes stays one leaf, only refining cells get their test points at full precision. Off by
-#: default: the screened values' noise allowance passes cells that err by 5% of E_open between
-#: their test points (box city, lattice 2 m: 0.97% RMS / 6.6% max with it, 0.33% / 1.1% without;
-#: demo street 640x360: 0.27% / 2.1% against 0.17% / 0.7% of E, for 1.75x the bake time).
+#: default: the screened values' noise allowance passes cells that err by several percent of
+#: E_open between their test points (bench/report.md).
 SCREEN = False
 SCREEN_FRACTION = 1.0 / 4.0
 #: Ghost values through the surface value on each cut leaf edge (one more point per edge). Only
@@ -169,19 +153,18 @@ def uniform_cost(occ, lo, hi, spacing: float, dirs, sample: int = 512, seed: int
 
 
 def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None, root=None,
-              min_cell=None, occluder=None, budget="default", force_size=None,
-              force_shade=None, screen=None, split_cut=None):
+              min_cell=None, occluder=None, budget="default", screen=None, split_cut=None):
     """Generator: yields (fraction done, message) while baking; returns the AdaptiveMap.
 
     tolerance: fraction of E_open at ground level (default TOLERANCE); root / min_cell: cell
     sizes in m (default ROOT_FACTOR and MIN_FACTOR times the lattice spacing). budget: rays
     the bake may cast while refining: 'default' is BUDGET times what a uniform lattice at the
     lattice spacing would cast over the same bounds, 'uniform' UNIFORM_BUDGET times it (with
-    equal_cost_options: about the cost of that lattice), a number that many rays, None no
+    root 2h and min_cell h: about the cost of that lattice), a number that many rays, None no
     limit; the time limit (max_bake_minutes) caps all of them. split_cut: refine cells cut by
     geometry (default: only when p.map_exact is off; with it on, the map answers queries in
     its hard leaves by direct casts, see exact_evaluator, so refining them buys nothing).
-    Nothing is stored here (see bake.store_map).
+    Nothing is stored here (see map_store.store_map).
     """
     t0 = time.perf_counter()
     M = int(p.direction_count if directions is None else directions)
@@ -197,70 +180,25 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     check_size(lo, hi, root, min_cell, p.max_lattice_points)
     if occluder is None:
         V, T = scene_triangles(scene)
-        occ = Occluder(V, T)
-        gdig = geometry_digest(V, T)
+        occ, gdig = Occluder(V, T), geometry_digest(V, T)
     else:
-        occ = occluder
-        gdig = getattr(occluder, "digest", "")
+        occ, gdig = occluder, getattr(occluder, "digest", "")
     dirs = overcast_directions(M, p.seed)
     # The tolerance is a fraction of E_open at the ground: the largest E the map holds here.
     Es = max(float(open_sky_illuminance(p.ground_level, p)[0]), 1e-12)
-    ucost = uniform_cost(occ, lo, hi, h, dirs)
-    refuse_if_too_long(ucost, p.max_bake_minutes)
-    if isinstance(budget, str):
-        if budget not in ("default", "uniform"):
-            raise RainError(f"unknown adaptive budget {budget!r}")
-        budget = (BUDGET if budget == "default" else UNIFORM_BUDGET) * ucost
-    # Refinement also stops at the time limit (in rays at the assumed speed): the root lattice
-    # was checked against it above, the rest refines worst cells first until it is spent.
-    limit_rays = p.max_bake_minutes * 60.0 * rays_per_second()
-    budget = limit_rays if budget is None else min(float(budget), limit_rays)
     gen = refine_iter(lo, hi, root, min_cell, tol * Es, exact_above=occ.top,
-                      surface=SURFACE and not p.map_exact,
-                      max_points=p.max_lattice_points, budget=budget,
-                      force_size=float(FORCE_SIZE * h if force_size is None else force_size),
-                      force_shade=float(FORCE_SHADE if force_shade is None else force_shade),
+                      surface=SURFACE and not p.map_exact, max_points=p.max_lattice_points,
+                      budget=_ray_budget(occ, lo, hi, h, dirs, p, budget),
                       screen=bool(SCREEN if screen is None else screen),
                       split_cut=bool(not p.map_exact if split_cut is None else split_cut))
-    D = max(1, int(np.ceil(np.log2(root / min_cell) - 1e-9)))
-    sdirs = overcast_directions(max(1, int(round(M * SCREEN_FRACTION))), p.seed + 7)
-    rays = 0
+    levels = max(1, int(np.ceil(np.log2(root / min_cell) - 1e-9)))
     rays0 = occ.rays_cast
-    errs: list[np.ndarray] = []
-    step = 0
     with occ.pool():  # one fork for all the levels and the check
-        yield 0.0, "adaptive bake: root lattice"
-        try:
-            req = next(gen)
-            while True:
-                if isinstance(req, SurfaceRequest):  # where the surface is on the cut edges
-                    yield 0.85, f"surface values on {len(req.outside):,} cut edges"
-                    t, W = surface_points(occ, req.outside, req.inside)
-                    Ew, _, _, _ = evaluate(occ, W, dirs, p)
-                    req = gen.send(SurfaceReply(t=t, E=Ew))
-                    continue
-                pts = req.points
-                if req.screen:  # a level's test points, with a few directions
-                    yield min(0.9, (step + 0.5) / (D + 2)), f"screening {len(pts):,} points"
-                    E, valid, err, r = evaluate(occ, pts, sdirs, p, per_point=True)
-                else:
-                    E, valid, err, r = evaluate(occ, pts, dirs, p, per_point=True)
-                    rays += int(r.sum())
-                    errs.append(err)
-                    step += 1
-                    yield min(0.9, step / (D + 2)), f"level {step - 1}: {len(pts):,} points"
-                Eo = open_sky_illuminance(pts[:, 2], p)
-                shade = 1.0 - np.divide(E, Eo, out=np.ones_like(E), where=Eo > 0)
-                req = gen.send(PointReply(E=E, valid=valid, noise=err, shade=shade, cost=r + 1.0))
-        except StopIteration as stop:
-            amap: AdaptiveMap = stop.value
-        # Per-point sampling error, in the order the points were evaluated -> map order.
-        err_all = np.concatenate(errs) if errs else np.zeros(0)
-        amap_err = _reorder_errors(amap, err_all, errs)
+        amap, verr = yield from _drive(gen, occ, dirs, p, levels)
         if p.map_exact:
             amap.attach_exact(exact_evaluator(occ, dirs, p))
         yield 0.92, "checking the map against direct ray casts"
-        info = error_estimate(amap, occ, dirs, p, lo, hi, amap_err)
+        info = error_estimate(amap, occ, dirs, p, lo, hi, verr)
     amap.info.update(info)
     amap.info.update(bake_info(t0, p, M, occ.rays_cast - rays0, occ.n_triangles, gdig, lo, hi))
     amap.info.update({
@@ -273,6 +211,54 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     })
     yield 1.0, "done"
     return amap
+
+
+def _ray_budget(occ, lo, hi, h: float, dirs, p: RainParams, budget) -> float:
+    """The rays refinement may cast (see bake_iter's ``budget``), refusing a bake whose root
+    lattice alone would exceed the time limit."""
+    ucost = uniform_cost(occ, lo, hi, h, dirs)
+    refuse_if_too_long(ucost, p.max_bake_minutes)
+    if isinstance(budget, str):
+        if budget not in ("default", "uniform"):
+            raise RainError(f"unknown adaptive budget {budget!r}")
+        budget = (BUDGET if budget == "default" else UNIFORM_BUDGET) * ucost
+    # Refinement also stops at the time limit (in rays at the assumed speed): the root lattice
+    # was checked against it above, the rest refines worst cells first until it is spent.
+    limit_rays = p.max_bake_minutes * 60.0 * rays_per_second()
+    return limit_rays if budget is None else min(float(budget), limit_rays)
+
+
+def _drive(gen, occ: Occluder, dirs, p: RainParams, levels: int):
+    """Answer refine_iter's requests with ray casts, yielding progress; returns the map and its
+    vertices' standard errors (lux, in map order)."""
+    sdirs = overcast_directions(max(1, int(round(len(dirs) * SCREEN_FRACTION))), p.seed + 7)
+    errs: list[np.ndarray] = []
+    step = 0
+    yield 0.0, "adaptive bake: root lattice"
+    try:
+        req = next(gen)
+        while True:
+            if isinstance(req, SurfaceRequest):  # where the surface is on the cut edges
+                yield 0.85, f"surface values on {len(req.outside):,} cut edges"
+                t, W = surface_points(occ, req.outside, req.inside)
+                Ew, _, _, _ = evaluate(occ, W, dirs, p)
+                req = gen.send(SurfaceReply(t=t, E=Ew))
+                continue
+            pts = req.points
+            if req.screen:  # a level's test points, with a few directions
+                yield min(0.9, (step + 0.5) / (levels + 2)), f"screening {len(pts):,} points"
+                E, valid, err, r = evaluate(occ, pts, sdirs, p, per_point=True)
+            else:
+                E, valid, err, r = evaluate(occ, pts, dirs, p, per_point=True)
+                errs.append(err)
+                step += 1
+                yield min(0.9, step / (levels + 2)), f"level {step - 1}: {len(pts):,} points"
+            req = gen.send(PointReply(E=E, valid=valid, noise=err, cost=r + 1.0))
+    except StopIteration as stop:
+        amap: AdaptiveMap = stop.value
+    # Per-point sampling error, in the order the points were evaluated -> map order.
+    err_all = np.concatenate(errs) if errs else np.zeros(0)
+    return amap, _reorder_errors(amap, err_all, errs)
 
 
 def exact_evaluator(occ: Occluder, dirs: np.ndarray, p: RainParams):

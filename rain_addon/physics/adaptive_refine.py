@@ -9,7 +9,7 @@ as leaves, so no evaluation is ever wasted and every leaf is one level finer tha
 the indicator was measured at (a coarse-fine difference).
 
 The protocol. ``refine_iter`` yields requests and receives replies:
-PointRequest(points, screen) -> PointReply(E, valid, noise, shade, cost), and (with the
+PointRequest(points, screen) -> PointReply(E, valid, noise, cost), and (with the
 ``surface`` option, once, after refining) SurfaceRequest(outside, inside) ->
 SurfaceReply(t, E). Its return value (StopIteration.value) is the map.
 """
@@ -42,7 +42,6 @@ class PointReply:
     E: np.ndarray                    # (N,) lux
     valid: np.ndarray                # (N,) bool: False inside closed geometry
     noise: np.ndarray | None = None  # (N,) lux, standard errors of E (None or NaN: 0)
-    shade: np.ndarray | None = None  # (N,) fraction of the sky blocked, 0..1 (None: 0)
     cost: np.ndarray | None = None   # (N,) cost of each point, e.g. rays cast (None: 1)
 
     def __post_init__(self):
@@ -51,7 +50,6 @@ class PointReply:
         n = len(self.E)
         self.noise = np.nan_to_num(np.zeros(n) if self.noise is None
                                    else np.asarray(self.noise, np.float64))
-        self.shade = np.zeros(n) if self.shade is None else np.asarray(self.shade, np.float64)
         self.cost = np.ones(n) if self.cost is None else np.asarray(self.cost, np.float64)
 
 
@@ -87,12 +85,6 @@ class RefineOptions:
     #: Stop splitting (worst indicator first) once the evaluations have cost this much (the
     #: replies' cost); None: no limit.
     budget: float | None = None
-    #: m and fraction: a cell larger than force_size is split whatever its indicator when one
-    #: of its valid points has more than force_shade of its sky blocked (a point inside
-    #: geometry counts as fully blocked): between buildings a dark gap, or free space between
-    #: walls, can hide between test points.
-    force_size: float = 0.0
-    force_shade: float = 1.0
     #: After refining, ask where the surface is on the leaf edges that cross it (one
     #: SurfaceRequest): ghost values then extrapolate linearly through the surface value
     #: instead of from the outside points alone.
@@ -115,7 +107,6 @@ class PointStore:
         self.E = np.zeros(0)        # lux
         self.valid = np.zeros(0, bool)
         self.noise = np.zeros(0)    # lux
-        self.shade = np.zeros(0)    # fraction of the sky blocked
         self.order: list[np.ndarray] = []
 
     def __len__(self) -> int:
@@ -125,7 +116,7 @@ class PointStore:
         """Add the points of keys (none of them stored yet) with their reply."""
         o = np.argsort(np.concatenate([self.keys, keys]), kind="stable")
         for name, new in (("keys", keys), ("E", reply.E), ("valid", reply.valid),
-                          ("noise", reply.noise), ("shade", reply.shade)):
+                          ("noise", reply.noise)):
             setattr(self, name, np.concatenate([getattr(self, name), new])[o])
         self.order.append(keys)
 
@@ -134,8 +125,8 @@ class PointStore:
         return _find(self.keys, keys)
 
     def values(self, j: np.ndarray) -> tuple[np.ndarray, ...]:
-        """E, valid, noise and shade at store indices j."""
-        return self.E[j], self.valid[j], self.noise[j], self.shade[j]
+        """E, valid and noise at store indices j."""
+        return self.E[j], self.valid[j], self.noise[j]
 
 
 class _Leaves:
@@ -238,12 +229,12 @@ class _Refinement:
             if len(active) == 0:
                 return active
         pk = self.keys(active[:, None, :] + (s // 2) * _P27[None])
-        E27, v27, n27, s27 = yield from self._test_values(pk)
+        E27, v27, n27 = yield from self._test_values(pk)
         ind = cell_indicator(E27, v27, n27)
         self.indicators.append((ind, np.full(len(ind), L)))
         cut27 = ~v27.all(axis=1)
         hard = (ind > self.tol) | cut27  # what a leaf here could not resolve
-        split = self._split(L, ind, cut27, v27, s27)
+        split = self._split(L, ind, cut27)
         if self.opts.screen and split.any():
             # Full precision for the test points of the refined cells (their children's
             # corners); the screened values of the others are dropped.
@@ -254,7 +245,7 @@ class _Refinement:
         return self._add_leaves(L, active, split, hard)
 
     def _test_values(self, pk: np.ndarray):
-        """E, valid, noise and shade (C, 27) at the cells' test points (keys pk): the new ones
+        """E, valid and noise (C, 27) at the cells' test points (keys pk): the new ones
         evaluated in full, or screened (cheap values, not stored) with the screen option."""
         uk = np.unique(pk)
         _, known = self.store.find(uk)
@@ -276,19 +267,15 @@ class _Refinement:
             return vals
         i2, _ = _find(new, pk)
         return tuple(np.where(hit, a, b[i2]) for a, b in
-                     zip(vals, (scr.E, scr.valid, scr.noise, scr.shade)))
+                     zip(vals, (scr.E, scr.valid, scr.noise)))
 
-    def _split(self, L, ind, cut27, v27, s27) -> np.ndarray:
-        """Which cells of level L to split (indicators ind, cut cells cut27, the test points'
-        valid flags and shade), within the budget (worst indicator first)."""
+    def _split(self, L, ind, cut27) -> np.ndarray:
+        """Which cells of level L to split (indicators ind, cut cells cut27), within the budget
+        (worst indicator first)."""
         o = self.opts
-        s = 2 ** (self.D - L)
         split = ind > self.tol
         if not o.split_cut:
             split &= ~cut27
-        if float(np.max(self.unit * s)) > o.force_size:
-            # a point inside geometry counts as fully shaded: free space may hide beside it
-            split |= (np.where(v27, s27, 1.0) > o.force_shade).any(axis=1)
         if L + 1 >= self.D and not o.screen:
             split[:] = False
         if split.any() and np.isfinite(self.budget):

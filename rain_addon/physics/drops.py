@@ -211,9 +211,8 @@ def streak_layer(p, cam: CameraModel, t: float, exposure: float, shadow=None,
     coverage (opacity = min(1, 0.5 (D / width) budget_scale)): the earlier method's bright lines.
     """
     drops = field_drops(p, cam, t, exposure, shadow, bins, timings, budget=int(p.drop_budget))
-    t0 = time.perf_counter()
-    total, scale = drops.count_total, drops.budget_scale
     t1 = time.perf_counter()
+    total, scale = drops.count_total, drops.budget_scale
     P, D = drops.positions, drops.diameters
     speed = np.sqrt(np.einsum("ij,ij->i", drops.velocities, drops.velocities))
     E, r, source = _drop_light(p, P, D, sample_E, sky_E)
@@ -224,7 +223,7 @@ def streak_layer(p, cam: CameraModel, t: float, exposure: float, shadow=None,
         emission=float(p.drop_k) * E, count_total=total, budget_scale=scale,
         exposure=float(exposure), light_source=source)
     if timings is not None:
-        timings.update(budget=t1 - t0, light=time.perf_counter() - t1)
+        timings.update(light=time.perf_counter() - t1)
     return layer
 
 

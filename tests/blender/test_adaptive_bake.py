@@ -40,7 +40,7 @@ def _measure(scene, amap, p, Q, directions=2048, of="E_soc"):
 
 def test_city_target_at_the_uniform_lattice_cost_and_the_estimate(scene):
     """Issue 6's target on its box city (3x3 blocks, 2 m lattice): at no more rays than the
-    uniform 2 m lattice (equal_cost_options), the map with exact answers in its hard leaves is
+    uniform 2 m lattice (root cells 2h, leaves h, the uniform budget), the map with exact answers in its hard leaves is
     within 1% of E RMS and 5% at worst at street points (E = E_open at the ground), where the
     uniform lattice errs by several times that; so is the default bake. The interpolant alone
     (exact=False) is what the hard leaves fix. The bake's own estimate is within 0.5x-3x of the
@@ -48,14 +48,15 @@ def test_city_target_at_the_uniform_lattice_cost_and_the_estimate(scene):
     3.7% / 34%; equal cost 0.41% / 1.4% with 66% of the points cast, interpolant alone 2.8% /
     32%; default 0.34% / 1.2% with 19% cast.)"""
     from rain_addon.blender import bake
-    from rain_addon.blender.bake_adaptive import equal_cost_options
     c = build_city(scene, seed=0, blocks=3)
     p = api_params(scene)
     umap = _run(bake.bake_iter(scene, p, bounds=c["bounds"]))
     Q = street_points(400, c["bounds"], c["boxes"], seed=8)
     urms, uworst = _measure(scene, umap, p, Q, of="E")
     for budget in ("uniform", "default"):
-        kw = equal_cost_options(2.0) if budget == "uniform" else {}
+        # root cells 2h whose 27-point tests are the 2 m lattice's points, no level below
+        kw = ({"root": 4.0, "min_cell": 2.0, "budget": "uniform", "screen": False}
+              if budget == "uniform" else {})
         amap, p = _bake(scene, c["bounds"], **kw)
         rms, worst = _measure(scene, amap, p, Q, of="E")
         irms, iworst = _measure(scene, _interpolant(amap), p, Q, of="E")
