@@ -162,7 +162,7 @@ def test_inside_points_cost_a_sixteenth_of_the_rays(scene):
     assert 0.3 * Eo < E[2] < 0.7 * Eo  # beside the wall: about half the sky
     n0 = occ.rays_cast
     bake_adaptive.evaluate(occ, P[:2], dirs, p)
-    from rain_addon.blender.bake import _SIDE  # and a few sideways rays confirm it
+    from rain_addon.blender.bake_common import _SIDE  # and a few sideways rays confirm it
     assert occ.rays_cast - n0 == 2 * (p.direction_count // bake_adaptive.INSIDE_STRIDE + len(_SIDE))
     n0 = occ.rays_cast
     bake_adaptive.evaluate(occ, P[2:], dirs, p)
