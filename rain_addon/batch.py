@@ -295,7 +295,7 @@ def apply_render_settings(scene, args) -> None:
             fmt, depth = FORMATS[ext]
             r.image_settings.media_type = "IMAGE"
             r.image_settings.file_format = fmt
-            r.image_settings.color_depth = depth   # set explicitly: see bpy-5.0-facts.md
+            r.image_settings.color_depth = depth   # explicit: after a 32-bit EXR a PNG stays 16 bit
         r.filepath = out
 
 

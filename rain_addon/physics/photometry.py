@@ -3,7 +3,7 @@
 Blender lights a scene in radiometric units (W/m^2, W/(m^2 sr)); the paper's sky is given in
 photometric ones (lux, cd/m^2). We use one fixed conversion everywhere, radiance = luminance /
 LUMINOUS_EFFICACY with LUMINOUS_EFFICACY = 110 lm/W, the luminous efficacy of overcast diffuse
-daylight (Littlefair 1985, 1988; rain-physics.md). So 10 klx of sky is 90.9 W/m^2 and a white
+daylight (Littlefair 1985, 1988). So 10 klx of sky is 90.9 W/m^2 and a white
 Lambertian plane under it has radiance 10000 / 110 / pi = 28.9.
 
 The picture is exposed once, with the fixed EXPOSURE_EV (the scene's colour-management exposure,

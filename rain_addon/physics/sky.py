@@ -2,7 +2,8 @@
 
 Units: illuminance E in lux, luminance in cd/m^2, lengths in metres, extinction in 1/m
 unless a name ends in ``_km``. Sources: CIE S 011/E:2003 (overcast sky); Weber et al. 2015
-(power-law rain extinction); the paper's linear form; rain-physics.md (cloud-base heuristic).
+(power-law rain extinction); the paper's linear form; a heuristic cloud base H(R) within the
+WMO Cloud Atlas' nimbostratus range (no published H(R) exists).
 """
 
 from __future__ import annotations
@@ -49,8 +50,9 @@ def extinction_per_m(p: RainParams) -> float:
 def cloud_base_height(p: RainParams) -> float:
     """Height H(R) (m above ground_level) of the cloud/rain boundary the sky is mapped onto.
 
-    'POWER': 1500 R^-0.28 m clamped to 300..2000 m, a heuristic (no published H(R) exists,
-    rain-physics.md); R = 0 gives the 2000 m clamp. 'FIXED': cloud_base_height.
+    'POWER': 1500 R^-0.28 m clamped to 300..2000 m, a heuristic (no published H(R) exists;
+    within the WMO Cloud Atlas' nimbostratus bases); R = 0 gives the 2000 m clamp.
+    'FIXED': cloud_base_height.
     """
     if p.cloud_base_model == "FIXED":
         return float(p.cloud_base_height)

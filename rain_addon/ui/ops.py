@@ -118,7 +118,7 @@ CLASSES = (RAIN_OT_bake_map, RAIN_OT_clear_map)
 register, unregister = bpy.utils.register_classes_factory(CLASSES)
 
 
-# --- Haze and sky world (issue 3: blender/compositor.py, blender/world.py) ----------------------
+# --- Haze and sky world ---------------------------------------------------------------------
 
 class _ApiOperator(bpy.types.Operator):
     """Runs one api function on the context scene, reporting RainError."""
@@ -233,7 +233,7 @@ CLASSES = CLASSES + (RAIN_OT_setup, RAIN_OT_remove)
 register, unregister = bpy.utils.register_classes_factory(CLASSES)
 
 
-# --- Streak layer (issue 4: blender/streaks.py) -----------------------------------------------
+# --- Streak layer ----------------------------------------------------------------------------
 
 class RAIN_OT_build_streaks(_ApiOperator):
     """Add (or refresh) the raindrop streak layer: its view layer with the scene as holdout,
