@@ -1,6 +1,6 @@
 """The step at the faces between hard and interpolated leaves of the adaptive map (issue 6).
 
-    .venv/bin/python bench/bench_hard_faces.py
+    .venv/bin/python -m bench.bench_hard_faces
 
 With Exact Near Walls a query in a hard leaf takes the direct estimate and one in any other leaf
 the interpolant, so E steps across their shared faces by the interpolant's error there. On the
@@ -13,13 +13,9 @@ would see). Prints its figures; nothing is asserted.
 from __future__ import annotations
 
 import os
-import sys
 import tempfile
 
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="rain_bench_"))
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
-sys.path.insert(0, HERE)
 
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
@@ -28,7 +24,7 @@ import rain_addon  # noqa: E402
 from rain_addon import api  # noqa: E402
 from rain_addon.blender import bake_adaptive  # noqa: E402
 from rain_addon.physics.sky import open_sky_illuminance  # noqa: E402
-from city import build_city  # noqa: E402
+from tests.blender.city import build_city  # noqa: E402
 
 #: How far a probe steps across a face, and how many probes to keep.
 STEP = 0.02

@@ -1,7 +1,7 @@
 """Haze benchmark (issue 3): the compositor's share of a frame's render time at 1920x1080,
 Cycles CPU, on the ~20k-triangle demo street under the overcast sky world.
 
-    .venv/bin/python bench/bench_haze.py [--samples 2] [--repeats 2] [--res 1920 1080]
+    .venv/bin/python -m bench.bench_haze [--samples 2] [--repeats 2] [--res 1920 1080]
 
 Renders the same frame without the haze (no compositor tree) and with it (the haze group and
 the Depth pass it needs), alternating, and prints the best wall time of each. Their difference
@@ -21,7 +21,6 @@ import tempfile
 import time
 
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="rain_bench_"))
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import bpy  # noqa: E402
 

@@ -1,7 +1,7 @@
 """Ambient-map benchmark (issue 2): rays per second, error against a dense reference for several
 direction counts, and the default bake of the ~20k-triangle demo street.
 
-    .venv/bin/python bench/bench_map.py
+    .venv/bin/python -m bench.bench_map
 
 Prints its figures; nothing is asserted (targets are read off the output).
 """
@@ -9,12 +9,10 @@ Prints its figures; nothing is asserted (targets are read off the output).
 from __future__ import annotations
 
 import os
-import sys
 import tempfile
 import time
 
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="rain_bench_"))
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402

@@ -1,8 +1,8 @@
 """Streak-layer benchmark (issue 4): one frame of 100k streaks generated and uploaded, and
 memory over a 250-frame animation.
 
-    .venv/bin/python bench/bench_streaks.py [--frames 250] [--repeats 15] [--res 3840 2160]
-                                            [--rate 100] [--lens 50] [--wind 0 0]
+    .venv/bin/python -m bench.bench_streaks [--frames 250] [--repeats 15] [--res 3840 2160]
+                                               [--rate 100] [--lens 50] [--wind 0 0]
 
 Scene: a ground plane and a few roofs (rain shadow), a 50 mm camera at 3840x2160, 100 mm/h
 (more than 100k resolvable drops, so the default drop budget of 100,000 caps the layer), a
@@ -25,7 +25,6 @@ import tempfile
 import time
 
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="rain_bench_"))
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402

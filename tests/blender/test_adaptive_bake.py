@@ -4,7 +4,7 @@ no rays where the answer is known, storage and the API switch."""
 import numpy as np
 import pytest
 
-from bench.city import build_city, reference, region_points, street_points
+from .city import build_city, reference, region_points, street_points
 
 from . import scenes
 

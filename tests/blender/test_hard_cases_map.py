@@ -4,7 +4,7 @@ grazing a wall, degenerate and open meshes, far and tiny scenes, refused sizes a
 import numpy as np
 import pytest
 
-from bench.city import build_city, street_points
+from .city import build_city, street_points
 
 from . import scenes
 
@@ -107,7 +107,7 @@ def test_degenerate_and_single_triangle_meshes(scene, mode):
 
 @pytest.mark.parametrize("mode", MODES)
 def test_open_and_non_manifold_meshes(scene, mode):
-    from bench.city import reference
+    from .city import reference
     from rain_addon import api
     scenes.no_extinction(scene)
     E = scene.rain.sky_illuminance

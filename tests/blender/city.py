@@ -1,4 +1,4 @@
-"""A seeded random city of box buildings, street sample points and a dense reference (bench, tests).
+"""A seeded random city of box buildings, street sample points and a dense reference (tests, bench).
 
 Blocks on a grid separated by streets; each block holds 1-4 axis-aligned box buildings of random
 footprint and height (some lower than the 10 m sample slab, so roof edges fall inside it).
