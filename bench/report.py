@@ -1,6 +1,6 @@
 """Speed against error (issue 6): writes bench/report.md and bench/report.png.
 
-    .venv/bin/python bench/report.py [--points 800] [--reference 4096] [--repeats 3]
+    .venv/bin/python -m bench.report [--points 800] [--reference 4096] [--repeats 3]
         [--cap-seconds 20] [--quick] [--no-frames]
 
 For each scene (the open square, the street canyon, the demo street, a random box city) it casts
@@ -21,8 +21,10 @@ street points (outside geometry) and measures, against it, as fractions of E_soc
   share of the points answered by direct casts in hard leaves, the time to sample the points,
   and the interpolant's error alone.
 
-Then the per-frame costs of haze and streaks (frame_costs: runs bench/bench_haze.py and
-bench/bench_streaks.py when they exist). Every figure in report.md comes from this run.
+Then the per-frame costs of haze and streaks (frame_costs: runs bench.bench_haze and
+bench.bench_streaks when they exist). Every figure in report.md comes from this run, except
+its last section (KEPT: the other benchmarks' and the demo's figures, each with the command that
+makes it), which is copied over from the report.md it replaces.
 """
 
 from __future__ import annotations
@@ -38,8 +40,6 @@ import time
 import zlib
 
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="rain_report_"))
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
@@ -56,11 +56,13 @@ from rain_addon.physics.sky import (cloud_base_height, cloud_base_illuminance,  
                                     extinction_per_m, open_sky_illuminance, overcast_luminance,
                                     transmittance)
 
-sys.path.insert(0, os.path.join(ROOT, "bench"))
-from city import build_city, reference  # noqa: E402
+from tests.blender.city import build_city, reference  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
 TARGET_RMS = 0.005
+#: The heading of report.md's last section, which this script keeps as it is.
+KEPT = "## Figures from the other benchmarks and the demo"
 
 
 # --- Scenes -----------------------------------------------------------------------------------
@@ -529,7 +531,7 @@ def map_rows(sc, occ, lo, hi, P, Eref, p):
 # --- Per-frame costs of haze and streaks (other helpers' benchmarks) ---------------------------
 
 def frame_costs(quick: bool) -> list[str]:
-    """=== FRAME COSTS === Runs bench/bench_haze.py and bench/bench_streaks.py (written for issues
+    """=== FRAME COSTS === Runs bench.bench_haze and bench.bench_streaks (written for issues
     3 and 4) with small settings and returns their summary lines; reports them as missing when
     the scripts are not there."""
     lines = []
@@ -539,22 +541,35 @@ def frame_costs(quick: bool) -> list[str]:
             ("bench_streaks.py", ["--frames", "24", "--repeats", "3", "--res", "960", "540"]
              if quick else ["--frames", "48", "--repeats", "5", "--res", "1920", "1080"])]
     for script, args in jobs:
-        path = os.path.join(HERE, script)
-        if not os.path.exists(path):
-            lines.append(f"- `{script}`: missing (not written yet), no figure")
+        module = "bench." + script.removesuffix(".py")
+        if not os.path.exists(os.path.join(HERE, script)):
+            lines.append(f"- `{module}`: missing (not written yet), no figure")
             continue
-        cmd = [py, path] + args
+        cmd = [py, "-m", module] + args
         t0 = time.perf_counter()
         r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=1800)
         el = time.perf_counter() - t0
         keep = [ln for ln in r.stdout.splitlines() if ln.strip()
                 and not ln.startswith(("Ambient Rain:", "Fra:", "Info:", "Saved:"))]
-        lines.append(f"- `bench/{script} {' '.join(args)}` (exit {r.returncode}, {el:.0f} s):")
+        lines.append(f"- `python -m {module} {' '.join(args)}` (exit {r.returncode}, {el:.0f} s):")
         lines.append("")
         lines.append("  ```")
         lines += ["  " + ln for ln in keep[-14:]]
         lines.append("  ```")
     return lines
+
+
+def kept_section(path: str) -> list[str]:
+    """The KEPT section of the report.md at path (from its heading to the end), as lines
+    preceded by a blank one, or [] when there is none: those figures come from other commands,
+    each named there, and are kept over a rerun of this script."""
+    try:
+        with open(path) as f:
+            text = f.read()
+    except FileNotFoundError:
+        return []
+    i = text.find("\n" + KEPT + "\n")
+    return ["", *text[i + 1:].rstrip("\n").split("\n")] if i >= 0 else []
 
 
 # --- PNG plot without matplotlib ----------------------------------------------------------------
@@ -755,7 +770,8 @@ def main(argv=None):
     plot(png, panels)
     frames = [] if a.no_frames else frame_costs(a.quick)
     md = ["# Speed against error", "",
-          f"Written by `bench/report.py{' --quick' if a.quick else ''}` on {os.cpu_count()} CPUs "
+          f"Written by `python -m bench.report{' --quick' if a.quick else ''}` on "
+          f"{os.cpu_count()} CPUs "
           f"in {time.perf_counter() - t_all:.0f} s (bpy {bpy.app.version_string}). Errors are "
           "fractions of E = E_open(ground), the illuminance an unobstructed point at ground "
           "level gets in this rain (default settings: 4 mm/h), measured at random points "
@@ -825,6 +841,7 @@ def main(argv=None):
         md += [""] + canyon_section(canyon, a.repeats, a.reference)
     md += ["", "## Scenes", ""] + [s + "\n" for s in sections]
     md += ["## Per-frame costs of haze and streaks", ""] + (frames or ["(skipped: --no-frames)"])
+    md += kept_section(os.path.join(a.out, "report.md"))
     with open(os.path.join(a.out, "report.md"), "w") as f:
         f.write("\n".join(md) + "\n")
     print(f"wrote {os.path.join(a.out, 'report.md')} and {png}")
