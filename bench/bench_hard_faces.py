@@ -4,7 +4,7 @@
 
 With Exact Near Walls a query in a hard leaf takes the direct estimate and one in any other leaf
 the interpolant, so E steps across their shared faces by the interpolant's error there. On the
-box city of bench/report.py (2 m lattice) this bakes the map at the uniform lattice's cost and
+box city of bench.report (2 m lattice) this bakes the map at the uniform lattice's cost and
 with the add-on's defaults, finds points of hard leaves within 2 cm of a non-hard leaf, and
 prints |exact - interpolant| there as fractions of E_open (the step a drop crossing the face
 would see). Prints its figures; nothing is asserted.
