@@ -22,6 +22,8 @@ import numpy as np  # noqa: E402
 
 import rain_addon  # noqa: E402
 from rain_addon import api  # noqa: E402
+
+from bench.options import equal_cost_options  # noqa: E402
 from rain_addon.blender import bake_adaptive  # noqa: E402
 from rain_addon.physics.sky import open_sky_illuminance  # noqa: E402
 from tests.blender.city import build_city  # noqa: E402
@@ -40,7 +42,7 @@ def main() -> None:
     p = api.params_from_scene(sc)
     Eo = float(open_sky_illuminance(p.ground_level, p)[0])
     X = lo + np.random.default_rng(0).random((200_000, 3)) * (hi - lo)
-    for name, kw in (("at the uniform lattice's cost", bake_adaptive.equal_cost_options(2.0)),
+    for name, kw in (("at the uniform lattice's cost", equal_cost_options(2.0)),
                      ("the add-on's defaults", {})):
         m = api.run_to_end(bake_adaptive.bake_iter(sc, p, bounds=(lo, hi), **kw))
         h = m.hard(X)

@@ -56,6 +56,7 @@ from rain_addon.physics.sky import (cloud_base_height, cloud_base_illuminance,  
                                     extinction_per_m, open_sky_illuminance, overcast_luminance,
                                     transmittance)
 
+from bench.options import equal_cost_options  # noqa: E402
 from tests.blender.city import build_city, reference  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -517,10 +518,10 @@ def map_rows(sc, occ, lo, hi, P, Eref, p):
     add(f"uniform {h:g} m, default sampler ({p.direction_count}; median of {TIME_REPEATS} "
         "bakes)", timed(lambda: _run(bake.bake_iter(sc, p, bounds=(lo, hi)))))
     add(f"uniform {h / 2:g} m, default sampler ({p.direction_count})",
-        _run(bake.bake_iter(sc, p, bounds=(lo, hi), spacing=h / 2)))
+        _run(bake.bake_iter(sc, dataclasses.replace(p, lattice_spacing=h / 2), bounds=(lo, hi))))
     add(f"adaptive at the uniform lattice's cost (equal_cost_options; median of {TIME_REPEATS} "
         "bakes)", timed(lambda: _run(bake_adaptive.bake_iter(
-            sc, p, bounds=(lo, hi), **bake_adaptive.equal_cost_options(h)))))
+            sc, p, bounds=(lo, hi), **equal_cost_options(h)))))
     add("adaptive (the add-on's default)", _run(bake_adaptive.bake_iter(sc, p, bounds=(lo, hi))))
     add("adaptive, Exact Near Walls off (the pure map, default budget)",
         _run(bake_adaptive.bake_iter(sc, dataclasses.replace(p, map_exact=False),
