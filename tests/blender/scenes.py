@@ -67,3 +67,39 @@ def render_exr(scene, path) -> np.ndarray:
 def no_extinction(scene):
     scene.rain.rain_rate = 0.0
     scene.rain.aerosol_extinction = 0.0
+
+
+def _tree(nt):
+    """Nodes (name, type, unlinked input values) and links of a node tree, or None."""
+    if nt is None:
+        return None
+
+    def value(s):
+        v = getattr(s, "default_value", None)
+        return tuple(v) if hasattr(v, "__len__") and not isinstance(v, str) else v
+    nodes = sorted((n.name, n.bl_idname, tuple((s.identifier, value(s)) for s in n.inputs
+                                               if not s.is_linked)) for n in nt.nodes)
+    links = sorted((lk.from_node.name, lk.from_socket.identifier, lk.to_node.name,
+                    lk.to_socket.identifier) for lk in nt.links)
+    return {"name": nt.name, "nodes": nodes, "links": links}
+
+
+def scene_snapshot(scene) -> dict:
+    """What a set-up may change and a removal must put back: objects, collections, view layers
+    and their passes, world (and its nodes), compositor group (nodes, values, links), view
+    exposure, transparent film, Cycles transparent bounces, custom keys (but 'rain')."""
+    passes = {vl.name: {p.identifier: getattr(vl, p.identifier) for p in vl.bl_rna.properties
+                        if p.identifier.startswith("use_pass_")} for vl in scene.view_layers}
+    w = scene.world
+    return {
+        "objects": sorted(o.name for o in scene.objects),
+        "collections": sorted(c.name for c in scene.collection.children_recursive),
+        "passes": passes,
+        "world": None if w is None else (w.name, _tree(w.node_tree)),
+        "compositor": _tree(scene.compositing_node_group),
+        "exposure": scene.view_settings.exposure,
+        "view_transform": scene.view_settings.view_transform,
+        "film_transparent": scene.render.film_transparent,
+        "transparent_max_bounces": scene.cycles.transparent_max_bounces,
+        "keys": sorted(k for k in scene.keys() if k != "rain"),
+    }

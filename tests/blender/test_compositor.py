@@ -13,7 +13,7 @@ from rain_addon.physics import haze as hz
 from rain_addon.physics.errors import RainError
 from rain_addon.physics.sky import extinction_per_m, open_sky_illuminance
 
-from .scenes import load_exr, render_exr
+from .scenes import load_exr, render_exr, scene_snapshot
 
 W, H = 32, 24
 
@@ -173,9 +173,8 @@ def _user_tree(scene):
 def test_user_nodes_preserved_and_restored_exactly(scene):
     _street(scene)
     ng, mix = _user_tree(scene)
-    before = _links(ng)
+    before = scene_snapshot(scene)
     names = sorted(n.name for n in ng.nodes)
-    color = tuple(mix.inputs[7].default_value)
     node = api.build_haze(scene)
     assert scene.compositing_node_group == ng
     assert set(names) <= {n.name for n in ng.nodes}
@@ -189,9 +188,7 @@ def test_user_nodes_preserved_and_restored_exactly(scene):
     assert sum(n.get(comp.ROLE_KEY) == "haze" for n in ng.nodes) == 1
     api.remove_haze(scene)
     assert scene.compositing_node_group == ng
-    assert _links(ng) == before
-    assert sorted(n.name for n in ng.nodes) == names
-    assert tuple(mix.inputs[7].default_value) == color
+    assert scene_snapshot(scene) == before   # nodes, their values, links, passes, film
     assert comp.GROUP_NAME not in bpy.data.node_groups
 
 
@@ -476,7 +473,7 @@ def test_streak_layer_with_user_transparent_film_and_remove_all(scene):
     vl = _streak_layer(scene)
     scene.render.film_transparent = True
     ng, _ = _user_tree(scene)
-    before = _links(ng)
+    before = scene_snapshot(scene)
     comp.set_streak_layer(scene, vl.name)
     assert not any(n.get(comp.ROLE_KEY) == "env_over" for n in ng.nodes)
     assert not scene.view_layers[0].use_pass_environment
@@ -485,7 +482,7 @@ def test_streak_layer_with_user_transparent_film_and_remove_all(scene):
     with pytest.raises(RainError, match="no view layer"):
         comp.set_streak_layer(scene, "Nope")
     api.remove_haze(scene)  # removes the streak layer too
-    assert _links(ng) == before
+    assert scene_snapshot(scene) == before
     assert scene.render.film_transparent
     assert not any(n.get(comp.ROLE_KEY) for n in ng.nodes)
 

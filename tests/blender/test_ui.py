@@ -13,7 +13,7 @@ from rain_addon.blender.bake import MAP_KEY
 from rain_addon.blender.geometry import scene_triangles
 from rain_addon.physics.errors import RainError
 
-from .scenes import box, camera
+from .scenes import box, camera, scene_snapshot
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SECTIONS = ["Sky", "Rain", "Haze", "Streaks", "Ambient Map"]
@@ -375,7 +375,14 @@ def test_extension_package_name():
 def _user_scene(sc):
     box_scene(sc)
     world = bpy.data.worlds.new("User World")
+    world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 2.5
     sc.world = world
+    # user choices the set-up overrides (exposure, passes, film, bounces) and must put back
+    sc.view_settings.exposure = 0.7
+    sc.view_layers[0].use_pass_mist = True
+    sc.render.film_transparent = False
+    sc.cycles.transparent_max_bounces = 2
     tree = bpy.data.node_groups.new("User Compositor", "CompositorNodeTree")
     tree.interface.new_socket(name="Image", in_out="OUTPUT", socket_type="NodeSocketColor")
     rl = tree.nodes.new("CompositorNodeRLayers")
@@ -385,20 +392,9 @@ def _user_scene(sc):
     return world, tree
 
 
-def _snapshot(sc):
-    return {
-        "objects": sorted(o.name for o in sc.objects),
-        "collections": sorted(c.name for c in sc.collection.children_recursive),
-        "view_layers": sorted(v.name for v in sc.view_layers),
-        "world": sc.world.name if sc.world else None,
-        "compositor": sc.compositing_node_group.name if sc.compositing_node_group else None,
-        "keys": sorted(k for k in sc.keys() if k != "rain"),
-    }
-
-
 def test_setup_then_remove_leaves_the_scene_as_it_was(scene):
     world, tree = _user_scene(scene)
-    before = _snapshot(scene)
+    before = scene_snapshot(scene)
     assert bpy.ops.rain.setup() == {"FINISHED"}
     assert api.map_status(scene)["state"] == "fresh"
     assert api.rain_parts(scene) == ["sky world", "map", "haze", "streaks"]
@@ -408,15 +404,19 @@ def test_setup_then_remove_leaves_the_scene_as_it_was(scene):
     labels = draw_all(bpy.context)["Ambient Rain"]["labels"]
     assert "Set up: sky world, map, haze, streaks" in labels and "Map fresh" in labels
     assert scene.world != world
-    assert _snapshot(scene) != before
+    after = scene_snapshot(scene)
+    # the set-up changes each of these, so the comparison after Remove is not vacuous
+    assert {k for k in before if after[k] != before[k]} == {
+        "objects", "collections", "passes", "world", "compositor", "exposure",
+        "film_transparent", "transparent_max_bounces", "keys"}
     bpy.ops.rain.map_preview()
     assert bpy.ops.rain.remove() == {"FINISHED"}
-    assert _snapshot(scene) == before
+    assert scene_snapshot(scene) == before
     assert scene.world == world and scene.compositing_node_group == tree
     assert api.ambient_map(scene) is None and map_preview.preview_object(scene) is None
     assert api.rain_parts(scene) == [] and not bpy.ops.rain.remove.poll()
     api.remove_rain(scene)            # removing twice is harmless
-    assert _snapshot(scene) == before
+    assert scene_snapshot(scene) == before
 
 
 @pytest.mark.parametrize("failing", ["build_haze", "build_streaks", "bake_ambient_map"])
@@ -426,14 +426,14 @@ def test_setup_is_all_or_nothing(scene, monkeypatch, failing):
     bake(scene)
     old = api.ambient_map(scene)
     scene.rain.sky_illuminance = 9000.0
-    before = _snapshot(scene)
+    before = scene_snapshot(scene)
 
     def boom(*a, **k):
         raise RuntimeError("boom")
     monkeypatch.setattr(api, failing, boom)
     with pytest.raises(RainError, match="setting up rain failed: RuntimeError: boom"):
         api.setup_rain(scene)
-    assert _snapshot(scene) == before
+    assert scene_snapshot(scene) == before
     assert scene.world == world and scene.compositing_node_group == tree
     kept = api.ambient_map(scene)
     assert kept.info["baked_at"] == old.info["baked_at"]
@@ -444,7 +444,7 @@ def test_setup_is_all_or_nothing(scene, monkeypatch, failing):
 def test_failed_setup_keeps_what_was_set_up_before(scene, monkeypatch):
     world, tree = _user_scene(scene)
     api.setup_rain(scene)
-    before = _snapshot(scene)
+    before = scene_snapshot(scene)
     parts = api.rain_parts(scene)
     sky = scene.world
 
@@ -454,7 +454,7 @@ def test_failed_setup_keeps_what_was_set_up_before(scene, monkeypatch):
     with pytest.raises(RainError, match="boom"):
         api.setup_rain(scene)
     assert api.rain_parts(scene) == parts and scene.world == sky
-    assert _snapshot(scene) == before
+    assert scene_snapshot(scene) == before
     monkeypatch.undo()
     api.remove_rain(scene)
     assert scene.world == world and scene.compositing_node_group == tree
