@@ -92,6 +92,89 @@ def test_prepared_file_holds_the_map_and_settings(prepared, scene):
     assert sc.camera is not None
 
 
+def _preset_file_settings(pid):
+    """A shipped preset's [settings], read from its TOML file with tomllib (not the add-on)."""
+    import tomllib
+    with open(os.path.join(ROOT, "presets", pid + ".toml"), "rb") as fh:
+        return tomllib.load(fh)["settings"]
+
+
+def _open(blend):
+    import bpy
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    return bpy.context.scene
+
+
+def _stored_map_info(sc):
+    """The stored map's info as saved (baked_at, bake_seconds to the microsecond, rays, digests):
+    a bake that ran again gives a different one."""
+    from rain_addon.blender.bake import MAP_KEY
+    return sc[MAP_KEY].to_dict()["info"]
+
+
+def test_several_presets_all_apply_later_ones_win(scene, tmp_path):
+    """--preset given several times applies every preset in order: the rain preset's rate and
+    the sky preset's illuminance are both in the saved scene; of two rain presets the later
+    one's rate wins, and an earlier sky preset stays."""
+    heavy, weak = (_preset_file_settings(p)["rain_rate"] for p in ("rain_jma_heavy",
+                                                                   "rain_jma_weak"))
+    dark = _preset_file_settings("sky_overcast_dark")["sky_illuminance"]
+    props = scene.rain.bl_rna.properties
+    # none of the values is the default, so none can be in the file by chance
+    assert len({heavy, weak, props["rain_rate"].default}) == 3
+    assert dark != props["sky_illuminance"].default
+    for presets, rate in ((["rain_jma_heavy", "sky_overcast_dark"], heavy),
+                          (["sky_overcast_dark", "rain_jma_heavy", "rain_jma_weak"], weak)):
+        out = tmp_path / f"{len(presets)}.blend"
+        args = [a for p in presets for a in ("--preset", p)]
+        r = run_cli(["--builtin", "boxes", *args, "--no-setup", "--bake", "--save", out,
+                     "--no-render"], tmp_path)
+        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+        sc = _open(out)
+        # float32 properties: the values (1.5, 25, 5000) are exact in float32
+        assert (sc.rain.rain_rate, sc.rain.sky_illuminance) == (rate, dark), presets
+
+
+# --- --bake's default: bake only when the stored map is missing or stale --------------------
+
+def test_default_bakes_a_missing_map(scene, tmp_path):
+    out = tmp_path / "baked.blend"
+    r = run_cli(["--builtin", "boxes", "--no-setup", "--save", out, "--no-render"], tmp_path)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "baking the ambient map (no map baked)" in r.stdout
+    from rain_addon import api
+    assert api.map_status(_open(out), check_geometry=True)["state"] == "fresh"
+
+
+def test_default_keeps_a_fresh_map(prepared, scene, tmp_path):
+    before = _stored_map_info(_open(prepared))
+    out = tmp_path / "again.blend"
+    r = run_cli([prepared, "--save", out, "--no-render"], tmp_path)   # all defaults
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "baking" not in r.stdout and "map:" not in r.stdout
+    assert _stored_map_info(_open(out)) == before   # the same bake, not a new one
+
+
+@pytest.mark.parametrize("change", ["settings", "geometry"])
+def test_default_rebakes_a_stale_map(prepared, scene, tmp_path, change):
+    from rain_addon import api
+    sc = _open(prepared)
+    before = _stored_map_info(sc)
+    src, extra = prepared, ["--rain-rate", "30"]
+    if change == "geometry":
+        sc.objects["Boxes"].location.x += 0.5
+        src, extra = tmp_path / "moved.blend", []
+        import bpy
+        bpy.ops.wm.save_as_mainfile(filepath=str(src), copy=True)
+    out = tmp_path / "rebaked.blend"
+    r = run_cli([src, *extra, "--save", out, "--no-render"], tmp_path)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert f"baking the ambient map ({change} changed)" in r.stdout
+    sc = _open(out)
+    assert _stored_map_info(sc) != before
+    assert api.map_status(sc, check_geometry=True)["state"] == "fresh"
+
+
 def test_frames_split_over_processes_give_the_same_pixels(prepared, tmp_path):
     farm = ["--no-setup", "--no-bake", "--engine", "CYCLES", "--samples", "4",
             "--resolution", "48x32"]
