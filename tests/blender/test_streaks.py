@@ -264,7 +264,7 @@ def test_a_baked_map_and_the_open_sky_fallback(scene):
     assert m["E_R"].min() < 0.9 * m["E_R"].max()
 
 
-def test_conventional_mode_is_constant_white_light(scene):
+def test_conventional_mode_is_constant_white_light(scene, tmp_path):
     street(scene, res=(64, 48), lens=300.0, rate=100.0)
     scene.render.engine = "CYCLES"
     scene.rain.method = "CONVENTIONAL"
@@ -284,7 +284,7 @@ def test_conventional_mode_is_constant_white_light(scene):
     a = dr.time_coverage(d["diameters"], speed, streaks.exposure(scene))
     assert a.max() < 0.05  # what the physical method would have multiplied it by
     # Rendered: every pixel of the layer is e * alpha with e = k E / 110 (premultiplied).
-    A = render_layer(scene, "/tmp/rain_test_conv.exr")
+    A = render_layer(scene, tmp_path / "conv.exr")
     e = 0.13 * 6000.0 / LUMINOUS_EFFICACY
     # the brightest pixel is close to the most opaque streak (not diluted by D / (v T) ~ 1%)
     assert A[..., 3].max() > 0.25 * d["opacity"].max()
@@ -351,12 +351,12 @@ def test_handler_writes_the_frame_with_an_animated_camera(scene):
                                a["velocities"][ia] / 25.0, atol=1e-9)
 
 
-def test_rendered_streaks_hidden_behind_a_wall(scene):
+def test_rendered_streaks_hidden_behind_a_wall(scene, tmp_path):
     street(scene, res=(64, 48), lens=300.0, rate=100.0)
     scene.rain.drop_min_diameter = 1.0
     scene.camera.data.clip_start = 0.2
     api.build_streaks(scene)
-    open_ = render_layer(scene, "/tmp/rain_test_open.exr")
+    open_ = render_layer(scene, tmp_path / "open.exr")
     # A wall in two pieces 0.2375 m in front of the camera over the left half of the image:
     # the lower piece in the scene collection, the upper one in a user collection.
     y = -8 + 0.2375
@@ -373,7 +373,7 @@ def test_rendered_streaks_hidden_behind_a_wall(scene):
     cm = streaks._camera_model(scene)
     px, depth = cm.project(d["positions"])
     assert not np.any((depth < 0.2375) & (px[:, 0] < 34)), "no drop in front of the wall"
-    hidden = render_layer(scene, "/tmp/rain_test_wall.exr")
+    hidden = render_layer(scene, tmp_path / "wall.exr")
     left, right = slice(0, 30), slice(34, 64)
     assert open_[:, left, 3].sum() > 0.5                      # there is rain behind the wall
     assert np.all(hidden[:, left, 3] == 0.0)                  # holdout: alpha 0...
@@ -550,7 +550,7 @@ def test_operators(scene):
     assert not bpy.ops.rain.build_streaks.poll()
 
 
-def test_composited_over_the_hazed_background(scene):
+def test_composited_over_the_hazed_background(scene, tmp_path):
     """Final picture = streak layer (premultiplied) + (1 - alpha) x the hazed picture without
     streaks: the compositor's alpha-over of the streak view layer."""
     street(scene, res=(64, 48), lens=300.0, rate=100.0)
@@ -569,13 +569,13 @@ def test_composited_over_the_hazed_background(scene):
     def render(path):
         return render_exr(scene, path)
 
-    full = render("/tmp/rain_test_full.exr")
-    S = render_layer(scene, "/tmp/rain_test_layer.exr")
+    full = render(tmp_path / "full.exr")
+    S = render_layer(scene, tmp_path / "layer.exr")
     r.use_compositing = True
     for vl in scene.view_layers:
         vl.use = True
     api.remove_streaks(scene)
-    bg = render("/tmp/rain_test_bg.exr")
+    bg = render(tmp_path / "bg.exr")
     # a physical streak is a r D / w <= 0.033 x 0.5 opaque (D / (v T) <= 3.3% at 1/48 s);
     # overlapping streaks add up (0.027 measured, no Russian roulette on transparent bounces)
     assert S[..., 3].max() > 0.01
