@@ -376,7 +376,13 @@ def test_baked_map_sets_the_airlight(scene):
     E_map = float(api.ambient_map(scene).sample(np.array(cam.location))[0])
     assert E_map == pytest.approx(float(amap.sample(np.array(cam.location))[0]), rel=1e-6)
     assert node["E_hv"] == pytest.approx(E_map, rel=1e-9)
-    assert node["E_hv"] == pytest.approx(E_cast, rel=0.15)
+    # the camera sits on a lattice vertex (the box's centre, spacing 1 m), whose value is the
+    # cast with the bake's own 64 directions, stored as float32 (rel 6e-8): rel 1e-6. The
+    # scene's 384-direction cast (E_cast) is another estimate, 8% away here, not a bound.
+    P = np.array([cam.location])
+    assert node["E_hv"] == pytest.approx(api.sky_illuminance(P, scene, directions=64)[0],
+                                         rel=1e-6)
+    assert node["E_hv"] != pytest.approx(E_cast, rel=1e-3)  # the map, not a new cast
     cam.location = (30.0, 0.0, 1.5)  # outside the map: cast again
     comp.update_haze(scene)
     assert comp.haze_node(scene)["E_hv"] == pytest.approx(
