@@ -12,11 +12,6 @@ if ROOT not in sys.path:
 import pytest  # noqa: E402
 
 
-def pytest_collection_modifyitems(config, items):
-    # Tests under tests/blender need bpy; physics tests never import it.
-    pass
-
-
 @pytest.fixture(scope="session")
 def addon():
     import bpy  # noqa: F401

@@ -1,5 +1,7 @@
 """Small test scenes built from boxes and planes (world coordinates, metres)."""
 
+import math
+
 import bpy
 import numpy as np
 
@@ -103,3 +105,37 @@ def scene_snapshot(scene) -> dict:
         "transparent_max_bounces": scene.cycles.transparent_max_bounces,
         "keys": sorted(k for k in scene.keys() if k != "rain"),
     }
+
+
+def expn(n: int, x: float) -> float:
+    """Exponential integral E_n(x) = int_1^inf e^(-x t) t^-n dt, n >= 2, 0 <= x <= 5: E_1 from
+    its power series (Abramowitz & Stegun 5.1.11), then n E_(n+1) = e^-x - x E_n (5.1.14).
+    Written here, apart from the add-on's quadrature, as an independent reference."""
+    assert n >= 2 and 0.0 <= x <= 5.0
+    if x == 0.0:
+        return 1.0 / (n - 1)
+    s, term = 0.0, 1.0
+    for k in range(1, 80):       # terms fall below 1e-17 of the sum well before k = 80
+        term *= -x / k
+        s += term / k
+    e = -0.5772156649015329 - math.log(x) - s
+    for m in range(1, n):
+        e = (math.exp(-x) - x * e) / m
+    return e
+
+
+def cie_open_fraction(x: float) -> float:
+    """E_open / E_cloud: the share of a CIE overcast sky's horizontal illuminance that crosses a
+    layer of vertical optical depth x = sigma (H - z) (tau = e^(-x / mu), mu = sin altitude):
+    2 pi int_0^1 L(mu) e^(-x/mu) mu dmu / E with L = (9 E / 7 pi)(1 + 2 mu) / 3, and
+    int_0^1 mu^k e^(-x/mu) dmu = E_(k+2)(x), so (6/7)(E_3(x) + 2 E_4(x)); 1 at x = 0."""
+    return 6.0 / 7.0 * (expn(3, x) + 2.0 * expn(4, x))
+
+
+def rain_optical_depth(rain_rate: float, aerosol_per_km: float = 0.26, z: float = 0.0) -> float:
+    """x = sigma (H - z) for the default models, from their published forms: sigma = aerosol +
+    0.312 R^0.67 per km (Weber 2015 power law), H = 1500 R^-0.28 m clamped to 300..2000 m, 2000 m
+    without rain (rain-physics.md cloud-base heuristic); z above ground level, in metres."""
+    sigma = (aerosol_per_km + (0.312 * rain_rate ** 0.67 if rain_rate > 0 else 0.0)) / 1000.0
+    H = 2000.0 if rain_rate <= 0 else min(max(1500.0 * rain_rate ** -0.28, 300.0), 2000.0)
+    return sigma * (H - z)

@@ -20,8 +20,19 @@ def _no_attenuation(scene, directions=2048):
     scene.rain.direction_count = directions
 
 
-def test_cie_fraction_closed_form():
-    assert _cie_fraction_below(math.pi / 2) == pytest.approx(1.0, abs=1e-12)
+@pytest.mark.parametrize("a, h", [(2.0, 3.0), (10.0, 2.5), (5.0, 5.0)])
+def test_cie_fraction_below_is_what_the_casts_see_under_a_roof(scene, a, h):
+    """The bound the street tests use, against the add-on's ray casts: a point under a roof disc
+    of radius a at height h sees only the sky below atan(h / a). Each of the M directions
+    carries E / M and the set is low-discrepancy: the count inside the cone is off by about
+    one direction (measured under 0.8 of one at M = 2048), so 2 / M."""
+    from rain_addon import api
+
+    from .scenes import disc
+    _no_attenuation(scene)
+    disc(scene, "roof", a, h)
+    got = api.sky_illuminance([(0.0, 0.0, 0.0)], scene)[0] / scene.rain.sky_illuminance
+    assert got == pytest.approx(_cie_fraction_below(math.atan(h / a)), abs=2 / 2048)
 
 
 def test_street_triangles_and_objects(scene):
@@ -231,10 +242,17 @@ def test_quick_demo_end_to_end(addon, tmp_path):
     # One film exposure for all four (a photographer's choice for (a)), never per rain rate.
     assert s["exposure_ev"] == fig5.DEMO_EXPOSURE_EV
     # The world is the map's light: E_soc is the dry open ground's light, so the open street
-    # gets E in (a) (no rain), 0.222/0.460 = 0.482 E in (d) and 0.049/0.460 = 0.106 E in (c);
-    # the conventional (b) has the full sky E too, plus its bright streaks.
+    # (1.6 m up) gets F(x) / F(x_dry) of E: 1.0006 in (a) (no rain), 0.481 in (d) and 0.107
+    # in (c), F the CIE sky's share through optical depth x (exponential integrals,
+    # scenes.py); the conventional (b) has the full sky E too, plus its bright streaks.
+    # rel 1e-6: the scene's settings are float32, the two quadratures agree to 1e-13.
+    from .scenes import cie_open_fraction, rain_optical_depth
+    dry = cie_open_fraction(rain_optical_depth(0.0))
     o = {k: s["cases"][k]["open_sky_lux"] / fig5.SKY_LUX for k in "acd"}
-    np.testing.assert_allclose([o["a"], o["d"], o["c"]], [1.0, 0.482, 0.106], atol=2e-3)
+    np.testing.assert_allclose(
+        [o["a"], o["d"], o["c"]],
+        [cie_open_fraction(rain_optical_depth(R, z=1.6)) / dry
+         for R in (0.0, fig5.MODERATE_RAIN, fig5.HEAVY_RAIN)], rtol=1e-6)
     assert c["mean_luminance"] < d["mean_luminance"] < a["mean_luminance"] <= b["mean_luminance"]
     # Light ratios 0.48 and 0.11 (plus the airlight; the AgX curve bends them).
     assert 0.3 < d["mean_luminance"] / a["mean_luminance"] < 0.7
@@ -262,8 +280,11 @@ def test_quick_demo_end_to_end(addon, tmp_path):
     for k in "bcd":
         assert s["cases"][k]["drops_frame1"]["exposure_s"] == pytest.approx(fig5.SHUTTER_S,
                                                                             rel=1e-6)
-        sv = s["cases"][k]["streak_visibility"]["all"]
-        assert 0.0 <= sv["changed_6_frac"] <= sv["changed_3_frac"] <= sv["changed_frac"] <= 1.0
+        # At 64x36 no drop is resolved (a drop must cover a pixel: drops_frame1 is 0), so the
+        # streak layer must leave the picture exactly as it is without it: its film, passes
+        # and alpha-over add nothing by themselves.
+        assert s["cases"][k]["drops_frame1"]["drops"] == 0
+        assert s["cases"][k]["streak_visibility"]["all"]["max_change"] == 0.0
     text = (tmp_path / "summary.txt").read_text()
     assert "bake" in text and "per frame" in text and "1/1000 s" in text
 

@@ -13,7 +13,7 @@ from rain_addon.blender.bake import MAP_KEY
 from rain_addon.blender.geometry import scene_triangles
 from rain_addon.physics.errors import RainError
 
-from .scenes import box, camera, scene_snapshot
+from .scenes import box, camera, cie_open_fraction, rain_optical_depth, scene_snapshot
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SECTIONS = ["Sky", "Rain", "Haze", "Streaks", "Ambient Map"]
@@ -139,9 +139,13 @@ def test_every_setting_is_drawn_with_a_unit_and_tooltip(scene):
     assert f"Extinction {sigma:.3f} /km, visibility {3.912 / sigma:,.1f} km" in \
         logs["Rain"]["labels"]
     assert f"Cloud base {1500 * 4.0 ** -0.28:,.0f} m above ground" in logs["Sky"]["labels"]
-    # the open sky at street level under 4 mm/h: 0.2211 / 0.4604 of the dry day's 10 klx
-    # (test_sky.py: E_soc is measured on dry ground by default)
-    assert "Open sky at ground: 4,803 lux" in logs["Sky"]["labels"]
+    # the open sky at street level under 4 mm/h: F(x_4) / F(x_dry) = 0.2211 / 0.4602 of the dry
+    # day's 10 klx, F the CIE sky's share through optical depth x (exponential integrals,
+    # scenes.py; E_soc is measured on dry ground by default). 4,803.25 lux: 0.25 lux from a
+    # rounding edge, far beyond the float32 settings' 1e-6
+    E = 10000.0 * cie_open_fraction(rain_optical_depth(4.0)) / cie_open_fraction(
+        rain_optical_depth(0.0))
+    assert f"Open sky at ground: {E:,.0f} lux" in logs["Sky"]["labels"]
 
 
 def test_menus_draw_every_preset(scene):

@@ -12,7 +12,7 @@ from rain_addon.physics import photometry as ph
 from rain_addon.physics import sky
 from rain_addon.physics.errors import RainError
 
-from .scenes import render_exr
+from .scenes import cie_open_fraction, rain_optical_depth, render_exr
 
 
 def _nodes(scene):
@@ -50,15 +50,20 @@ def test_values_and_scale(scene):
     w = api.setup_sky_world(scene)
     assert w.name == wo.WORLD_NAME and scene.world == w
     L_h, L_g = _nodes(scene)
-    # E_soc is the dry ground's light: the boundary sky is E_soc / 0.4604 (aerosol, 2 km base)
+    # E_soc is the dry ground's light: the boundary sky is E_soc / F(x_dry), F the CIE sky's
+    # share through optical depth x (exponential integrals, scenes.py), x_dry = 0.26/km * 2 km.
+    # rel 1e-6: the settings are float32 (0.26 -> 0.2599999905); the quadratures agree to 1e-13
+    dry = cie_open_fraction(rain_optical_depth(0.0))
     Ec = sky.cloud_base_illuminance(api.params_from_scene(scene))
-    assert Ec == pytest.approx(7000 / 0.4604, rel=1e-3)
+    assert Ec == pytest.approx(7000 / dry, rel=1e-6)
     assert L_h == pytest.approx(3 * Ec / (7 * np.pi) / 110, rel=1e-6)
     # 4 mm/h (default): sigma = (0.26 + 0.312 * 4^0.67) / 1000 per m, H = 1500 * 4^-0.28 m
     sigma = (0.26 + 0.312 * 4 ** 0.67) / 1000
     assert _depth(scene) == pytest.approx(sigma * 1500 * 4 ** -0.28, rel=1e-6)  # float32
-    # the ground is lit by the attenuated open sky: 0.2211 / 0.4604 of E_soc at 4 mm/h
-    assert L_g == pytest.approx(0.3 * 0.2211 / 0.4604 * 7000 / np.pi / 110, rel=2e-3)
+    # the ground is lit by the attenuated open sky: F(x_4) / F(x_dry) of E_soc at 4 mm/h
+    # (0.2211 / 0.4602); rel 1e-6 as above, the node value being float32 too
+    wet = cie_open_fraction(rain_optical_depth(4.0))
+    assert L_g == pytest.approx(0.3 * wet / dry * 7000 / np.pi / 110, rel=1e-6)
     assert scene.view_settings.exposure == ph.EXPOSURE_EV
 
 
@@ -201,12 +206,14 @@ def test_white_plane_radiance_is_open_sky_E_over_110_pi(scene, tmp_path):
     expected = E / 110 / np.pi  # no extinction: the whole sky, E / (110 pi)
     assert px[..., :3].mean() == pytest.approx(expected, rel=0.02)
     assert px[..., :3].mean() == pytest.approx(float(ph.lambertian_radiance(E)), rel=0.02)
-    # 50 mm/h: the rain layer leaves 0.0488 / 0.4604 of the dry day's E on the ground, and the
-    # world gives that light
+    # 50 mm/h: the rain layer leaves F(x_50) / F(x_dry) (0.0488 / 0.4602) of the dry day's E
+    # on the ground (exponential integrals, scenes.py; rel 1e-6 for the float32 settings), and
+    # the world gives that light
     scene.rain.rain_rate = 50.0
     scene.rain.aerosol_extinction = 0.26
     E_open = float(sky.open_sky_illuminance(0.0, api.params_from_scene(scene))[0])
-    assert E_open / E == pytest.approx(0.0488 / 0.4604, rel=0.01)
+    assert E_open / E == pytest.approx(cie_open_fraction(rain_optical_depth(50.0))
+                                       / cie_open_fraction(rain_optical_depth(0.0)), rel=1e-6)
     px2 = _render(scene, tmp_path / "plane2.exr")
     assert np.isfinite(px2).all()
     assert px2[..., :3].mean() == pytest.approx(E_open / 110 / np.pi, rel=0.02)

@@ -8,7 +8,7 @@ import pytest
 from rain_addon.physics import haze as hz
 from rain_addon.physics import photometry as ph
 from rain_addon.physics.params import RainParams
-from rain_addon.physics.sky import extinction_per_m, horizon_luminance, zenith_luminance
+from rain_addon.physics.sky import horizon_luminance, zenith_luminance
 
 
 def test_k_s_is_isotropic_phase_times_full_sky_radiance_integral():
@@ -26,11 +26,12 @@ def test_k_s_is_isotropic_phase_times_full_sky_radiance_integral():
 
 
 def test_photometric_scale_and_exposure():
-    assert ph.LUMINOUS_EFFICACY == 110.0
-    assert ph.irradiance(10000.0) == pytest.approx(90.909090909, rel=1e-9)
+    # 110 lm/W, overcast daylight (Littlefair 1985): 10 klx is 10000 / 110 W/m^2
+    assert ph.irradiance(10000.0) == pytest.approx(10000 / 110, rel=1e-15)
     L = ph.lambertian_radiance(10000.0)
     assert L == pytest.approx(10000 / 110 / math.pi, rel=1e-12)
-    assert ph.display_value(L) == pytest.approx(0.9043, abs=1e-4)  # white plane, 10 klx
+    # white plane, 10 klx, after the fixed -5 EV: 28.9 * 2^-5 = 0.904
+    assert ph.display_value(L) == pytest.approx(10000 / 110 / math.pi / 32, rel=1e-15)
 
 
 def test_sigma_zero_is_identity_everywhere():
@@ -86,7 +87,7 @@ def test_formula_matches_closed_form_and_keeps_alpha():
 
 def test_extinction_follows_method_and_rain():
     p = RainParams(rain_rate=10.0)
-    assert hz.haze_extinction(p) == extinction_per_m(p)
+    # sigma_par + Weber 2015's 0.312 R^0.67 per km
     assert hz.haze_extinction(p) == pytest.approx((0.26 + 0.312 * 10 ** 0.67) / 1000, rel=1e-12)
     assert hz.haze_extinction(RainParams(rain_rate=50.0)) > hz.haze_extinction(p)
     assert hz.haze_extinction(RainParams(rain_rate=10.0, method="CONVENTIONAL")) == 0.0

@@ -90,7 +90,10 @@ def test_sky_presets_match_their_source(fid):
 def test_tokyo_seasons_in_order():
     e = [pr.load_preset(os.path.join(PRESETS, f"sky_tokyo_{s}_noon.toml")).settings[
         "sky_illuminance"] for s in ("winter", "equinox", "summer")]
-    assert e == [11075.0, 17356.0, 20822.0]
+    # noon sun altitude 90 - latitude + declination (0 at the equinoxes, +-23.44 at the
+    # solstices), through Radiance gensky's 300 + 21000 sin(alpha), to the nearest lux
+    assert e == [round(_gensky(90 - TOKYO_LAT + d)) for d in (-DECLINATION, 0.0, DECLINATION)]
+    assert e == sorted(e)
 
 
 def test_japanese_labels_and_paper_preset():
