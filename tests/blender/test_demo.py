@@ -254,7 +254,10 @@ def test_quick_demo_end_to_end(addon, tmp_path):
         [cie_open_fraction(rain_optical_depth(R, z=1.6)) / dry
          for R in (0.0, fig5.MODERATE_RAIN, fig5.HEAVY_RAIN)], rtol=1e-6)
     assert c["mean_luminance"] < d["mean_luminance"] < a["mean_luminance"] <= b["mean_luminance"]
-    # Light ratios 0.48 and 0.11 (plus the airlight; the AgX curve bends them).
+    # Light ratios 0.48 and 0.11 (plus the airlight; the AgX curve bends them). Not tightened:
+    # these are means of 8-bit AgX display values, and each pixel's light ratio depends on
+    # what its surface sees of the sky (the rain dims low sky most) plus its depth's airlight,
+    # so no closed form reaches them; the light itself is checked exactly above (open_sky_lux).
     assert 0.3 < d["mean_luminance"] / a["mean_luminance"] < 0.7
     assert c["mean_luminance"] / a["mean_luminance"] < 0.2
     # The far building (250 m): haze scales its window contrast by e^(-sigma d), 0.32 at 50 mm/h
