@@ -14,7 +14,7 @@ from rain_addon.physics import haze as hz
 from rain_addon.physics.errors import RainError
 from rain_addon.physics.sky import extinction_per_m, open_sky_illuminance
 
-from .scenes import load_exr, render_exr
+from .scenes import load_exr, render_exr, scene_snapshot
 
 W, H = 32, 24
 
@@ -174,9 +174,8 @@ def _user_tree(scene):
 def test_user_nodes_preserved_and_restored_exactly(scene):
     _street(scene)
     ng, mix = _user_tree(scene)
-    before = _links(ng)
+    before = scene_snapshot(scene)
     names = sorted(n.name for n in ng.nodes)
-    color = tuple(mix.inputs[7].default_value)
     node = api.build_haze(scene)
     assert scene.compositing_node_group == ng
     assert set(names) <= {n.name for n in ng.nodes}
@@ -190,9 +189,7 @@ def test_user_nodes_preserved_and_restored_exactly(scene):
     assert sum(n.get(keys.ROLE) == "haze" for n in ng.nodes) == 1
     api.remove_haze(scene)
     assert scene.compositing_node_group == ng
-    assert _links(ng) == before
-    assert sorted(n.name for n in ng.nodes) == names
-    assert tuple(mix.inputs[7].default_value) == color
+    assert scene_snapshot(scene) == before   # nodes, their values, links, passes, film
     assert comp.GROUP_NAME not in bpy.data.node_groups
 
 
@@ -380,7 +377,13 @@ def test_baked_map_sets_the_airlight(scene):
     E_map = float(api.ambient_map(scene).sample(np.array(cam.location))[0])
     assert E_map == pytest.approx(float(amap.sample(np.array(cam.location))[0]), rel=1e-6)
     assert node["E_hv"] == pytest.approx(E_map, rel=1e-9)
-    assert node["E_hv"] == pytest.approx(E_cast, rel=0.15)
+    # the camera sits on a lattice vertex (the box's centre, spacing 1 m), whose value is the
+    # cast with the bake's own 64 directions, stored as float32 (rel 6e-8): rel 1e-6. The
+    # scene's 384-direction cast (E_cast) is another estimate, 8% away here, not a bound.
+    P = np.array([cam.location])
+    assert node["E_hv"] == pytest.approx(api.sky_illuminance(P, scene, directions=64)[0],
+                                         rel=1e-6)
+    assert node["E_hv"] != pytest.approx(E_cast, rel=1e-3)  # the map, not a new cast
     cam.location = (30.0, 0.0, 1.5)  # outside the map: cast again
     comp.update_haze(scene)
     assert comp.haze_node(scene)["E_hv"] == pytest.approx(
@@ -477,7 +480,7 @@ def test_streak_layer_with_user_transparent_film_and_remove_all(scene):
     vl = _streak_layer(scene)
     scene.render.film_transparent = True
     ng, _ = _user_tree(scene)
-    before = _links(ng)
+    before = scene_snapshot(scene)
     streak_layer.set_streak_layer(scene, vl.name)
     assert not any(n.get(keys.ROLE) == "env_over" for n in ng.nodes)
     assert not scene.view_layers[0].use_pass_environment
@@ -486,7 +489,7 @@ def test_streak_layer_with_user_transparent_film_and_remove_all(scene):
     with pytest.raises(RainError, match="no view layer"):
         streak_layer.set_streak_layer(scene, "Nope")
     api.remove_haze(scene)  # removes the streak layer too
-    assert _links(ng) == before
+    assert scene_snapshot(scene) == before
     assert scene.render.film_transparent
     assert not any(n.get(keys.ROLE) for n in ng.nodes)
 
