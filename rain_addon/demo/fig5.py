@@ -3,7 +3,8 @@
 (a) the overcast street without rain (the background), (b) the conventional method (constant
 white light on every streak, r = 0.5, no haze), (c) the proposed method in heavy rain, (d) the
 proposed method at the paper's 4 mm/h. Everything goes through rain_addon.api and Scene.rain;
-this module only sets the scene up, renders with Cycles on the CPU, and measures.
+this module only sets the scene up and runs the cases; render.py renders with Cycles on the
+CPU, measure.py measures, summary.py writes the summary.
 
 Light and exposure: the world is the same light as the map (blender/world.py). E_soc is what
 the open ground gets on a dry day (sky_reference 'GROUND'), so the open street of (a) (no rain)
@@ -51,8 +52,6 @@ the streak layer emptied (the reference for what the streaks change). ~5 min at 
 
 from __future__ import annotations
 
-import json
-import math
 import os
 import sys
 import time
@@ -61,6 +60,15 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from . import sheet, street
+from .measure import (  # noqa: F401 - fig5's names from before the split into modules
+    CHANGE_LEVELS, _drop_stats, _field, _in_open, _near_arcade, _under_cover, far_building_box,
+    image_stats, load_png, luminance, sky_box, streak_contrast, streak_light_figure,
+    streak_visibility,
+)
+from .render import (  # noqa: F401
+    _animation, _FrameTimer, _render, _render_without_streaks, _streak_layer_quality,
+)
+from .summary import _write_summary, checks, format_summary  # noqa: F401
 
 
 @dataclass(frozen=True)
@@ -171,284 +179,12 @@ def _apply(scene, settings: dict) -> None:
         setattr(scene.rain, k, v)
 
 
-# --- Rendering and measuring -----------------------------------------------------------------
-
-def _render(scene, path: str) -> tuple[float, float]:
-    """Render a still to ``path``; (wall seconds, CPU seconds of this process). The CPU time
-    counts every render thread and is steadier than the wall time on a shared machine."""
-    import bpy
-    scene.render.filepath = path
-    t, c = time.perf_counter(), time.process_time()
-    bpy.ops.render.render(write_still=True)
-    return time.perf_counter() - t, time.process_time() - c
-
-
-def load_png(path: str) -> np.ndarray:
-    """(h, w, 3) display values 0..1, row 0 at the top (Blender's pixels of an 8-bit PNG are the
-    stored values, no colour conversion)."""
-    import bpy
-    im = bpy.data.images.load(path, check_existing=False)
-    try:
-        w, h = im.size
-        a = np.empty(w * h * 4, np.float32)
-        im.pixels.foreach_get(a)
-    finally:
-        bpy.data.images.remove(im)
-    return a.reshape(h, w, 4)[::-1, :, :3].copy()
-
-
-def luminance(img: np.ndarray) -> np.ndarray:
-    """Rec. 709 luminance of display values decoded from sRGB (a relative, linear measure)."""
-    c = np.asarray(img, np.float64)
-    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-    return lin @ np.array([0.2126, 0.7152, 0.0722])
-
-
-def far_building_box(scene, cam, shrink: float = 0.15) -> tuple[int, int, int, int]:
-    """Pixel box (x0, x1, y0, y1; row 0 at the top) inside the far building's facade at the
-    current frame, shrunk by ``shrink`` of its size on each side."""
-    bx0, bx1, by0, by1 = _far_facade_px(scene, cam)
-    w, h = scene.render.resolution_x, scene.render.resolution_y
-    dx, dy = (bx1 - bx0) * shrink, (by1 - by0) * shrink
-    return (max(0, int(bx0 + dx)), min(w, int(math.ceil(bx1 - dx))),
-            max(0, int(by0 + dy)), min(h, int(math.ceil(by1 - dy))))
-
-
-def _far_facade_px(scene, cam) -> tuple[float, float, float, float]:
-    from bpy_extras.object_utils import world_to_camera_view
-    from mathutils import Vector
-    w, h = scene.render.resolution_x, scene.render.resolution_y
-    pts = [world_to_camera_view(scene, cam, Vector((x, street.FAR_Y, z)))
-           for x in (-street.FAR_HALF_WIDTH, street.FAR_HALF_WIDTH)
-           for z in (0.0, street.FAR_HEIGHT)]
-    xs = [p.x * w for p in pts]
-    ys = [(1.0 - p.y) * h for p in pts]
-    return min(xs), max(xs), min(ys), max(ys)
-
-
-def sky_box(box) -> tuple[int, int, int, int]:
-    """A patch of sky right above the far building: its inner width, from 0.6 of the facade
-    box's height above it down to a little above its top (the box is the shrunk facade)."""
-    x0, x1, y0, y1 = box
-    hb = (y1 - y0) / 0.7                 # the facade's full height in pixels (shrink 0.15)
-    top = y0 - 0.15 * hb                 # the facade's top row
-    return (x0, x1, max(0, int(top - 0.6 * hb)), max(0, int(top - 0.1 * hb)))
-
-
-def image_stats(img: np.ndarray, box) -> dict:
-    """Mean luminance of the picture; of the far building: mean, window contrast (standard
-    deviation of luminance over the facade, absolute: haze scales it by e^(-sigma d)) and
-    RMS contrast (std / mean); mean of the sky above it."""
-    Y = luminance(img)
-    x0, x1, y0, y1 = box
-    fac = Y[y0:y1, x0:x1]
-    out = {"mean_luminance": float(Y.mean())}
-    if fac.size:
-        out["far_mean"] = float(fac.mean())
-        out["far_window_contrast"] = float(fac.std())
-        out["far_rms_contrast"] = float(fac.std() / max(fac.mean(), 1e-9))
-    sx0, sx1, sy0, sy1 = sky_box(box)
-    sky = Y[sy0:sy1, sx0:sx1]
-    if sky.size:
-        out["sky_mean"] = float(sky.mean())
-    return out
-
-
-def _drop_stats(scene, frame: int) -> dict:
-    """Drops of a frame, from api.streaks_for_frame: count, time, the exposure T, the streaks'
-    median width and length (vT + D) in pixels and alpha, and E_R in the open / by the arcade."""
-    from .. import api
-    from ..blender.camera import camera_model
-    t = time.perf_counter()
-    drops = api.streaks_for_frame(scene, frame)
-    dt = time.perf_counter() - t
-    P = np.asarray(_field(drops, "positions"), np.float64).reshape(-1, 3)
-    E = np.asarray(_field(drops, "E_R"), np.float64).reshape(-1)
-    out = {"frame": frame, "drops": len(P), "time_s": dt,
-           "exposure_s": float(_field(drops, "exposure") or 0.0)}
-    if len(P):
-        A = np.asarray(_field(drops, "opacity"), np.float64).reshape(-1)
-        if len(A) == len(P):
-            out["alpha_median"] = float(np.median(A))
-            out["alpha_max"] = float(A.max())
-        W = np.asarray(_field(drops, "widths"), np.float64).reshape(-1)
-        z = np.asarray(_field(drops, "depth"), np.float64).reshape(-1)
-        V = np.asarray(_field(drops, "velocities"), np.float64).reshape(-1, 3)
-        D = np.asarray(_field(drops, "diameters"), np.float64).reshape(-1)
-        if len(W) == len(z) == len(V) == len(D) == len(P):
-            if scene.frame_current != frame:
-                scene.frame_set(frame)
-            pa = camera_model(scene).pixel_angle
-            length = np.linalg.norm(V, axis=1) * out["exposure_s"] + D
-            out["width_px_median"] = float(np.median(W / (pa * z)))
-            out["length_px_median"] = float(np.median(length / (pa * z)))
-            out["depth_max_m"] = float(z.max())
-    if len(P) and len(E) == len(P):
-        under = _under_cover(P)
-        out["drops_under_cover"] = int(under.sum())
-        arcade, open_ = _near_arcade(P), _in_open(P)
-        out["drops_near_arcade"], out["drops_open"] = int(arcade.sum()), int(open_.sum())
-        if arcade.any():
-            out["E_R_near_arcade_lux"] = float(np.median(E[arcade]))
-        if open_.any():
-            out["E_R_open_lux"] = float(np.median(E[open_]))
-    return out
-
-
-def _near_arcade(P: np.ndarray) -> np.ndarray:
-    """Drops within 1 m of the arcade's street face (x > 4.5 m), by its eaves (none are under
-    its ceiling: the rain-shadow map removes them)."""
-    return (P[:, 0] > street.ARCADE_EDGE_X - 1.0) & ~_under_cover(P)
-
-
-def _in_open(P: np.ndarray) -> np.ndarray:
-    """Drops 2.5 m or more from the arcade's face, over the carriageway (x < 3 m)."""
-    return P[:, 0] < street.ARCADE_EDGE_X - 2.5
-
-
-def _field(drops, name):
-    if isinstance(drops, dict):
-        return drops.get(name, ())
-    return getattr(drops, name, ())
-
-
-def _under_cover(P: np.ndarray) -> np.ndarray:
-    """Points below the arcade ceiling or the shelter roof (where no rain can fall)."""
-    a0, a1 = street.ARCADE_Y
-    arc = ((P[:, 0] > street.ARCADE_EDGE_X) & (P[:, 1] > a0) & (P[:, 1] < a1)
-           & (P[:, 2] < street.ARCADE_H))
-    (sx0, sy0), (sx1, sy1), sh = street.SHELTER
-    sh_ = ((P[:, 0] > sx0) & (P[:, 0] < sx1) & (P[:, 1] > sy0) & (P[:, 1] < sy1)
-           & (P[:, 2] < sh))
-    return arc | sh_
-
-
-#: Changes of 8-bit display value the summary counts: any (1/255), faint (3/255) and plain to
-#: see on a dark background (6/255).
-CHANGE_LEVELS = (1, 3, 6)
-
-
-def streak_visibility(with_streaks: np.ndarray, without: np.ndarray) -> dict:
-    """How much the streak layer changes a picture: the share of pixels whose 8-bit value
-    changes by at least 1, 3 and 6 /255 (in any channel), and the mean and largest change of
-    display value, for the left (open street) and right (arcade side) halves and the whole."""
-    dv = np.abs(np.asarray(with_streaks, np.float64) - np.asarray(without, np.float64)).max(axis=2)
-    w = dv.shape[1]
-    out = {}
-    for name, part in (("all", dv), ("left", dv[:, : w // 2]), ("right", dv[:, w // 2:])):
-        out[name] = {"changed_frac": float((part >= 0.5 / 255).mean()),
-                     "mean_change": float(part.mean()), "max_change": float(part.max())}
-        for n in CHANGE_LEVELS[1:]:
-            out[name][f"changed_{n}_frac"] = float((part >= (n - 0.5) / 255).mean())
-    return out
-
-
-def streak_contrast(scene, with_streaks: np.ndarray, without: np.ndarray, frame: int = 1) -> dict:
-    """What each streak of a frame does to the picture, by the arcade and in the open: at the
-    pixel of each drop's centre, the 8-bit change of display value (largest channel) and the
-    background there (the picture without streaks, Rec. 709 luma of the display values, 0-255),
-    with the drops' E_R, alpha and streak light alpha k E_R (cd/m^2, what the streak adds over
-    a black background); medians per region and the share of drops changing their pixel by
-    >= 3/255. The change is alpha (k E_R - background radiance): a dimmer streak can still show
-    more over a darker background."""
-    from .. import api
-    from ..blender.camera import camera_model
-    scene.frame_set(frame)
-    cam = camera_model(scene)
-    d = api.streaks_for_frame(scene, frame)
-    P = np.asarray(d["positions"], np.float64).reshape(-1, 3)
-    out = {}
-    if not len(P):
-        return out
-    E = np.asarray(d["E_R"], np.float64)
-    A = np.asarray(d["opacity"], np.float64)
-    light = A * np.asarray(d["emission"], np.float64)
-    h, w = without.shape[:2]
-    px, _ = cam.project(P)
-    col = np.clip(np.floor(px[:, 0]).astype(int), 0, w - 1)
-    row = np.clip(np.floor(h - px[:, 1]).astype(int), 0, h - 1)
-    dv = 255.0 * np.abs(np.asarray(with_streaks, np.float64)
-                        - np.asarray(without, np.float64)).max(axis=2)[row, col]
-    bg = 255.0 * (np.asarray(without, np.float64)[row, col] @ np.array([0.2126, 0.7152, 0.0722]))
-    for name, m in (("arcade", _near_arcade(P)), ("open", _in_open(P)),
-                    ("all", np.ones(len(P), bool))):
-        if m.any():
-            out[name] = {"drops": int(m.sum()), "E_R_lux": float(np.median(E[m])),
-                         "alpha": float(np.median(A[m])),
-                         "streak_light_cd_m2": float(np.median(light[m])),
-                         "background_255": float(np.median(bg[m])),
-                         "change_255": float(np.median(dv[m])),
-                         "change_max_255": float(dv[m].max()),
-                         "visible_3_frac": float((dv[m] >= 2.5).mean())}
-    return out
-
-
-def streak_light_figure(scene, base: np.ndarray, path: str, frame: int = 1) -> dict:
-    """A diagnostic picture of what the streaks are lit by: a darkened picture of the frame
-    (the demo passes (a), same camera and frame, as (c) itself is dark), each streak of the
-    frame drawn as a 1-pixel line from its start to its end over the shutter, coloured by its
-    E_R from blue (the frame's dimmest streak) to yellow (its brightest): where the streaks
-    are dim or bright, which the dark composite of (c) shows only faintly."""
-    from .. import api
-    from ..blender.camera import camera_model
-    scene.frame_set(frame)
-    cam = camera_model(scene)
-    d = api.streaks_for_frame(scene, frame)
-    P = np.asarray(d["positions"], np.float64).reshape(-1, 3)
-    V = np.asarray(d["velocities"], np.float64).reshape(-1, 3)
-    E = np.asarray(d["E_R"], np.float64).reshape(-1)
-    T = float(d.get("exposure", 0.0))
-    img = (np.asarray(base, np.float32) * 0.35).copy()
-    h = img.shape[0]
-    out = {"drops": len(P)}
-    if len(P):
-        lo, hi = float(E.min()), float(E.max())
-        v = (E - lo) / (hi - lo) if hi > lo else np.ones_like(E)
-        pa, _ = cam.project(P - 0.5 * T * V)
-        pb, _ = cam.project(P + 0.5 * T * V)
-        # Pixel coordinates from the bottom-left corner -> rows from the top.
-        pa[:, 1] = h - pa[:, 1]
-        pb[:, 1] = h - pb[:, 1]
-        sheet.draw_segments(img, pa, pb, sheet.ramp(v))
-        out.update(E_R_min_lux=lo, E_R_max_lux=hi)
-        label = f"(c) streak light E_R: blue {lo:.0f} to yellow {hi:.0f} lux"
-    else:
-        label = "(c) no streaks in this frame"
-    sheet.draw_text(img, label, 4, 4, (1.0, 1.0, 1.0), scale=1 if img.shape[1] < 320 else 2)
-    sheet.write_png(path, img)
-    return out
-
-
-class _FrameTimer:
-    """render_pre/render_post wall times per frame of an animation render."""
-
-    def __init__(self):
-        import bpy
-        self.times, self._t = {}, None
-        self._h = bpy.app.handlers
-        self._h.render_pre.append(self._pre)
-        self._h.render_post.append(self._post)
-
-    def _pre(self, scene, *_):
-        self._t = (scene.frame_current, time.perf_counter())
-
-    def _post(self, scene, *_):
-        if self._t is not None:
-            self.times[self._t[0]] = time.perf_counter() - self._t[1]
-
-    def close(self):
-        for lst, fn in ((self._h.render_pre, self._pre), (self._h.render_post, self._post)):
-            if fn in lst:
-                lst.remove(fn)
-
-
 # --- The demo ----------------------------------------------------------------------------------
 
 def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> dict:
     """Build the street, render Fig. 5 (a)-(d), the contact sheet and an animation of (c) into
     out_dir, and write summary.json / summary.txt. Returns the summary dict."""
     bpy = ensure_addon()
-    from .. import api
     q = quality or (QUICK if quick else FULL)
     out_dir = os.path.abspath(out_dir)
     os.makedirs(os.path.join(out_dir, "animation_c"), exist_ok=True)
@@ -456,6 +192,34 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
+    info, t_build = _build_scene(scene, q)
+    box = far_building_box(scene, info["camera"])
+    _log(f"street: {info['triangles']} triangles, built in {t_build:.2f} s; "
+         f"{q.resolution[0]}x{q.resolution[1]} px, {q.samples} samples")
+
+    summary = _summary_head(scene, q, info, t_build, box)
+    demo = _Demo(scene, q, out_dir, info, box)
+    _render_cases(demo, summary)
+
+    keys = [k for k, _, _ in CASES]
+    sheet_path = os.path.join(out_dir, "fig5_contact_sheet.png")
+    sheet.write_png(sheet_path, sheet.contact_sheet(
+        [demo.images[k] for k in keys], [demo.cases[k]["caption"] for k in keys], columns=2,
+        scale=1 if q.resolution[0] < 320 else 2))
+    summary["cases"] = {k: demo.cases[k] for k in keys}
+    summary["checks"] = checks(summary)
+    summary["total_s"] = time.perf_counter() - t_all
+    summary["files"] = sorted(os.path.relpath(os.path.join(d, f), out_dir)
+                              for d, _, fs in os.walk(out_dir) for f in fs
+                              if f.endswith(".png"))
+    _write_summary(out_dir, summary)
+    return summary
+
+
+def _build_scene(scene, q: Quality) -> tuple[dict, float]:
+    """The street, the render settings, the sky world and the demo's exposure, at frame 1;
+    (the builder's dict, seconds to build the street)."""
+    from .. import api
     t = time.perf_counter()
     info = street.build_street_scene(scene)
     t_build = time.perf_counter() - t
@@ -468,53 +232,30 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
     # less noise and time than the world's importance map (measured: 3.0 s against 21.5 s at
     # 640x360, 16 samples). An unbiased choice of sampling only; the world is the add-on's.
     scene.world.cycles.sampling_method = "NONE"
-    cam = info["camera"]
     scene.frame_set(1)
-    box = far_building_box(scene, cam)
-    _log(f"street: {info['triangles']} triangles, built in {t_build:.2f} s; "
-         f"{q.resolution[0]}x{q.resolution[1]} px, {q.samples} samples")
+    return info, t_build
 
-    summary = {"quality": asdict(q), "sky_illuminance_lux": SKY_LUX,
-               "lattice_spacing_m": LATTICE_SPACING, "triangles": info["triangles"],
-               "build_s": t_build, "cases": {}, "far_building_box": box,
-               "exposure_ev": DEMO_EXPOSURE_EV,
-               "shutter_s": _shutter_s(scene),
-               "motion_blur_shutter_frames": float(scene.render.motion_blur_shutter),
-               "use_motion_blur": bool(scene.render.use_motion_blur),
-               "view_transform": scene.view_settings.view_transform,
-               "sky_box": sky_box(box)}
-    cases = {key: {"caption": cap, "settings": dict(st)} for key, cap, st in CASES}
-    images = {}
 
-    def render_case(key: str, without=None) -> None:
-        """Render a case; with streaks, also measure what they change against ``without``
-        (the same picture without the streak layer; rendered here if not given and the
-        quality asks for the extra renders)."""
-        case = cases[key]
-        _apply(scene, case["settings"])
-        scene.frame_set(1)
-        case["use_motion_blur"] = bool(scene.render.use_motion_blur)
-        case["shutter_s"] = _shutter_s(scene)
-        if case["settings"]["use_streaks"]:
-            case["drops_frame1"] = _drop_stats(scene, 1)
-        path = os.path.join(out_dir, f"fig5_{key}.png")
-        case["render_s"], case["render_cpu_s"] = _render(scene, path)
-        images[key] = img = load_png(path)
-        case.update(image_stats(img, box))
-        if case["settings"]["use_streaks"] and without is None and q.timing_renders:
-            without = _render_without_streaks(
-                scene, os.path.join(out_dir, f"_no_streaks_{key}.png"))
-        if case["settings"]["use_streaks"] and without is not None:
-            case["streak_visibility"] = streak_visibility(img, without)
-            case["streak_contrast"] = streak_contrast(scene, img, without)
-        case["probes_lux"] = _probe_lux(scene, info["probes"])
-        case["open_sky_lux"] = _open_sky_lux(scene)
-        _log(f"{case['caption']}: {case['render_s']:.1f} s, mean luminance "
-             f"{case['mean_luminance']:.4f}, far building {case.get('far_mean', 0):.4f}, "
-             f"sky {case.get('sky_mean', 0):.4f}")
+def _summary_head(scene, q: Quality, info: dict, t_build: float, box) -> dict:
+    """The summary's settings of the run, before any case is rendered."""
+    return {"quality": asdict(q), "sky_illuminance_lux": SKY_LUX,
+            "lattice_spacing_m": LATTICE_SPACING, "triangles": info["triangles"],
+            "build_s": t_build, "cases": {}, "far_building_box": box,
+            "exposure_ev": DEMO_EXPOSURE_EV,
+            "shutter_s": _shutter_s(scene),
+            "motion_blur_shutter_frames": float(scene.render.motion_blur_shutter),
+            "use_motion_blur": bool(scene.render.use_motion_blur),
+            "view_transform": scene.view_settings.view_transform,
+            "sky_box": sky_box(box)}
 
+
+def _render_cases(demo: _Demo, summary: dict) -> None:
+    """(a), then (c) with its map, haze and streaks, its streak-light figure and animation,
+    then (b) and (d) (its own bake), in the order of the module's docstring."""
+    from .. import api
+    scene, q, out_dir, cases = demo.scene, demo.q, demo.out_dir, demo.cases
     # (a) is the background alone: no haze node, no streak layer yet.
-    render_case("a")
+    demo.render_case("a")
     _apply(scene, cases["c"]["settings"])
     summary["bake"] = cases["c"]["bake"] = _bake(scene)
     api.build_haze(scene)
@@ -528,93 +269,58 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
     _streak_layer_quality(scene)
     # (c)'s reference for what the streaks change is rendered after build_streaks, like (b)'s
     # and (d)'s (build_streaks raises the transparent bounces, which moves the 1/255 noise).
-    render_case("c")
+    demo.render_case("c")
     summary["streak_light_figure"] = streak_light_figure(
-        scene, images["a"], os.path.join(out_dir, "fig5_c_streak_light.png"))
+        scene, demo.images["a"], os.path.join(out_dir, "fig5_c_streak_light.png"))
     summary["frame_costs"] = _frame_costs(scene, cases, t_haze)
     summary["animation"] = _animation(scene, out_dir, q)
-    render_case("b")                      # conventional: no map needed
+    demo.render_case("b")                 # conventional: no map needed
     _apply(scene, cases["d"]["settings"])
     cases["d"]["bake"] = _bake(scene)
-    render_case("d")
+    demo.render_case("d")
 
-    keys = [k for k, _, _ in CASES]
-    sheet_path = os.path.join(out_dir, "fig5_contact_sheet.png")
-    sheet.write_png(sheet_path, sheet.contact_sheet(
-        [images[k] for k in keys], [cases[k]["caption"] for k in keys], columns=2,
-        scale=1 if q.resolution[0] < 320 else 2))
-    summary["cases"] = {k: cases[k] for k in keys}
-    summary["checks"] = checks(summary)
-    summary["total_s"] = time.perf_counter() - t_all
-    summary["files"] = sorted(os.path.relpath(os.path.join(d, f), out_dir)
-                              for d, _, fs in os.walk(out_dir) for f in fs
-                              if f.endswith(".png"))
-    _write_summary(out_dir, summary)
-    return summary
+
+class _Demo:
+    """One run: the scene, quality, output folder, the street's dict, the far building's box,
+    and per case its results (``cases``) and picture (``images``)."""
+
+    def __init__(self, scene, q: Quality, out_dir: str, info: dict, box):
+        self.scene, self.q, self.out_dir, self.info, self.box = scene, q, out_dir, info, box
+        self.cases = {key: {"caption": cap, "settings": dict(st)} for key, cap, st in CASES}
+        self.images = {}
+
+    def render_case(self, key: str, without=None) -> None:
+        """Render a case; with streaks, also measure what they change against ``without``
+        (the same picture without the streak layer; rendered here if not given and the
+        quality asks for the extra renders)."""
+        scene, out_dir, case = self.scene, self.out_dir, self.cases[key]
+        _apply(scene, case["settings"])
+        scene.frame_set(1)
+        case["use_motion_blur"] = bool(scene.render.use_motion_blur)
+        case["shutter_s"] = _shutter_s(scene)
+        if case["settings"]["use_streaks"]:
+            case["drops_frame1"] = _drop_stats(scene, 1)
+        path = os.path.join(out_dir, f"fig5_{key}.png")
+        case["render_s"], case["render_cpu_s"] = _render(scene, path)
+        self.images[key] = img = load_png(path)
+        case.update(image_stats(img, self.box))
+        if case["settings"]["use_streaks"] and without is None and self.q.timing_renders:
+            without = _render_without_streaks(
+                scene, os.path.join(out_dir, f"_no_streaks_{key}.png"))
+        if case["settings"]["use_streaks"] and without is not None:
+            case["streak_visibility"] = streak_visibility(img, without)
+            case["streak_contrast"] = streak_contrast(scene, img, without)
+        case["probes_lux"] = _probe_lux(scene, self.info["probes"])
+        case["open_sky_lux"] = _open_sky_lux(scene)
+        _log(f"{case['caption']}: {case['render_s']:.1f} s, mean luminance "
+             f"{case['mean_luminance']:.4f}, far building {case.get('far_mean', 0):.4f}, "
+             f"sky {case.get('sky_mean', 0):.4f}")
 
 
 def _shutter_s(scene) -> float:
     """The shutter time (s) the streak layer reads from the scene (blender/streaks.py)."""
     from ..blender import streaks as streaks_mod
     return streaks_mod.exposure(scene)
-
-
-def _render_without_streaks(scene, path: str) -> np.ndarray:
-    """The current case rendered with the streak layer emptied (use_streaks off), the
-    reference for what the streaks change; the file is removed, the pixels returned."""
-    from ..blender import streaks as streaks_mod
-    scene.rain.use_streaks = False
-    try:
-        streaks_mod.update(scene)
-        _render(scene, path)
-        img = load_png(path)
-        os.remove(path)
-    finally:
-        scene.rain.use_streaks = True
-        streaks_mod.update(scene)
-    return img
-
-
-def _streak_layer_quality(scene) -> None:
-    """No denoiser on the streak layer: OIDN would smooth away one-pixel streaks (the layer
-    is emission over holdout and has no path-tracing noise to remove)."""
-    from ..blender import streaks as streaks_mod
-    vl = scene.view_layers.get(streaks_mod.VIEW_LAYER)
-    if vl is not None and hasattr(vl, "cycles"):
-        vl.cycles.use_denoising = False
-
-
-def checks(s: dict) -> dict:
-    """What Fig. 5 should show, as numbers from this run."""
-    c, d, a = s["cases"]["c"], s["cases"]["d"], s["cases"]["a"]
-    out = {"c_darker_than_d": c["mean_luminance"] < d["mean_luminance"]}
-    if "far_window_contrast" in a:
-        out["far_window_contrast_c_over_a"] = c["far_window_contrast"] / max(
-            a["far_window_contrast"], 1e-12)
-        out["far_window_contrast_d_over_a"] = d["far_window_contrast"] / max(
-            a["far_window_contrast"], 1e-12)
-        # RMS contrast (std / mean): the fading by the haze alone, not the darker light
-        out["far_rms_contrast_c_over_a"] = c["far_rms_contrast"] / max(
-            a["far_rms_contrast"], 1e-12)
-        out["far_rms_contrast_d_over_a"] = d["far_rms_contrast"] / max(
-            a["far_rms_contrast"], 1e-12)
-    for k in "bcd":
-        out[f"mean_luminance_{k}_over_a"] = s["cases"][k]["mean_luminance"] / max(
-            a["mean_luminance"], 1e-12)
-    dc = c.get("drops_frame1", {})
-    out["drops_under_cover_c"] = dc.get("drops_under_cover")
-    if "E_R_near_arcade_lux" in dc and "E_R_open_lux" in dc:
-        out["E_R_arcade_over_open_c"] = dc["E_R_near_arcade_lux"] / dc["E_R_open_lux"]
-    out["motion_blur_off"] = not any(s["cases"][k].get("use_motion_blur", False) for k in "abcd")
-    for k in "bcd":
-        sv = s["cases"][k].get("streak_visibility")
-        if sv:
-            out[f"streaks_{k}_changed_3_frac"] = sv["all"]["changed_3_frac"]
-    sc = c.get("streak_contrast", {})
-    if "arcade" in sc and "open" in sc:
-        out["streak_light_arcade_over_open_c"] = (sc["arcade"]["streak_light_cd_m2"]
-                                                  / max(sc["open"]["streak_light_cd_m2"], 1e-12))
-    return out
 
 
 def _bake(scene) -> dict:
@@ -669,132 +375,3 @@ def _frame_costs(scene, cases: dict, t_haze: tuple[float, float] | None) -> dict
         out["streaks_s"] = c["render_s"] - t_haze[0]
         out["streaks_cpu_s"] = c["render_cpu_s"] - t_haze[1]
     return out
-
-
-def _animation(scene, out_dir: str, q: Quality) -> dict:
-    import bpy
-    f0 = scene.frame_start
-    f1 = f0 + q.anim_frames - 1
-    keep = (scene.frame_start, scene.frame_end, scene.render.filepath)
-    drops = [_drop_stats(scene, f) for f in range(f0, f1 + 1)]
-    scene.frame_start, scene.frame_end = f0, f1
-    scene.render.filepath = os.path.join(out_dir, "animation_c", "c_####")
-    timer = _FrameTimer()
-    t = time.perf_counter()
-    try:
-        bpy.ops.render.render(animation=True)
-    finally:
-        timer.close()
-        scene.frame_start, scene.frame_end, scene.render.filepath = keep
-    total = time.perf_counter() - t
-    return {"frames": [f0, f1], "total_s": total,
-            "frame_s": {str(k): v for k, v in sorted(timer.times.items())},
-            "drops": drops}
-
-
-def _write_summary(out_dir: str, s: dict) -> None:
-    with open(os.path.join(out_dir, "summary.json"), "w") as f:
-        json.dump(s, f, indent=2, default=float)
-    text = format_summary(s)
-    with open(os.path.join(out_dir, "summary.txt"), "w") as f:
-        f.write(text)
-    print(text, flush=True)
-
-
-def format_summary(s: dict) -> str:
-    """The summary as text (also printed)."""
-    nan = float("nan")
-    L = []
-    q = s["quality"]
-    L.append(f"Ambient Rain - Fig. 5 demo ({q['resolution'][0]}x{q['resolution'][1]} px, "
-             f"{q['samples']} samples{', OIDN' if q['denoise'] else ''}, Cycles CPU)")
-    L.append(f"street: {s['triangles']} triangles; sky {s['sky_illuminance_lux']:g} lux; "
-             f"total {s.get('total_s', nan):.1f} s")
-    for key, c in s["cases"].items():
-        b = c.get("bake")
-        if b:
-            if b.get("kind") == "adaptive":
-                grid = (f"adaptive map, cells {b.get('root_cell', nan):.2f} down to "
-                        f"{b.get('min_cell', nan):.2f} m")
-            else:
-                grid = (f"lattice {'x'.join(map(str, b['lattice']))} at "
-                        f"{b['spacing_m'][0]:g} m")
-            L.append(f"bake for ({key}): {b['time_s']:.2f} s, {grid} "
-                     f"({b.get('points')} points x {b.get('directions')} directions), error "
-                     f"estimate {100 * b.get('error_rms', nan):.2f}% of E RMS"
-                     + (f"; exact near walls: {b.get('hard_leaves')} cells, "
-                        f"{100 * b.get('hard_fraction', nan):.0f}% of the region's points cast "
-                        "directly" if b.get("exact") else ""))
-    L.append("images (mean luminance of the picture; far building: mean, window contrast; "
-             "sky above it):")
-    for key, c in s["cases"].items():
-        L.append(f"  {c['caption']}")
-        L.append(f"     render {c['render_s']:.1f} s ({c.get('render_cpu_s', nan):.1f} s CPU), "
-                 f"mean {c['mean_luminance']:.4f}; far building {c.get('far_mean', nan):.4f}, "
-                 f"{c.get('far_window_contrast', nan):.4f}; sky {c.get('sky_mean', nan):.4f}")
-        d = c.get("drops_frame1")
-        if d:
-            extra = ""
-            if "E_R_near_arcade_lux" in d and "E_R_open_lux" in d:
-                extra = (f"; median E_R by the arcade {d['E_R_near_arcade_lux']:.0f} lux, "
-                         f"open street {d['E_R_open_lux']:.0f} lux")
-            L.append(f"     drops at frame 1: {d['drops']} ({d.get('drops_under_cover', 0)} "
-                     f"under a roof){extra}")
-            if "alpha_median" in d:
-                L.append(f"     streaks: T = 1/{1.0 / max(d['exposure_s'], 1e-12):.0f} s, "
-                         f"median width {d.get('width_px_median', nan):.2f} px, length "
-                         f"{d.get('length_px_median', nan):.1f} px, alpha "
-                         f"{d['alpha_median']:.3f} (max {d['alpha_max']:.3f}), drops up to "
-                         f"{d.get('depth_max_m', nan):.1f} m away")
-    fc = s.get("frame_costs")
-    if fc and "haze_s" in fc:
-        L.append(f"per frame (wall / CPU s): background {fc['background_s']:.2f} / "
-                 f"{fc['background_cpu_s']:.2f}, haze {fc['haze_s']:+.2f} / "
-                 f"{fc['haze_cpu_s']:+.2f}, streaks {fc['streaks_s']:+.2f} / "
-                 f"{fc['streaks_cpu_s']:+.2f}; drop generation "
-                 f"{fc['streak_generation_s'] * 1000:.1f} ms")
-    a = s.get("animation")
-    if a:
-        n = [d["drops"] for d in a["drops"]]
-        ft = list(a["frame_s"].values())
-        L.append(f"animation of (c): frames {a['frames'][0]}-{a['frames'][1]}, "
-                 f"{np.mean(ft) if ft else nan:.2f} s per frame, drops per frame "
-                 f"{min(n) if n else 0}-{max(n) if n else 0}")
-    L.append(f"one film exposure for all four: {s.get('exposure_ev', nan):+g} EV "
-             f"({s.get('view_transform', '?')})")
-    L.append(f"shutter {s.get('shutter_s', nan) * 1000:.2f} ms = 1/"
-             f"{1.0 / max(s.get('shutter_s', nan), 1e-12):.0f} s "
-             f"(motion_blur_shutter {s.get('motion_blur_shutter_frames', nan):.3f} frames; "
-             f"Cycles motion blur {'on' if s.get('use_motion_blur') else 'off'}: the shutter "
-             "sets only the streaks' exposure)")
-    for key, c in s["cases"].items():
-        sv = c.get("streak_visibility")
-        if not sv:
-            continue
-        lv = "/".join(str(n) for n in CHANGE_LEVELS)
-        L.append(f"streak layer in ({key}): pixels of the 8-bit PNG it changes by >= {lv}/255: "
-                 + "; ".join(
-                     f"{k} " + "/".join(f"{100 * sv[k][f]:.2f}" for f in
-                                        ("changed_frac", "changed_3_frac", "changed_6_frac"))
-                     + f"% (max {255 * sv[k]['max_change']:.0f})"
-                     for k in ("all", "left", "right")))
-        sc = c.get("streak_contrast", {})
-        parts = []
-        for reg, label in (("arcade", "by the arcade"), ("open", "open street")):
-            r = sc.get(reg)
-            if r:
-                parts.append(f"{label}: {r['drops']} drops, E_R {r['E_R_lux']:.0f} lux, alpha "
-                             f"{r['alpha']:.3f}, streak light {r['streak_light_cd_m2']:.1f} "
-                             f"cd/m2, background {r['background_255']:.0f}/255, change "
-                             f"{r['change_255']:.1f}/255 (max {r['change_max_255']:.0f}, "
-                             f"{100 * r['visible_3_frac']:.0f}% >= 3)")
-        if parts:
-            L.append("     at each drop's pixel, medians: " + "; ".join(parts))
-    L.append("open-sky E_h at 1.6 m (world of PHYSICAL, map, streaks) / sky_illuminance: "
-             + ", ".join(f"({k}) {c['open_sky_lux'] / s['sky_illuminance_lux']:.3f}"
-                         for k, c in s["cases"].items() if "open_sky_lux" in c))
-    ch = s.get("checks", {})
-    if ch:
-        L.append("checks: " + ", ".join(f"{k} = {v:.3f}" if isinstance(v, float) else f"{k} = {v}"
-                                        for k, v in ch.items()))
-    return "\n".join(L) + "\n"
