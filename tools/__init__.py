@@ -1,0 +1,2 @@
+"""Developer tools run from the repository root (``python -m tools.<name>``); not part of the
+extension."""
