@@ -27,7 +27,14 @@ def _imports(name: str, path: str, known: set[str]) -> set[str]:
     is_pkg = path.endswith("__init__.py")
     base = name.split(".") if is_pkg else name.split(".")[:-1]
     found = set()
-    for node in ast.walk(ast.parse(open(path, encoding="utf-8").read())):
+    tree = ast.parse(open(path, encoding="utf-8").read())
+    # imports under `if TYPE_CHECKING:` never run: they are no edge of the import graph
+    typing_only = {id(n) for b in ast.walk(tree) if isinstance(b, ast.If)
+                   and getattr(b.test, "id", getattr(b.test, "attr", "")) == "TYPE_CHECKING"
+                   for s in b.body for n in ast.walk(s)}
+    for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
         if isinstance(node, ast.Import):
             targets = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):

@@ -15,8 +15,9 @@ import time
 
 import numpy as np
 
-from ..physics.adaptive_map import (AdaptiveMap, PointReply, SurfaceReply, SurfaceRequest,
-                                    check_size, refine_iter)
+from ..physics.adaptive_lattice import check_size
+from ..physics.adaptive_map import AdaptiveMap
+from ..physics.adaptive_refine import PointReply, SurfaceReply, SurfaceRequest, refine_iter
 from ..physics.directions import overcast_directions
 from ..physics.errors import RainError
 from ..physics.illuminance import illuminance

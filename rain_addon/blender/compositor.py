@@ -44,8 +44,8 @@ import numpy as np
 from ..physics import haze as hz
 from ..log import LOG
 from ..physics.errors import RainError
-from . import camera, keys, map_store
-from .nodes import math_node
+from . import camera, keys, map_store, streak_slot
+from .nodes import math_node, role_node
 from .settings import params_from_scene
 from .sky_light import sky_illuminance
 
@@ -120,12 +120,6 @@ def _build_group(ng) -> None:
 
 
 # --- Finding the add-on's nodes -------------------------------------------------------------------
-
-def role_node(tree, role: str):
-    if tree is None:
-        return None
-    return next((n for n in tree.nodes if n.get(keys.ROLE) == role), None)
-
 
 def haze_node(scene):
     """The haze group node in the scene's compositor tree, or None."""
@@ -337,7 +331,7 @@ def remove_haze(scene) -> None:
     node = haze_node(scene)
     if node is None:
         return
-    set_streak_layer(scene, None)
+    streak_slot.remove_slot(scene, tree)
     _clear_track(tree, node)
     rl = tree.nodes.get(node.get("rlayers", ""))
     vl = scene.view_layers.get(node.get("view_layer", ""))

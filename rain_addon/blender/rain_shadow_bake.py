@@ -26,6 +26,10 @@ _SHADOW_CACHE: dict = {}
 _BAKE_COUNT = itertools.count()
 
 
+def clear_cache() -> None:
+    _SHADOW_CACHE.clear()
+
+
 def load_shadow(scene) -> RainShadowSet | None:
     """The scene's rain-shadow maps (kept in memory between frames until the next bake)."""
     d = scene.get(keys.RAINSHADOW)

@@ -40,6 +40,7 @@ from ..physics.sky import open_sky_illuminance
 from . import camera as cam_mod
 from . import keys, map_store
 from .bake_common import near_box, near_region_bounds
+from . import rain_shadow_bake
 from .rain_shadow_bake import bake_shadow, load_shadow, shadow_for, shadow_status  # noqa: F401
 from .settings import params_from_scene
 from .streak_layer import (HOLDOUT_COLLECTION, TRANSPARENT_BOUNCES, VIEW_LAYER,  # noqa: F401
@@ -364,7 +365,7 @@ def _on_load_or_render(*_args) -> None:
     """A loaded file or a starting render: write the next frame whatever was written before."""
     _WRITTEN.clear()
     _BUFFERS.clear()
-    _SHADOW_CACHE.clear()
+    rain_shadow_bake.clear_cache()
 
 
 @bpy.app.handlers.persistent
@@ -430,4 +431,4 @@ def unregister() -> None:
     handlers.remove_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update)
     _WRITTEN.clear()
     _BUFFERS.clear()
-    _SHADOW_CACHE.clear()
+    rain_shadow_bake.clear_cache()

@@ -33,8 +33,6 @@ import numpy as np
 from .adaptive_finalize import cut_edges, finalize  # noqa: F401
 from .adaptive_lattice import (_C8, _CORNER27, _NEW27, _P27, _find, _Keys,  # noqa: F401
                                cell_indicator, check_size, plan)
-from .adaptive_refine import (PointReply, PointRequest, PointStore, RefineOptions,  # noqa: F401
-                              SurfaceReply, SurfaceRequest, refine_iter)
 from .errors import RainError
 
 

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from rain_addon.physics.adaptive_map import (AdaptiveMap, PointReply, SurfaceReply,
-                                             SurfaceRequest, cell_indicator, refine_iter)
+from rain_addon.physics.adaptive_lattice import cell_indicator
+from rain_addon.physics.adaptive_map import AdaptiveMap
+from rain_addon.physics.adaptive_refine import PointReply, SurfaceReply, SurfaceRequest, refine_iter
 from rain_addon.physics.errors import RainError
 
 LO, HI = (-5.0, -4.0, 0.0), (15.0, 4.0, 10.0)
