@@ -11,9 +11,9 @@ A preset file looks like::
     [settings]
     rain_rate = 25.0              # keys are Scene.rain / RainParams field names
 
-Every key and value is checked against the RainParams fields, ``params._LIMITS`` and
-``params._CHOICES``; a bad file raises RainError naming the file and the key, and a caller
-applies nothing then.
+Every key and value is checked against the schema in ``settings_table`` (the RainParams
+fields: kind, limits in float32 as the properties store them, choices); a bad file raises
+RainError naming the file and the key, and a caller applies nothing then.
 """
 
 from __future__ import annotations
@@ -24,17 +24,15 @@ import os
 import re
 import tomllib
 
+from . import settings_table as st
 from .errors import RainError
-from .params import _CHOICES, _LIMITS, RainParams
+from .params import RainParams
 
 KINDS = ("rain", "sky", "full")
 _HEADER_KEYS = {"name": True, "description": False, "kind": True, "source": False}
-_FIELDS = {f.name: f for f in dataclasses.fields(RainParams)}
-#: Fields whose value must be an integer (the rest of the numeric fields take int or float).
-_INT_FIELDS = {"direction_count", "seed", "max_lattice_points", "drop_budget"}
-_BOOL_FIELDS = {f for f, d in _FIELDS.items() if d.type in (bool, "bool")}
-#: Limits of fields that params._LIMITS does not bound (an IntProperty's range).
-_EXTRA_LIMITS = {"seed": (0, 2**31 - 1, "")}
+#: The keys a [settings] table may hold: the RainParams fields, from the settings table.
+_FIELDS = {s.name: s for s in st.PARAMS}
+_NUMBER_WORDS = {2: "two", 3: "three"}
 
 #: The keys a saved preset of each kind holds (a "full" preset holds every field).
 KIND_KEYS = {
@@ -81,34 +79,37 @@ def validate_settings(settings: dict, where: str = "preset") -> dict:
 
 
 def _check_value(key: str, v, where: str):
-    if key not in _FIELDS:
+    s = _FIELDS.get(key)
+    if s is None:
         raise RainError(f"{where}: unknown setting '{key}' (known: {', '.join(sorted(_FIELDS))})")
-    if key == "wind":
-        if (not isinstance(v, (list, tuple)) or len(v) != 2
+    lo, hi = st.limits(s)
+    if s.kind == "vector":
+        if (not isinstance(v, (list, tuple)) or len(v) != s.size
                 or not all(_is_number(w) for w in v)):
-            raise RainError(f"{where}: 'wind' must be a list of two numbers in m/s, got {v!r}")
+            raise RainError(f"{where}: '{key}' must be a list of "
+                            f"{_NUMBER_WORDS.get(s.size, s.size)} numbers{_in(s.unit)}, got {v!r}")
         w = tuple(float(x) for x in v)
-        if not all(math.isfinite(x) and abs(x) <= 100 for x in w):
-            raise RainError(f"{where}: 'wind' = {list(w)} m/s must be within ±100 m/s")
+        if not all(math.isfinite(x) and st.in_range(s, x) for x in w):
+            raise RainError(f"{where}: '{key}' = {list(w)}{_unit(s.unit)} must be within "
+                            f"[{lo}, {hi}]")
         return w
-    if key in _BOOL_FIELDS:
+    if s.kind == "bool":
         if not isinstance(v, bool):
             raise RainError(f"{where}: '{key}' must be true or false, got {v!r}")
         return v
-    if key in _CHOICES:
-        if v not in _CHOICES[key]:
-            raise RainError(f"{where}: '{key}' must be one of {', '.join(_CHOICES[key])}, "
+    if s.kind == "enum":
+        if v not in s.choice_ids:
+            raise RainError(f"{where}: '{key}' must be one of {', '.join(s.choice_ids)}, "
                             f"got {v!r}")
         return v
-    lo, hi, unit = _LIMITS.get(key) or _EXTRA_LIMITS[key]
-    if key in _INT_FIELDS:
+    if s.kind == "int":
         if not isinstance(v, int) or isinstance(v, bool):
             raise RainError(f"{where}: '{key}' must be an integer, got {v!r}")
     elif not _is_number(v):
-        raise RainError(f"{where}: '{key}' must be a number{_unit(unit)}, got {v!r}")
-    if not math.isfinite(v) or not lo <= v <= hi:
-        raise RainError(f"{where}: '{key}' = {v}{_unit(unit)} is out of range [{lo}, {hi}]")
-    return int(v) if key in _INT_FIELDS else float(v)
+        raise RainError(f"{where}: '{key}' must be a number{_unit(s.unit)}, got {v!r}")
+    if not math.isfinite(v) or not st.in_range(s, v):
+        raise RainError(f"{where}: '{key}' = {v}{_unit(s.unit)} is out of range [{lo}, {hi}]")
+    return int(v) if s.kind == "int" else float(v)
 
 
 def _is_number(v) -> bool:
@@ -117,6 +118,10 @@ def _is_number(v) -> bool:
 
 def _unit(unit: str) -> str:
     return f" {unit}" if unit else ""
+
+
+def _in(unit: str) -> str:
+    return f" in {unit}" if unit else ""
 
 
 def parse_preset(text: str, where: str = "preset", path: str = "") -> Preset:
@@ -169,9 +174,12 @@ def load_preset(path: str) -> Preset:
 
 
 def merged_params(base: RainParams, preset: Preset) -> RainParams:
-    """``base`` with the preset's settings, validated as a whole (e.g. drop sizes in order)."""
+    """``base`` with the preset's settings, validated as a whole (e.g. drop sizes in order),
+    also as Scene.rain will hold it (float32: two drop sizes one float32 apart become equal)."""
     try:
-        return dataclasses.replace(base, **preset.settings)
+        merged = dataclasses.replace(base, **preset.settings)
+        RainParams(**{s.name: st.stored(s, getattr(merged, s.name)) for s in st.PARAMS})
+        return merged
     except RainError as e:
         raise RainError(f"{os.path.basename(preset.path) or preset.name}: {e}") from None
 
