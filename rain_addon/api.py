@@ -34,22 +34,8 @@ def _scene(scene):
 
 def params_from_scene(scene=None) -> RainParams:
     """Scene.rain as a validated RainParams (raises RainError on NaN or out-of-range values)."""
-    s = _scene(scene).rain
-    return RainParams(
-        rain_rate=s.rain_rate, sky_illuminance=s.sky_illuminance, sky_reference=s.sky_reference,
-        aerosol_extinction=s.aerosol_extinction, extinction_model=s.extinction_model,
-        extinction_a=s.extinction_a, extinction_b=s.extinction_b,
-        extinction_linear=s.extinction_linear, cloud_base_model=s.cloud_base_model,
-        cloud_base_height=s.cloud_base_height, ground_level=s.ground_level,
-        ground_albedo=s.ground_albedo, wind=tuple(float(w) for w in s.wind),
-        lattice_spacing=s.lattice_spacing, direction_count=s.direction_count, seed=s.seed,
-        map_mode=s.map_mode, map_exact=bool(s.map_exact),
-        max_lattice_points=s.max_lattice_points, max_bake_minutes=s.max_bake_minutes,
-        drop_reflectance=s.drop_reflectance,
-        drop_k=s.drop_k, drop_min_diameter=s.drop_min_diameter,
-        drop_max_diameter=s.drop_max_diameter, drop_budget=s.drop_budget,
-        streak_light=s.streak_light, method=s.method,
-    )
+    from .blender import settings
+    return settings.params_from_scene(_scene(scene))
 
 
 def occluder(scene=None):

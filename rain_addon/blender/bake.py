@@ -191,12 +191,12 @@ def load_map(scene) -> AmbientMap | None:
     if hit is not None and hit[0] == ident:
         return hit[1]
     if d.get("kind") == "adaptive":
-        from .. import api
+        from . import settings
         from ..physics.adaptive_map import AdaptiveMap
         from .bake_adaptive import attach_scene_exact
         amap = AdaptiveMap.from_dict(d)
         try:
-            attach_scene_exact(amap, scene, api.params_from_scene(scene))
+            attach_scene_exact(amap, scene, settings.params_from_scene(scene))
         except RainError:
             pass  # settings typed wrong: the panel says so; the interpolant still reads
     else:

@@ -9,7 +9,7 @@ evaluates physics/haze.py's formula in float32:
 
 Inputs Image, Alpha, Depth come from Render Layers; Sigma (1/scene unit), Airlight (Blender
 radiance) and Background Depth are values on the group node, updated without a rebuild: by
-settings.UPDATE_HOOKS when a setting changes and by handlers.MAP_HOOKS when a map is baked. For
+settings.HOOKS['haze'] when a setting changes and by handlers.MAP_HOOKS when a map is baked. For
 an animated camera the Airlight and Background Depth follow it frame by frame as LINEAR
 keyframes on the node's inputs, one per frame of the scene's range, written on each update
 (the camera is stepped through the frames under camera.frames_sampled). Not a frame handler:
@@ -208,8 +208,8 @@ def haze_values(scene, track: bool = True) -> dict:
     unit_settings.scale_length), 'airlight', 'background_depth' and 'E_hv' at the current frame,
     and for an animated camera (with track=True) 'frames' with per-frame 'airlight_track' and
     'background_track'. Raises RainError for invalid settings or a missing camera."""
-    from .. import api
-    p = api.params_from_scene(scene)
+    from . import settings
+    p = settings.params_from_scene(scene)
     cam = scene.camera
     if cam is None or cam.type != "CAMERA":
         raise RainError("the haze needs a scene camera (its position sets the airlight)")
@@ -562,7 +562,7 @@ def _drop_hook(lst) -> None:
 
 def register() -> None:
     from . import handlers, settings
-    for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
+    for lst in (settings.HOOKS["haze"], handlers.MAP_HOOKS):
         _drop_hook(lst)
         lst.append(_hook)
     handlers.add_handler(bpy.app.handlers.render_pre, _on_render_pre)
@@ -571,7 +571,7 @@ def register() -> None:
 
 def unregister() -> None:
     from . import handlers, settings
-    for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
+    for lst in (settings.HOOKS["haze"], handlers.MAP_HOOKS):
         _drop_hook(lst)
     handlers.remove_handler(bpy.app.handlers.render_pre, _on_render_pre)
     handlers.remove_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph)

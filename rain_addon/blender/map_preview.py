@@ -18,6 +18,7 @@ from .. import api
 from ..physics.errors import RainError
 from ..physics.sky import open_sky_illuminance
 from . import camera as cam_mod
+from . import settings
 from .geometry import OWNED_KEY, _is_own
 
 PREVIEW_NAME = "Rain Map Preview"
@@ -48,7 +49,7 @@ def open_fraction(scene, P: np.ndarray, E: np.ndarray) -> np.ndarray:
     """E as a fraction of the unobstructed sky's E at the same height (1: open sky, 0: sky
     fully blocked): rain dims even the open sky, so E / E_soc alone would look uniformly dark."""
     try:
-        open_E = open_sky_illuminance(P[:, 2], api.params_from_scene(scene))
+        open_E = open_sky_illuminance(P[:, 2], settings.params_from_scene(scene))
     except RainError:
         open_E = np.full(len(E), max(float(np.max(E, initial=0.0)), 1e-9))
     return E / np.maximum(open_E, 1e-9)

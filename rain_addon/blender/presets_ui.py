@@ -81,15 +81,9 @@ def apply_preset(scene, ref) -> pr.Preset:
     merged = pr.merged_params(base, p)
     from . import settings as st
     s = scene.rain
-    hooks = list(st.UPDATE_HOOKS)
-    st.UPDATE_HOOKS.clear()   # one update of haze/streaks after all values, not one per value
-    try:
+    with st.batched_updates():  # one update of haze/streaks after all values, not one per value
         for k in p.settings:
             setattr(s, k, getattr(merged, k))
-    finally:
-        st.UPDATE_HOOKS[:] = hooks + [h for h in st.UPDATE_HOOKS if h not in hooks]
-    for hook in hooks:
-        hook(scene)
     return p
 
 

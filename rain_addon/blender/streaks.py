@@ -237,11 +237,11 @@ def shadow_for(scene, p, cam=None, depsgraph=None) -> RainShadowSet:
 
 def shadow_status(scene) -> str:
     """'missing', 'fresh' or 'stale' (fall directions or geometry changed since the bake)."""
-    from .. import api
+    from . import settings
     sh = load_shadow(scene)
     if sh is None:
         return "missing"
-    if not sh.matches(*_shadow_classes(api.params_from_scene(scene))):
+    if not sh.matches(*_shadow_classes(settings.params_from_scene(scene))):
         return "stale"
     V, T = scene_triangles(scene)
     return "fresh" if sh.info.get("geometry_digest") == geometry_digest(V, T) else "stale"
@@ -265,8 +265,9 @@ def _sky_sampler(p, step: float = 0.25):
 
 def _layer(scene, frame, depsgraph=None, cam=None) -> dict:
     from .. import api
+    from . import settings
     t0 = time.perf_counter()
-    p = api.params_from_scene(scene)
+    p = settings.params_from_scene(scene)
     cam = cam or _camera_model(scene, depsgraph)
     sh = shadow_for(scene, p, cam, depsgraph)
     amap = api.ambient_map(scene) if p.method == "PHYSICAL" else None
@@ -582,8 +583,8 @@ def build_streaks(scene):
     scene as holdout, compositor slot, rain-shadow map; then draw the current frame.
     Returns the streak object. Raises RainError (before changing anything) on bad settings or
     a missing or non-perspective camera."""
-    from .. import api
-    p = api.params_from_scene(scene)
+    from . import settings
+    p = settings.params_from_scene(scene)
     cam = _camera_model(scene)
     from .bake import near_region_bounds
     lo, hi = near_region_bounds(scene, p)
@@ -712,8 +713,8 @@ def _map_hook(scene) -> None:
     try:
         sh = load_shadow(scene)
         if sh is not None and shadow_status(scene) == "stale":
-            from .. import api
-            p = api.params_from_scene(scene)
+            from . import settings
+            p = settings.params_from_scene(scene)
             bake_shadow(scene, p, (np.asarray(sh.info["bounds_min"]),
                                    np.asarray(sh.info["bounds_max"])), parallel=True)
         update(scene)
@@ -730,7 +731,7 @@ def _drop_hook(lst, hook) -> None:
 
 def register() -> None:
     from . import handlers, settings
-    for lst, hook in ((settings.UPDATE_HOOKS, _hook), (handlers.MAP_HOOKS, _map_hook)):
+    for lst, hook in ((settings.HOOKS["streaks"], _hook), (handlers.MAP_HOOKS, _map_hook)):
         _drop_hook(lst, hook)
         lst.append(hook)
     handlers.add_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
@@ -741,7 +742,7 @@ def register() -> None:
 
 def unregister() -> None:
     from . import handlers, settings
-    for lst, hook in ((settings.UPDATE_HOOKS, _hook), (handlers.MAP_HOOKS, _map_hook)):
+    for lst, hook in ((settings.HOOKS["streaks"], _hook), (handlers.MAP_HOOKS, _map_hook)):
         _drop_hook(lst, hook)
     handlers.remove_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
     handlers.remove_handler(bpy.app.handlers.load_post, _on_load_or_render)

@@ -27,7 +27,7 @@ view ray's direction pointing away from the camera into the sky (Geometry > Inco
 other way; the sign is checked by tests/blender/test_world.py).
 
 The three values (horizon radiance L_h/110, optical depth sigma H, ground radiance) are Value
-nodes updated by settings.UPDATE_HOOKS (sky illuminance, albedo, rain rate, aerosol, extinction
+nodes updated by settings.HOOKS['world'] (sky illuminance, albedo, rain rate, aerosol, extinction
 model, cloud base, ground level, method) without a rebuild. The scene's view exposure is set to
 the fixed photometry.EXPOSURE_EV; the user's world and exposure are kept
 (Scene.rain.previous_world, a scene custom property) and restore_world puts them back.
@@ -126,8 +126,8 @@ def update_world(scene) -> bool:
     world = scene.world
     if not _is_own(world):
         return False
-    from .. import api
-    L_h, depth, L_g = sky_values(api.params_from_scene(scene))
+    from . import settings
+    L_h, depth, L_g = sky_values(settings.params_from_scene(scene))
     if world.get(VERSION_KEY) != WORLD_VERSION or DEPTH_NODE not in world.node_tree.nodes:
         _build(world)  # a world saved by an older version of the add-on
     nodes = world.node_tree.nodes
@@ -149,8 +149,8 @@ def sky_world() -> bpy.types.World:
 def setup_sky_world(scene):
     """Make the add-on's CIE overcast world the scene's world (idempotent) and set the fixed
     exposure; the user's world and exposure are kept for restore_world. Returns the world."""
-    from .. import api
-    sky_values(api.params_from_scene(scene))  # validate first
+    from . import settings
+    sky_values(settings.params_from_scene(scene))  # validate first
     if not _is_own(scene.world):
         world = sky_world()
         scene.rain.previous_world = scene.world
@@ -190,10 +190,10 @@ def _drop_hook(lst) -> None:
 
 def register() -> None:
     from . import settings
-    _drop_hook(settings.UPDATE_HOOKS)
-    settings.UPDATE_HOOKS.append(_hook)
+    _drop_hook(settings.HOOKS["world"])
+    settings.HOOKS["world"].append(_hook)
 
 
 def unregister() -> None:
     from . import settings
-    _drop_hook(settings.UPDATE_HOOKS)
+    _drop_hook(settings.HOOKS["world"])

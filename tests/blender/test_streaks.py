@@ -424,7 +424,7 @@ def _handlers():
     from rain_addon.blender import handlers, settings
     lists = (bpy.app.handlers.frame_change_post, bpy.app.handlers.load_post,
              bpy.app.handlers.render_init, bpy.app.handlers.depsgraph_update_post,
-             settings.UPDATE_HOOKS, handlers.MAP_HOOKS)
+             *settings.HOOKS.values(), handlers.MAP_HOOKS)
     names = ("_on_frame_change", "_on_load_or_render", "_on_render_init",
              "_on_depsgraph_update", "_hook", "_map_hook")
     return [h for lst in lists for h in lst if getattr(h, "__qualname__", "") in names

@@ -308,7 +308,7 @@ def test_adaptive_map_vertices_are_previewed():
 
 def test_apply_preset_sets_values_in_one_go(scene):
     calls = []
-    settings.UPDATE_HOOKS.append(calls.append)
+    settings.add_hook("haze", calls.append)
     try:
         assert bpy.ops.rain.apply_preset(preset="rain_jma_heavy") == {"FINISHED"}
         assert scene.rain.rain_rate == 25.0 and calls == [scene]
@@ -319,7 +319,7 @@ def test_apply_preset_sets_values_in_one_go(scene):
         presets_ui.apply_preset(scene, p)
         assert calls == [scene] and scene.rain.rain_rate == 25.0
     finally:
-        settings.UPDATE_HOOKS.remove(calls.append)
+        settings.remove_hook("haze", calls.append)
         os.remove(p)
 
 
