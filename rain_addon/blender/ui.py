@@ -5,9 +5,10 @@ from __future__ import annotations
 import bpy
 
 from .. import api
+from ..physics import settings_table as table
 from ..physics.errors import RainError
 from ..physics.sky import cloud_base_height, extinction_per_m, open_sky_illuminance
-from . import map_preview
+from . import map_preview, settings
 from .bake import MAP_KEY
 
 #: Koschmieder: visibility (2% contrast) = 3.912 / sigma.
@@ -26,7 +27,7 @@ def map_state(scene) -> dict:
     else:
         info = d.get("info", {})
         try:
-            digest = api.params_from_scene(scene).digest()
+            digest = settings.params_from_scene(scene).digest()
         except RainError as e:
             digest = str(e)
         key = (scene.name_full, str(info.get("baked_at")), float(info.get("bake_seconds", 0.0)),
@@ -77,25 +78,23 @@ def open_sky_label(p) -> str:
     return f"Open sky at ground: {float(open_sky_illuminance(p.ground_level, p)[0]):,.0f} lux"
 
 
-#: Settings of the map section that are not drawn by name above: any property added to
-#: RainSettings later and not placed in a section shows up here, so no setting is unreachable.
-_MAP_PANEL_EXTRA = True
-_PLACED = {
-    "sky_illuminance", "sky_reference", "ground_albedo", "cloud_base_model", "cloud_base_height",
-    "ground_level", "map_mode", "map_exact",
-    "rain_rate", "aerosol_extinction", "extinction_model", "extinction_a", "extinction_b",
-    "extinction_linear", "wind", "use_haze", "use_streaks", "method", "streak_light",
-    "drop_reflectance", "drop_k", "drop_min_diameter", "drop_max_diameter", "drop_budget",
-    "map_bounds_mode", "map_bounds_min", "map_bounds_max", "map_padding", "lattice_spacing",
-    "direction_count", "seed", "max_lattice_points", "max_bake_minutes",
-}
+def _shown(s, cond) -> bool:
+    return cond is None or getattr(s, cond[0]) in cond[1]
 
 
-def _draw_others(layout, s, _flag) -> None:
-    for p in s.bl_rna.properties:
-        if (p.identifier not in _PLACED and p.identifier not in ("rna_type", "name")
-                and not p.is_hidden and p.type != "POINTER"):
-            layout.prop(s, p.identifier)
+def draw_settings(layout, s, section: str, **kw) -> None:
+    """The rows of a panel section, from the settings table: each setting placed there, in its
+    order, drawn only when its visible_if holds and greyed out unless its active_if holds."""
+    for st, place in table.section(section):
+        if not _shown(s, st.visible_if):
+            continue
+        if place.separator:
+            layout.separator()
+        row = layout
+        if st.active_if is not None:
+            row = layout.column()
+            row.active = _shown(s, st.active_if)
+        row.prop(s, st.name, **kw)
 
 
 class _RainPanel:
@@ -119,10 +118,7 @@ class RAIN_PT_main(_RainPanel, bpy.types.Panel):
         row.menu("RAIN_MT_presets", text="Presets", icon="PRESET")
         row.operator("rain.save_preset", text="", icon="ADD")
         row.menu("RAIN_MT_delete_preset", text="", icon="REMOVE")
-        col = layout.column(align=True)
-        col.prop(s, "rain_rate")
-        col.prop(s, "sky_illuminance")
-        col.prop(s, "method")
+        draw_settings(layout.column(align=True), s, "main")
         row = layout.row(align=True)
         row.scale_y = 1.4
         row.operator("rain.setup", icon="OUTLINER_OB_FORCE_FIELD")
@@ -146,17 +142,9 @@ class RAIN_PT_sky(_RainPanel, bpy.types.Panel):
         s = context.scene.rain
         layout.menu("RAIN_MT_sky_presets", text="Overcast Sky Presets", icon="PRESET")
         col = layout.column()
-        col.prop(s, "sky_illuminance")
-        col.prop(s, "sky_reference")
-        col.prop(s, "ground_albedo")
-        col.separator()
-        col.prop(s, "cloud_base_model")
-        sub = col.column()
-        sub.active = s.cloud_base_model == "FIXED"
-        sub.prop(s, "cloud_base_height")
-        col.prop(s, "ground_level")
+        draw_settings(col, s, "sky")
         try:
-            p = api.params_from_scene(context.scene)
+            p = settings.params_from_scene(context.scene)
             H = cloud_base_height(p)
             col.label(text=f"Cloud base {H:,.0f} m above ground", icon="OUTLINER_OB_VOLUME")
             # What the rain layer leaves of E_soc in the open at street level: the light the
@@ -179,17 +167,9 @@ class RAIN_PT_rain(_RainPanel, bpy.types.Panel):
         s = context.scene.rain
         layout.menu("RAIN_MT_rain_presets", text="Rain Intensity Presets", icon="PRESET")
         col = layout.column()
-        col.prop(s, "rain_rate")
-        col.prop(s, "aerosol_extinction")
-        col.prop(s, "extinction_model")
-        if s.extinction_model == "POWER":
-            col.prop(s, "extinction_a")
-            col.prop(s, "extinction_b")
-        else:
-            col.prop(s, "extinction_linear")
-        col.prop(s, "wind")
+        draw_settings(col, s, "rain")
         try:
-            sigma = extinction_per_m(api.params_from_scene(context.scene)) * 1000.0
+            sigma = extinction_per_m(settings.params_from_scene(context.scene)) * 1000.0
             vis = f"{_KOSCHMIEDER / sigma:,.1f} km" if sigma > 0 else "unlimited"
             col.label(text=f"Extinction {sigma:.3f} /km, visibility {vis}", icon="INFO")
         except RainError as e:
@@ -202,7 +182,7 @@ class RAIN_PT_haze(_RainPanel, bpy.types.Panel):
     bl_parent_id = "RAIN_PT_main"
 
     def draw_header(self, context) -> None:
-        self.layout.prop(context.scene.rain, "use_haze", text="")
+        draw_settings(self.layout, context.scene.rain, "haze.header", text="")
 
     def draw(self, context) -> None:
         layout = self.layout
@@ -210,8 +190,7 @@ class RAIN_PT_haze(_RainPanel, bpy.types.Panel):
         s = context.scene.rain
         layout.active = s.use_haze
         col = layout.column()
-        col.prop(s, "aerosol_extinction")
-        col.prop(s, "method")
+        draw_settings(col, s, "haze")
         if s.method == "CONVENTIONAL":
             col.label(text="The conventional method adds no haze (Fig. 5b)", icon="INFO")
         else:
@@ -225,21 +204,14 @@ class RAIN_PT_streaks(_RainPanel, bpy.types.Panel):
     bl_parent_id = "RAIN_PT_main"
 
     def draw_header(self, context) -> None:
-        self.layout.prop(context.scene.rain, "use_streaks", text="")
+        draw_settings(self.layout, context.scene.rain, "streaks.header", text="")
 
     def draw(self, context) -> None:
         layout = self.layout
         layout.use_property_split = True
         s = context.scene.rain
         layout.active = s.use_streaks
-        col = layout.column()
-        col.prop(s, "method")
-        col.prop(s, "streak_light")
-        col.prop(s, "drop_reflectance")
-        col.prop(s, "drop_k")
-        col.prop(s, "drop_min_diameter")
-        col.prop(s, "drop_max_diameter")
-        col.prop(s, "drop_budget")
+        draw_settings(layout.column(), s, "streaks")
 
 
 class RAIN_PT_map(_RainPanel, bpy.types.Panel):
@@ -266,21 +238,7 @@ class RAIN_PT_map(_RainPanel, bpy.types.Panel):
                         depress=shown)
         col = layout.column()
         col.use_property_split = True
-        col.prop(s, "map_bounds_mode")
-        if s.map_bounds_mode == "CUSTOM":
-            col.prop(s, "map_bounds_min")
-            col.prop(s, "map_bounds_max")
-        else:
-            col.prop(s, "map_padding")
-        col.prop(s, "map_mode")
-        if s.map_mode == "ADAPTIVE":
-            col.prop(s, "map_exact")
-        col.prop(s, "lattice_spacing")
-        col.prop(s, "direction_count")
-        col.prop(s, "seed")
-        col.prop(s, "max_lattice_points")
-        col.prop(s, "max_bake_minutes")
-        _draw_others(col, s, _MAP_PANEL_EXTRA)
+        draw_settings(col, s, "map")
 
 
 CLASSES = (RAIN_PT_main, RAIN_PT_sky, RAIN_PT_rain, RAIN_PT_haze, RAIN_PT_streaks, RAIN_PT_map)
