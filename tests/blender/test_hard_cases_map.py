@@ -198,7 +198,8 @@ def test_adaptive_refinement_beyond_the_point_limit_is_refused(scene):
 def test_nan_and_negative_settings(scene, mode):
     """What Blender does with typed values, and what the add-on does then: NaN is stored by the
     FloatProperty and refused by validation; a negative value is clamped to the property's
-    minimum (0), which validation refuses where 0 is not allowed (lattice spacing)."""
+    minimum, the same one validation has (lattice spacing: 1e-4 m, a lattice the size limit
+    then refuses)."""
     from rain_addon import api
     from rain_addon.blender.bake import MAP_KEY
     from rain_addon.physics.errors import RainError
@@ -213,8 +214,8 @@ def test_nan_and_negative_settings(scene, mode):
             api.bake_ambient_map(scene, bounds=bounds)
         scene.rain.property_unset(name)
     scene.rain.lattice_spacing = -2.0
-    assert scene.rain.lattice_spacing == 0.0
-    with pytest.raises(RainError, match="lattice_spacing = 0.0 m is out of range"):
+    assert scene.rain.lattice_spacing == np.float32(1e-4)   # clamped to the minimum, as float32
+    with pytest.raises(RainError, match="more than the limit of"):   # 10,000 points a metre
         api.bake_ambient_map(scene, bounds=bounds)
     scene.rain.property_unset("lattice_spacing")
     scene.rain.rain_rate = -3.0
