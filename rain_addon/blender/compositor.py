@@ -9,7 +9,7 @@ evaluates physics/haze.py's formula in float32:
 
 Inputs Image, Alpha, Depth come from Render Layers; Sigma (1/scene unit), Airlight (Blender
 radiance) and Background Depth are values on the group node, updated without a rebuild: by
-settings.UPDATE_HOOKS when a setting changes and by handlers.MAP_HOOKS when a map is baked. For
+settings.HOOKS['haze'] when a setting changes and by handlers.MAP_HOOKS when a map is baked. For
 an animated camera the Airlight and Background Depth follow it frame by frame as LINEAR
 keyframes on the node's inputs, one per frame of the scene's range, written on each update
 (the camera is stepped through the frames under camera.frames_sampled). Not a frame handler:
@@ -44,7 +44,7 @@ import numpy as np
 from ..physics import haze as hz
 from ..log import LOG
 from ..physics.errors import RainError
-from . import camera, keys, map_store, streak_slot
+from . import camera, handlers, keys, map_store, settings, streak_slot
 from .nodes import math_node, role_node
 from .settings import params_from_scene
 from .sky_light import sky_illuminance
@@ -411,28 +411,18 @@ def _on_depsgraph(scene, depsgraph=None) -> None:
     bpy.app.timers.register(_run_pending, first_interval=DEBOUNCE_S)
 
 
-def _drop_hook(lst) -> None:
-    """Remove _hook, and a stale copy from an earlier load of the add-on, from a hook list."""
-    key = (__name__.rsplit(".", 1)[-1], _hook.__qualname__)
-    lst[:] = [h for h in lst if (getattr(h, "__module__", "").rsplit(".", 1)[-1],
-                                 getattr(h, "__qualname__", "")) != key]
+def _hooks():
+    return ((settings.HOOKS["haze"], _hook), (handlers.MAP_HOOKS, _hook),
+            (bpy.app.handlers.render_pre, _on_render_pre),
+            (bpy.app.handlers.depsgraph_update_post, _on_depsgraph))
 
 
 def register() -> None:
-    from . import handlers, settings
-    for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
-        _drop_hook(lst)
-        lst.append(_hook)
-    handlers.add_handler(bpy.app.handlers.render_pre, _on_render_pre)
-    handlers.add_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph)
+    handlers.connect(_hooks())
 
 
 def unregister() -> None:
-    from . import handlers, settings
-    for lst in (settings.UPDATE_HOOKS, handlers.MAP_HOOKS):
-        _drop_hook(lst)
-    handlers.remove_handler(bpy.app.handlers.render_pre, _on_render_pre)
-    handlers.remove_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph)
+    handlers.disconnect(_hooks())
     if bpy.app.timers.is_registered(_run_pending):
         bpy.app.timers.unregister(_run_pending)
     _PENDING.clear()

@@ -1,4 +1,5 @@
-"""Hooks run when the map changes, and the add-on's app handlers (added and removed cleanly)."""
+"""Hooks run when the map changes, and the one way the add-on connects its hooks and app
+handlers (added and removed cleanly, never duplicated by a reload)."""
 
 from __future__ import annotations
 
@@ -23,3 +24,14 @@ def remove_handler(handler_list, func) -> None:
     for h in list(handler_list):
         if (getattr(h, "__module__", "").rsplit(".", 1)[-1], getattr(h, "__qualname__", "")) == key:
             handler_list.remove(h)
+
+
+def connect(pairs) -> None:
+    """add_handler for each (list, function) pair: app handlers, MAP_HOOKS, settings.HOOKS."""
+    for handler_list, func in pairs:
+        add_handler(handler_list, func)
+
+
+def disconnect(pairs) -> None:
+    for handler_list, func in pairs:
+        remove_handler(handler_list, func)

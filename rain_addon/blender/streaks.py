@@ -38,7 +38,7 @@ from ..physics.errors import RainError
 from ..physics.photometry import LUMINOUS_EFFICACY
 from ..physics.sky import open_sky_illuminance
 from . import camera as cam_mod
-from . import keys, map_store
+from . import handlers, keys, map_store, settings
 from .bake_common import near_box, near_region_bounds
 from . import rain_shadow_bake
 from .rain_shadow_bake import bake_shadow, load_shadow, shadow_for, shadow_status  # noqa: F401
@@ -403,32 +403,20 @@ def _map_hook(scene) -> None:
         LOG.warning(f"streaks not updated: {e}")
 
 
-def _drop_hook(lst, hook) -> None:
-    """Remove hook, and a stale copy from an earlier load of the add-on, from a hook list."""
-    key = (__name__.rsplit(".", 1)[-1], hook.__qualname__)
-    lst[:] = [h for h in lst if (getattr(h, "__module__", "").rsplit(".", 1)[-1],
-                                 getattr(h, "__qualname__", "")) != key]
+def _hooks():
+    return ((settings.HOOKS["streaks"], _hook), (handlers.MAP_HOOKS, _map_hook),
+            (bpy.app.handlers.frame_change_post, _on_frame_change),
+            (bpy.app.handlers.load_post, _on_load_or_render),
+            (bpy.app.handlers.render_init, _on_render_init),
+            (bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update))
 
 
 def register() -> None:
-    from . import handlers, settings
-    for lst, hook in ((settings.UPDATE_HOOKS, _hook), (handlers.MAP_HOOKS, _map_hook)):
-        _drop_hook(lst, hook)
-        lst.append(hook)
-    handlers.add_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
-    handlers.add_handler(bpy.app.handlers.load_post, _on_load_or_render)
-    handlers.add_handler(bpy.app.handlers.render_init, _on_render_init)
-    handlers.add_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update)
+    handlers.connect(_hooks())
 
 
 def unregister() -> None:
-    from . import handlers, settings
-    for lst, hook in ((settings.UPDATE_HOOKS, _hook), (handlers.MAP_HOOKS, _map_hook)):
-        _drop_hook(lst, hook)
-    handlers.remove_handler(bpy.app.handlers.frame_change_post, _on_frame_change)
-    handlers.remove_handler(bpy.app.handlers.load_post, _on_load_or_render)
-    handlers.remove_handler(bpy.app.handlers.render_init, _on_render_init)
-    handlers.remove_handler(bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update)
+    handlers.disconnect(_hooks())
     _WRITTEN.clear()
     _BUFFERS.clear()
     rain_shadow_bake.clear_cache()

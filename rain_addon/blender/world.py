@@ -27,7 +27,7 @@ view ray's direction pointing away from the camera into the sky (Geometry > Inco
 other way; the sign is checked by tests/blender/test_world.py).
 
 The three values (horizon radiance L_h/110, optical depth sigma H, ground radiance) are Value
-nodes updated by settings.UPDATE_HOOKS (sky illuminance, albedo, rain rate, aerosol, extinction
+nodes updated by settings.HOOKS['world'] (sky illuminance, albedo, rain rate, aerosol, extinction
 model, cloud base, ground level, method) without a rebuild. The scene's view exposure is set to
 the fixed photometry.EXPOSURE_EV; the user's world and exposure are kept
 (Scene.rain.previous_world, a scene custom property) and restore_world puts them back.
@@ -41,7 +41,7 @@ import numpy as np
 from ..physics import photometry, sky
 from ..log import LOG
 from ..physics.errors import RainError
-from . import keys
+from . import keys, settings
 from .nodes import math_node
 from .settings import params_from_scene
 
@@ -180,18 +180,9 @@ def _hook(scene) -> None:
         LOG.warning(f"sky not updated: {e}")
 
 
-def _drop_hook(lst) -> None:
-    key = (__name__.rsplit(".", 1)[-1], _hook.__qualname__)
-    lst[:] = [h for h in lst if (getattr(h, "__module__", "").rsplit(".", 1)[-1],
-                                 getattr(h, "__qualname__", "")) != key]
-
-
 def register() -> None:
-    from . import settings
-    _drop_hook(settings.UPDATE_HOOKS)
-    settings.UPDATE_HOOKS.append(_hook)
+    settings.add_hook("world", _hook)
 
 
 def unregister() -> None:
-    from . import settings
-    _drop_hook(settings.UPDATE_HOOKS)
+    settings.remove_hook("world", _hook)
