@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from rain_addon import api
-from rain_addon.blender import compositor, presets_ui, settings, world
+from rain_addon.blender import compositor, settings, world
+from rain_addon.blender import presets as presets_ui
 from rain_addon.physics import presets as pr
 from rain_addon.physics import settings_table as table
 from rain_addon.physics.errors import RainError
