@@ -19,11 +19,17 @@ def add_handler(handler_list, func) -> None:
     handler_list.append(func)
 
 
+def _key(func) -> tuple[str, str]:
+    return ((getattr(func, "__module__", None) or "").rsplit(".", 1)[-1],
+            getattr(func, "__qualname__", ""))
+
+
 def remove_handler(handler_list, func) -> None:
-    key = (func.__module__.rsplit(".", 1)[-1], func.__qualname__)
-    for h in list(handler_list):
-        if (getattr(h, "__module__", "").rsplit(".", 1)[-1], getattr(h, "__qualname__", "")) == key:
-            handler_list.remove(h)
+    """Remove func, and a stale copy of it from an earlier load (same module and name; only
+    for functions that have a module), from the list."""
+    key = _key(func)
+    handler_list[:] = [h for h in handler_list if h is not func and h != func
+                       and not (key[0] and _key(h) == key)]
 
 
 def connect(pairs) -> None:

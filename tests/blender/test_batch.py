@@ -108,8 +108,8 @@ def _open(blend):
 def _stored_map_info(sc):
     """The stored map's info as saved (baked_at, bake_seconds to the microsecond, rays, digests):
     a bake that ran again gives a different one."""
-    from rain_addon.blender.bake import MAP_KEY
-    return sc[MAP_KEY].to_dict()["info"]
+    from rain_addon.blender import keys
+    return sc[keys.MAP].to_dict()["info"]
 
 
 def test_several_presets_all_apply_later_ones_win(scene, tmp_path):
