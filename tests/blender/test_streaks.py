@@ -485,7 +485,7 @@ SCRIPT = textwrap.dedent("""
     # What the render drew at frame 4 is the layer of frame 4 seen from the camera at frame 4.
     sc.frame_set(4)
     from rain_addon.physics.drops import streak_quads
-from rain_addon.blender.camera import camera_model
+    from rain_addon.blender.camera import camera_model
     ob = streaks._object(sc)
     out["ref_4"] = streak_quads(camera_model(sc), d["positions"], d["velocities"],
                                 d["diameters"], d["widths"], d["exposure"], tuple(ob.location))
