@@ -18,19 +18,14 @@ SHUTTER_S = 1/1000 s, as a rain photographer would (set through
 scene.render.motion_blur_shutter, which the streak layer reads as its exposure T; Cycles
 motion blur stays off, so it sets the streaks only). A streak's per-pixel time coverage is
 D / (v T): 0.31 for a 2 mm drop at 1/1000 s, against 0.015 at Blender's default half-frame
-shutter (1/48 s at 24 fps), which left the streaks of (c) and (d) at most 3/255 in the PNG.
-At 1280x720 (FULL) the near region, where drops are resolved (a 6 mm drop covers a pixel out
-to 6.5 m), reaches the arcade's eaves; at 640x360 it ended 3 m from the camera with ~14 of its
-225 drops within 1 m of the arcade. Both are the demo's camera choices, no gain: the streaks
-keep alpha = r D / (v T) and I_R = k E_R.
+shutter (1/48 s at 24 fps), too faint to see in an 8-bit picture.
+At 1280x720 (FULL) the near region, where drops are resolved, reaches the arcade's eaves. The
+streaks keep alpha = r D / (v T) and I_R = k E_R: no gain.
 
-Why (c)'s streaks stay subtle even so (numbers in summary.txt): (c) is lit by 0.11 E and
-shown at (a)'s exposure (mean luminance ~0.011); a streak adds alpha (k E_R - background) with
-k E_R ~ 0.13 x 930 lux ~ 120 cd/m^2 and alpha ~ 0.15, a few /255 over the asphalt and the
-arcade's shadow. By the arcade E_R is ~0.8 of the open street's, so the streaks there are
-dimmer in their own light (alpha k E_R ~0.7 of the open's), yet over the arcade's dark
-interior they change the picture more than over the brighter asphalt (~6/255 against ~4/255
-at the drop's pixel): the change is alpha (k E_R - background). No drop falls under the
+Why (c)'s streaks stay subtle even so (its figures are in summary.txt): (c) is lit by 0.11 E
+and shown at (a)'s exposure; a streak changes a pixel by alpha (k E_R - background), so by the
+arcade, where E_R is lower, the streaks are dimmer in their own light yet change the picture
+more over the arcade's dark interior than over the brighter asphalt. No drop falls under the
 arcade ceiling or the shelter roof (the rain-shadow map); the shelter is outside the view.
 
 Written to out_dir: fig5_a..d.png, fig5_contact_sheet.png (2x2 with captions),
@@ -46,8 +41,8 @@ the change, background and streak light by the arcade and in the open).
 Order of work: (a) first, with neither haze node nor streak layer (the background's cost);
 then (c)'s map, haze, one haze-only render for the timing, the streak layer, (c) and its
 animation; then (b) and (d) (its own bake). (b), (c) and (d) are each also rendered once with
-the streak layer emptied (the reference for what the streaks change). ~5 min at 1280x720 with
-8 samples on a shared 2-core machine.
+the streak layer emptied (the reference for what the streaks change); bench/report.md gives
+the run's time.
 """
 
 from __future__ import annotations
