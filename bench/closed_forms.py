@@ -16,8 +16,8 @@ the fraction of the azimuth circle that is visible at that zenith angle. For the
 (half-plane roofs, long walls, canyons, discs, square openings) v(mu) is exact in closed form,
 so the integral is one-dimensional; it is done by Gauss-Legendre on the pieces between the kinks
 of v (where an occluder edge starts or stops hiding some azimuth) with the square-root
-behaviour at each kink removed by a substitution, converged to ~1e-9 of E (checked by
-``converged`` in the tests).
+behaviour at each kink removed by a substitution: 64 nodes a half-piece (the default) agree
+with 512 to 1e-9 of E (tests/blender/test_references.py checks it).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ class Sky:
     extinction_a, extinction_b, extinction_linear, cloud_base_model, cloud_base_height,
     ground_level), e.g. RainParams or Scene.rain."""
 
-    def __init__(self, s, n: int = 256):
+    def __init__(self, s, n: int = 64):
         self.n = n
         R = float(s.rain_rate)
         if R <= 0.0:

@@ -9,6 +9,19 @@ from bench.city import build_city, reference, region_points, street_points
 from . import scenes
 
 
+#: Band for the bake's own error estimate over the RMS it estimates (measured against a dense
+#: reference or a closed form). Measured over seeds 0-7 (the seed moves the bake's directions
+#: and check points): box city at equal cost 0.89-1.34x, box city default 1.10-1.30x, street
+#: canyon 1.03-1.31x, the uniform lattice in the canyon 0.97-1.18x, a long wall in rain
+#: against its closed form 1.08-1.41x (tests/blender/test_references.py). Mostly above 1: the
+#: adaptive estimate compares with a 768-direction reference whose own noise adds in, the
+#: uniform one adds the subsets' spread, which overstates a lattice set's error; the spread
+#: comes from the few hundred check points (errors near walls are heavy-tailed). 0.8-1.7 holds
+#: every measured case, and an estimate off by x2 (>= 1.78x) or x0.55 (<= 0.78x) falls outside
+#: on each of them.
+ESTIMATE_BAND = (0.8, 1.7)
+
+
 @pytest.fixture(autouse=True)
 def _two_metre_lattice(scene):
     """These cases are posed on the issue's 2 m lattice (the default is finer, 0.5 m)."""
@@ -43,10 +56,10 @@ def test_city_target_at_the_uniform_lattice_cost_and_the_estimate(scene):
     uniform 2 m lattice (equal_cost_options), the map with exact answers in its hard leaves is
     within 1% of E RMS and 5% at worst at street points (E = E_open at the ground), where the
     uniform lattice errs by several times that; so is the default bake. The interpolant alone
-    (exact=False) is what the hard leaves fix. The bake's own estimate is within 0.5x-3x of the
-    measured RMS. (Measured, 400 points, 2048-direction reference, fractions of E_open: uniform
-    3.7% / 34%; equal cost 0.41% / 1.4% with 66% of the points cast, interpolant alone 2.8% /
-    32%; default 0.34% / 1.2% with 19% cast.)"""
+    (exact=False) is what the hard leaves fix. The bake's own estimate is within ESTIMATE_BAND
+    of the measured RMS. (Measured, 400 points, 2048-direction reference, fractions of E_open:
+    uniform 3.7% / 34%; equal cost 0.41% / 1.4% with 66% of the points cast, interpolant alone
+    2.8% / 32%; default 0.34% / 1.2% with 19% cast.)"""
     from rain_addon.blender import bake
     from rain_addon.blender.bake_adaptive import equal_cost_options
     c = build_city(scene, seed=0, blocks=3)
@@ -72,7 +85,8 @@ def test_city_target_at_the_uniform_lattice_cost_and_the_estimate(scene):
         else:
             assert amap.info["rays_cast"] <= 16 * umap.info["rays_cast"]
         est = amap.info["error_rms"] * p.sky_illuminance / _e_open(p)
-        assert 0.5 * rms <= est <= 3.0 * rms, (est, rms)
+        lo, hi = ESTIMATE_BAND
+        assert lo * rms <= est <= hi * rms, (est, rms)
 
 
 class _interpolant:
@@ -123,7 +137,8 @@ def test_canyon_error_estimate_matches_measurement(scene):
     rms, worst = _measure(scene, amap, p, Q)
     print(f"canyon: rms {rms:.4f} max {worst:.4f} estimate {amap.info['error_rms']:.4f}")
     assert rms < 0.01
-    assert 0.5 * rms <= amap.info["error_rms"] <= 3.0 * rms
+    lo, hi = ESTIMATE_BAND
+    assert lo * rms <= amap.info["error_rms"] <= hi * rms, (amap.info["error_rms"], rms)
 
 
 def test_no_rays_where_the_sky_is_known(scene):

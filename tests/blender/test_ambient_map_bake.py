@@ -215,3 +215,30 @@ def test_loaded_map_is_reused_until_the_stored_map_changes(scene):
     np.testing.assert_allclose(api.ambient_map(scene).E, amap.E, rtol=1e-6)
     api.clear_ambient_map(scene)
     assert api.ambient_map(scene) is None
+
+
+def test_uniform_error_estimate_matches_measurement(scene):
+    """The uniform bake's own estimate (sampling and interpolation in quadrature) against the
+    map's RMS error measured at 500 random points of the street canyon (2 m lattice) against
+    dense casts (2048 directions, another seed): within the band of
+    test_adaptive_bake.ESTIMATE_BAND (measured here 0.97-1.18x over seeds 0-7; the RMS itself
+    1.2% of E_soc)."""
+    from bench.city import reference, region_points
+    from rain_addon.demo.street import build_canyon
+
+    from .test_adaptive_bake import ESTIMATE_BAND
+    scene.rain.lattice_spacing = 2.0
+    d = build_canyon(scene, detail=0.5)
+    lo, hi = (np.asarray(b, float) for b in d["bounds"])
+    bounds = (lo + (0.3, 0, 0), hi - (0.3, 0, 0))  # the street between the facades
+    amap = api.bake_ambient_map(scene, bounds=bounds)
+    p = api.params_from_scene(scene)
+    Q = region_points(500, bounds, seed=2)
+    Eref, inside = reference(api.occluder(scene), Q, p, 2048, with_inside=True)
+    e = (amap.sample(Q) - Eref)[~inside] / p.sky_illuminance
+    rms = float(np.sqrt(np.mean(e ** 2)))
+    est = amap.info["error_rms"]
+    print(f"uniform canyon: rms {rms:.4f} estimate {est:.4f} ({est / rms:.2f}x)")
+    assert rms < 0.02
+    lo_b, hi_b = ESTIMATE_BAND
+    assert lo_b * rms <= est <= hi_b * rms, (est, rms)

@@ -47,11 +47,19 @@ def test_points_on_surfaces_and_inside_geometry(scene, mode):
     # Just outside the wall the value is the same as on it (nothing blocks in between).
     out = api.sky_illuminance(on[2:3] + (1e-3, 0, 0), scene)
     np.testing.assert_allclose(direct[2], out, rtol=0.01)
+    # On the wall face the block hides exactly the half of the sky behind the face (the CIE
+    # sky and tau do not depend on azimuth): E_open(3) / 2. 384 directions measured within
+    # 0.89% of E_open of the half sky at worst at 4 mm/h (bench/bench_closed_forms.py, 'foot of a
+    # wall', 256 seeds x 4 orientations): 1.2%. The map holds the same there: the adaptive map
+    # casts the point directly (a hard leaf), the uniform lattice has points on the face
+    # (x = 4) above and below it, each a half sky.
     Eo = _open(scene, 3.0)[0]
-    assert 0.4 * Eo < direct[2] < 0.6 * Eo
+    assert abs(direct[2] - Eo / 2) <= 0.012 * Eo, direct[2] / Eo
     s = amap.sample(on[1:])
     assert np.all(np.isfinite(s)) and np.all(s >= 0)
-    np.testing.assert_allclose(s, direct[1:], atol=0.05 * _open(scene, 0.0)[0])
+    assert abs(s[1] - Eo / 2) <= 0.012 * Eo, s[1] / Eo
+    # On the roof and its corner nothing is above: E_open(8) exactly (float32 storage).
+    np.testing.assert_allclose(s[[0, 2]], _open(scene, 8.0)[0], rtol=1e-6)
     # Inside the closed box: direct casts give exactly 0.
     inside = np.array([[0.0, 0.0, 4.0], [3.9, 3.9, 0.1], [-2.0, 1.0, 7.9]])
     np.testing.assert_array_equal(api.sky_illuminance(inside, scene), 0.0)
@@ -70,12 +78,16 @@ def test_grazing_a_long_wall_at_a_tenth_of_a_millimetre(scene, mode):
     scenes.box(scene, "Wall", (-100, -0.5, 0), (100, 0.0, 20))  # face at y = 0
     P = np.array([[0.0, 1e-4, 1.0], [10.0, 1e-4, 5.0]])
     direct = api.sky_illuminance(P, scene)
-    # The foot of a long wall sees exactly half the sky (azimuthal symmetry of the CIE sky);
-    # 20 m up a 200 m wall the lateral ends hide ~0.1% more.
-    np.testing.assert_allclose(direct, E / 2, rtol=0.01)
+    # 0.1 mm from the face every ray towards the wall meets it (only |d_y| < 1e-6 would pass
+    # its ends or top): exactly half the sky (the CIE sky is azimuthally symmetric). Without
+    # extinction the estimate is E times the share of directions on the open side, measured
+    # within 0.52% of E of the half at worst (bench/bench_closed_forms.py, 'foot of a wall'):
+    # 0.6%, for the direct casts and for the map, whose lattice plane y = 0 lies on the face
+    # (half skies) and whose hard leaves are the direct casts.
+    np.testing.assert_allclose(direct, E / 2, atol=0.006 * E)
     np.testing.assert_allclose(direct, api.sky_illuminance(P + (0, 1e-3, 0), scene), rtol=0.005)
     amap = _bake(scene, mode, ((-4, 0.0, 0), (12, 8, 8)))
-    np.testing.assert_allclose(amap.sample(P), direct, atol=0.03 * E)
+    np.testing.assert_allclose(amap.sample(P), E / 2, atol=0.006 * E)
 
 
 @pytest.mark.parametrize("mode", MODES)
@@ -123,12 +135,26 @@ def test_open_and_non_manifold_meshes(scene, mode):
     P = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 3.0], [10.0, 2.0, 1.0], [10.0, -2.5, 2.0]])
     p = api.params_from_scene(scene)
     ref = reference(api.occluder(scene), P, p, 4096)
+    # On the well's axis the sky is seen through its 6 m square opening: a closed form
+    # (bench/closed_forms.py), 0.33 E and 0.64 E at these heights.
+    from bench import closed_forms as cf
+    sky = cf.Sky(scene.rain)
+    ref[:2] = [sky.E(z, *cf.square_opening(3.0, 6.0 - z)) for z in P[:2, 2]]
     direct = api.sky_illuminance(P, scene)
+    # 384 directions: within 0.82% of E at worst on the axis of a square shaft without
+    # extinction (bench/bench_closed_forms.py), and 1% of the dense reference at the fin
     np.testing.assert_allclose(direct, ref, atol=0.01 * E)
     assert ref[0] > 0.05 * E  # the well's floor sees the sky through the opening
     amap = _bake(scene, mode, ((-5, -5, 0), (14, 6, 7)))
-    # Inside the open well is free space, not "inside geometry".
-    np.testing.assert_allclose(amap.sample(P), ref, atol=0.05 * E)
+    # Inside the open well is free space, not "inside geometry". On the axis: the adaptive map
+    # answers within its refinement tolerance (2% of E_open: a cell whose coarse-fine
+    # difference is larger is split, and the cells at the walls are cast directly; measured
+    # within 0.4%); the uniform 2 m lattice interpolates the axis from points 1.4 m off it,
+    # where the opening shows less sky (measured 1.0-1.7% and 3.8-3.9% below, seeds 0-3), and
+    # at the fin both interpolate between lattice points a spacing off its thin walls: 5%.
+    tol = np.array([0.02, 0.02, 0.05, 0.05]) if mode == "ADAPTIVE" else 0.05
+    got = amap.sample(P)
+    assert np.all(np.abs(got - ref) <= tol * E), (got - ref) / E
 
 
 @pytest.mark.parametrize("mode", MODES)

@@ -9,6 +9,14 @@ from .scenes import box, disc, no_extinction, plane
 
 E = 10000.0
 
+#: Tolerance of a direct estimate against a closed form, fraction of E_open, per direction
+#: count: above the estimator's worst error measured at the closed-form test points (walls,
+#: roof edges, discs, a canyon, a shaft; dry, 4 and 50 mm/h) over 256 seeds (4096: 64) x 4
+#: orientations of the occluder, bench/bench_closed_forms.py: 384 directions RMS 0.35%, 99th
+#: percentile 1.0%, worst 2.07% (a wall at 50 mm/h; dry walls 1.62%); 4096 directions RMS 0.053%,
+#: worst 0.28%. (The seed-0 sets are no better than the others: +0.72% at the wall x = 4 m.)
+TOL = {384: 0.025, 4096: 0.004}
+
 
 def wall_blocked(x, H, E=E, n=20001):
     """Illuminance blocked by an infinitely long wall of height H at distance x (1-D quadrature):
@@ -37,29 +45,38 @@ def test_empty_scene_and_ground_point_see_the_whole_sky(scene):
 
 
 def test_foot_of_long_wall_is_half_the_sky(scene):
+    """Half the sky exactly (the CIE sky is azimuthally symmetric); 384 directions measured
+    within 0.52% of it at worst without extinction (bench/bench_closed_forms.py, 'foot of a
+    wall', 256 seeds x 4 orientations): 0.6%."""
     no_extinction(scene)
     box(scene, "wall", (-1000, 0, 0), (1000, 0.5, 30))
     assert wall_blocked(0.0, 30.0) == pytest.approx(E / 2, rel=1e-9)  # reference sanity
     got = api.sky_illuminance([(0, 0, 0), (0, -1e-9, 1.0)], scene)
-    np.testing.assert_allclose(got, E / 2, atol=0.01 * E)
+    np.testing.assert_allclose(got, E / 2, atol=0.006 * E)
 
 
+@pytest.mark.parametrize("directions", [384, 4096])
 @pytest.mark.parametrize("x,h", [(1.0, 10.0), (4.0, 10.0), (10.0, 5.0), (25.0, 30.0)])
-def test_point_near_long_wall_matches_quadrature(scene, x, h):
+def test_point_near_long_wall_matches_quadrature(scene, x, h, directions):
     no_extinction(scene)
     box(scene, "wall", (-2000, 0, 0), (2000, 0.5, h))
     ref = E - wall_blocked(x, h)
-    got = api.sky_illuminance([(0.0, -x, 0.0)], scene)[0]
-    assert abs(got - ref) <= 0.01 * E, (got, ref)
+    got = api.sky_illuminance([(0.0, -x, 0.0)], scene, directions=directions)[0]
+    assert abs(got - ref) <= TOL[directions] * E, (got, ref)
 
 
+@pytest.mark.parametrize("directions", [384, 4096])
 @pytest.mark.parametrize("a,h", [(2.0, 3.0), (10.0, 2.5), (1.0, 4.0)])
-def test_under_roof_disc_matches_closed_form(scene, a, h):
+def test_under_roof_disc_matches_closed_form(scene, a, h, directions):
+    """Without extinction the estimate is E times the share of directions not blocked, and the
+    disc blocks exactly those with mu > mu0, a band of the lattice's first coordinate (i + 0.5)
+    / n + shift: it holds n (1 - F(mu0)) directions rounded up or down, so the error is below
+    E / n (0.26% at 384 directions; measured worst 0.21%)."""
     no_extinction(scene)
     disc(scene, "roof", a, h)
     ref = E - disc_blocked(a, h)
-    got = api.sky_illuminance([(0.0, 0.0, 0.0)], scene)[0]
-    assert abs(got - ref) <= 0.01 * E, (got, ref)
+    got = api.sky_illuminance([(0.0, 0.0, 0.0)], scene, directions=directions)[0]
+    assert abs(got - ref) <= E / directions, (got, ref)
 
 
 def test_inside_closed_box_is_dark(scene):
