@@ -149,8 +149,9 @@ def test_open_and_non_manifold_meshes(scene, mode):
     # Inside the open well is free space, not "inside geometry". On the axis: the adaptive map
     # answers within its refinement tolerance (2% of E_open: a cell whose coarse-fine
     # difference is larger is split, and the cells at the walls are cast directly; measured
-    # within 0.4%); the uniform 2 m lattice interpolates the axis from points 1.4 m off it,
-    # where the opening shows less sky (measured 1.0-1.7% and 3.8-3.9% below, seeds 0-3), and
+    # within 0.52%, seeds 0-7, bench/bench_error_estimate.py); the uniform 2 m lattice
+    # interpolates the axis from points 1.4 m off it, where the opening shows less sky
+    # (measured 1.0-1.8% and 3.8-4.1% below), and
     # at the fin both interpolate between lattice points a spacing off its thin walls: 5%.
     tol = np.array([0.02, 0.02, 0.05, 0.05]) if mode == "ADAPTIVE" else 0.05
     got = amap.sample(P)

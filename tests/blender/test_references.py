@@ -4,8 +4,8 @@ rain_addon's code) and Cycles' own path-traced light, against the direct ray-cas
 (api.sky_illuminance) and the baked maps.
 
 Every cast-against-closed-form test elsewhere runs without extinction, where the rain's tau
-drops out; here the rain is on, so an estimator that lost tau (or weighted it wrongly) is off by
-5-30% of E_open at these points."""
+drops out; here the rain is on, so an estimator that lost tau (tau = 1) is off by 2-4% of
+E_open ('wall 2 m up') and 5-27% (the others) at these points."""
 
 import bpy
 import numpy as np
@@ -190,13 +190,14 @@ def test_map_by_a_wall_in_rain_matches_the_closed_form(scene, mode, rate):
     independent reference for the map (bench/city.py's dense reference is the same estimator
     with more directions, blind to a bias of that estimator), and for the bake's own estimate.
 
-    Measured over seeds 0-7 (fractions of E_open at the ground): adaptive RMS 0.17-0.34%, worst
-    0.8-1.5%, mean -0.04 to -0.15%; uniform RMS 1.0-1.4%, worst 8.5-12% (the first lattice row
-    is 1.8 m from the wall, where E climbs steeply from the half sky), mean -0.4 to -0.65% (the
-    trilinear chords sag under the concave E(y)). Bounds: RMS below 1.5x the largest measured,
-    |mean| below 1.5x. The estimate over the error against the closed form read 1.08-1.41x,
-    inside test_adaptive_bake.ESTIMATE_BAND (0.8-1.7x, which an estimate off by x2 or x0.55
-    leaves). Losing the rain's tau shifts the mean by -4.6% (4 mm/h) to -7% (50 mm/h)."""
+    Measured over seeds 0-7 (bench/bench_error_estimate.py, fractions of E_open at the ground):
+    adaptive RMS 0.17-0.34%, worst 0.8-1.5%, mean -0.04 to -0.15%; uniform RMS 1.0-1.4%, worst
+    8.5-12% (in the cells next to the wall, whose lattice points on the face see half the sky,
+    and E climbs steeply from there), mean -0.4 to -0.65% (the trilinear chords sag under the
+    concave E(y)). Bounds: RMS and |mean| below 1.5x the largest measured. The estimate over
+    the error against the closed form read 1.08-1.41x, inside test_adaptive_bake.ESTIMATE_BAND
+    (0.8-1.7x, which an estimate off by x2 or x0.55 leaves). Losing the rain's tau shifts the
+    mean by -4.6% (4 mm/h) to -7% (50 mm/h)."""
     from .test_adaptive_bake import ESTIMATE_BAND
     s = scene.rain
     s.rain_rate, s.map_mode, s.lattice_spacing = rate, mode, 2.0
