@@ -1,9 +1,9 @@
 """The direct estimator's error at the closed-form test points, over seeds and orientations.
 
-    .venv/bin/python bench/bench_closed_forms.py [--directions 384,4096] [--seeds 256]
+    .venv/bin/python -m bench.bench_closed_forms [--directions 384,4096] [--seeds 256]
 
 The per-point estimate E = E_open sum(tau V) / sum(tau) (physics/illuminance.py) over the
-default direction sets (physics/directions.py) against bench/closed_forms.py at the points the
+default direction sets (physics/directions.py) against tests/closed_forms.py at the points the
 tests use: long walls, roof discs, half-plane roof edges, the foot of a wall, a canyon and a
 square shaft, dry and at 4 and 50 mm/h. Visibility comes from each occluder's exact ray test
 (pure numpy, no Blender: a direction is blocked where it meets the occluder), which reproduces
@@ -17,15 +17,11 @@ nothing is asserted (the tests' tolerances quote these figures).
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
 
 import numpy as np  # noqa: E402
 
-from bench import closed_forms as cf  # noqa: E402
+from tests import closed_forms as cf  # noqa: E402
 from rain_addon.physics.directions import overcast_directions  # noqa: E402
 from rain_addon.physics.illuminance import illuminance  # noqa: E402
 from rain_addon.physics.params import RainParams  # noqa: E402

@@ -1,6 +1,6 @@
 """The maps' own error estimates against measured errors, and the maps against closed forms.
 
-    .venv/bin/python bench/bench_error_estimate.py [--seeds 0-7] [--only city,canyon,wall,hard]
+    .venv/bin/python -m bench.bench_error_estimate [--seeds 0-7] [--only city,canyon,wall,hard]
 
 For each seed (Scene.rain.seed: it moves the bake's direction sets and its check points), on
 the 2 m lattice of the tests:
@@ -9,7 +9,7 @@ the 2 m lattice of the tests:
   points against dense casts (2048 directions, bench/city.py reference), fractions of E_open;
 - canyon: the demo street canyon, adaptive and uniform, RMS at 500 points (fractions of E_soc);
 - wall: a long 10 m wall at 4 and 50 mm/h, both maps, RMS, worst and mean error at 400 points
-  against the closed form (bench/closed_forms.py), fractions of E_open;
+  against the closed form (tests/closed_forms.py), fractions of E_open;
 - hard: the closed-form points of tests/blender/test_hard_cases_map.py (a wall face, the roof,
   a grazing point, the open well's axis), direct casts and both maps, % of E_open.
 Each line gives the bake's estimate and estimate / measured. Prints; asserts nothing.
@@ -23,15 +23,14 @@ import sys
 import tempfile
 
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="rain_bench_"))
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
 
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import rain_addon  # noqa: E402
-from bench import closed_forms as cf  # noqa: E402
-from bench.city import build_city, reference, region_points, street_points  # noqa: E402
+from bench.options import equal_cost_options  # noqa: E402
+from tests import closed_forms as cf  # noqa: E402
+from tests.blender.city import build_city, reference, region_points, street_points  # noqa: E402
 from rain_addon import api  # noqa: E402
 from rain_addon.physics.sky import open_sky_illuminance  # noqa: E402
 from tests.blender import scenes  # noqa: E402
@@ -60,7 +59,7 @@ def city(seed):
     Q = street_points(400, c["bounds"], c["boxes"], seed=8)
     bakes = [("uniform lattice", bake.bake_iter, {}),
              ("adaptive, equal cost", bake_adaptive.bake_iter,
-              bake_adaptive.equal_cost_options(2.0)),
+              equal_cost_options(2.0)),
              ("adaptive, default", bake_adaptive.bake_iter, {})]
     for name, it, kw in bakes:
         amap = api.run_to_end(it(sc, p, bounds=c["bounds"], **kw))

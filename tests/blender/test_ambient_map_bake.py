@@ -223,7 +223,7 @@ def test_uniform_error_estimate_matches_measurement(scene):
     dense casts (2048 directions, another seed): within the band of
     test_adaptive_bake.ESTIMATE_BAND (measured here 0.97-1.18x over seeds 0-7; the RMS itself
     1.2% of E_soc)."""
-    from bench.city import reference, region_points
+    from tests.blender.city import reference, region_points
     from rain_addon.demo.street import build_canyon
 
     from .test_adaptive_bake import ESTIMATE_BAND

@@ -49,7 +49,7 @@ def test_points_on_surfaces_and_inside_geometry(scene, mode):
     np.testing.assert_allclose(direct[2], out, rtol=0.01)
     # On the wall face the block hides exactly the half of the sky behind the face (the CIE
     # sky and tau do not depend on azimuth): E_open(3) / 2. 384 directions measured within
-    # 0.89% of E_open of the half sky at worst at 4 mm/h (bench/bench_closed_forms.py, 'foot of a
+    # 0.89% of E_open of the half sky at worst at 4 mm/h (python -m bench.bench_closed_forms, 'foot of a
     # wall', 256 seeds x 4 orientations): 1.2%. The map holds the same there: the adaptive map
     # casts the point directly (a hard leaf), the uniform lattice has points on the face
     # (x = 4) above and below it, each a half sky.
@@ -81,7 +81,7 @@ def test_grazing_a_long_wall_at_a_tenth_of_a_millimetre(scene, mode):
     # 0.1 mm from the face every ray towards the wall meets it (only |d_y| < 1e-6 would pass
     # its ends or top): exactly half the sky (the CIE sky is azimuthally symmetric). Without
     # extinction the estimate is E times the share of directions on the open side, measured
-    # within 0.52% of E of the half at worst (bench/bench_closed_forms.py, 'foot of a wall'):
+    # within 0.52% of E of the half at worst (python -m bench.bench_closed_forms, 'foot of a wall'):
     # 0.6%, for the direct casts and for the map, whose lattice plane y = 0 lies on the face
     # (half skies) and whose hard leaves are the direct casts.
     np.testing.assert_allclose(direct, E / 2, atol=0.006 * E)
@@ -136,20 +136,20 @@ def test_open_and_non_manifold_meshes(scene, mode):
     p = api.params_from_scene(scene)
     ref = reference(api.occluder(scene), P, p, 4096)
     # On the well's axis the sky is seen through its 6 m square opening: a closed form
-    # (bench/closed_forms.py), 0.33 E and 0.64 E at these heights.
-    from bench import closed_forms as cf
+    # (tests/closed_forms.py), 0.33 E and 0.64 E at these heights.
+    from tests import closed_forms as cf
     sky = cf.Sky(scene.rain)
     ref[:2] = [sky.E(z, *cf.square_opening(3.0, 6.0 - z)) for z in P[:2, 2]]
     direct = api.sky_illuminance(P, scene)
     # 384 directions: within 0.82% of E at worst on the axis of a square shaft without
-    # extinction (bench/bench_closed_forms.py), and 1% of the dense reference at the fin
+    # extinction (python -m bench.bench_closed_forms), and 1% of the dense reference at the fin
     np.testing.assert_allclose(direct, ref, atol=0.01 * E)
     assert ref[0] > 0.05 * E  # the well's floor sees the sky through the opening
     amap = _bake(scene, mode, ((-5, -5, 0), (14, 6, 7)))
     # Inside the open well is free space, not "inside geometry". On the axis: the adaptive map
     # answers within its refinement tolerance (2% of E_open: a cell whose coarse-fine
     # difference is larger is split, and the cells at the walls are cast directly; measured
-    # within 0.52%, seeds 0-7, bench/bench_error_estimate.py); the uniform 2 m lattice
+    # within 0.52%, seeds 0-7, python -m bench.bench_error_estimate); the uniform 2 m lattice
     # interpolates the axis from points 1.4 m off it, where the opening shows less sky
     # (measured 1.0-1.8% and 3.8-4.1% below), and
     # at the fin both interpolate between lattice points a spacing off its thin walls: 5%.

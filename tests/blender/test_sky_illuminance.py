@@ -12,7 +12,7 @@ E = 10000.0
 #: Tolerance of a direct estimate against a closed form, fraction of E_open, per direction
 #: count: above the estimator's worst error measured at the closed-form test points (walls,
 #: roof edges, discs, a canyon, a shaft; dry, 4 and 50 mm/h) over 256 seeds (4096: 64) x 4
-#: orientations of the occluder, bench/bench_closed_forms.py: 384 directions RMS 0.35%, 99th
+#: orientations of the occluder, python -m bench.bench_closed_forms: 384 directions RMS 0.35%, 99th
 #: percentile 1.0%, worst 2.07% (a wall at 50 mm/h; dry walls 1.62%); 4096 directions RMS 0.053%,
 #: worst 0.28%. (The seed-0 sets are no better than the others: +0.72% at the wall x = 4 m.)
 TOL = {384: 0.025, 4096: 0.004}
@@ -46,7 +46,7 @@ def test_empty_scene_and_ground_point_see_the_whole_sky(scene):
 
 def test_foot_of_long_wall_is_half_the_sky(scene):
     """Half the sky exactly (the CIE sky is azimuthally symmetric); 384 directions measured
-    within 0.52% of it at worst without extinction (bench/bench_closed_forms.py, 'foot of a
+    within 0.52% of it at worst without extinction (python -m bench.bench_closed_forms, 'foot of a
     wall', 256 seeds x 4 orientations): 0.6%."""
     no_extinction(scene)
     box(scene, "wall", (-1000, 0, 0), (1000, 0.5, 30))
