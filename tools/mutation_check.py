@@ -104,46 +104,50 @@ MUTANTS: tuple[Mutant, ...] = (
            "1500.0 * p.rain_rate ** -0.2",
            _in("tests/physics/test_sky.py", "test_cloud_base_clamps_and_fixed")),
 
-    # Issue 16's six new ones ((b) and (c) once for each bake). Other helpers are writing the
-    # tests that catch them; until those land these survive, and the tests named here are only
-    # today's nearest ones. The integrator puts in the new node ids after merging.
-    # (a) To be caught by the illuminance-estimator helper's tests (tau against an independent
-    # integral of the rain's transmittance over the sky a point sees):
+    # Issue 16's six ((b) and (c) once for each bake), each against the tests written for it.
+    # (a) The estimator against an independent quadrature of the attenuated sky, and Cycles:
     Mutant("tau-one", "illuminance estimator ignores the rain's transmittance (tau = 1)",
            "rain_addon/physics/illuminance.py",
            "tau = transmittance(z[:, None], dirs[None, :, 2], sigma, H_abs)",
            "tau = np.ones((len(z), M))",
-           _in("tests/blender/test_sky_illuminance.py",
-               "test_rain_dims_open_sky_and_zero_rain_is_pure_sky",
-               "test_point_near_long_wall_matches_quadrature")),
-    # (b), (c) To be caught by the error-estimate helper's tests (the reported error_rms against
-    # the error measured at independent points, both bakes):
+           ("tests/blender/test_references.py::test_direct_estimate_in_rain_matches_the_closed_form",
+            "tests/blender/test_references.py::"
+            "test_cycles_probe_under_a_roof_edge_in_rain_matches_the_estimate")),
+    # (b), (c) The reported error_rms against the error measured at independent points:
     Mutant("error-x2-uniform", "uniform bake reports twice its error estimate",
            "rain_addon/blender/bake.py",
            '"error_rms": float(np.hypot(qmc_rms, interp_rms))}',
            '"error_rms": 2.0 * float(np.hypot(qmc_rms, interp_rms))}',
-           _in("tests/blender/test_ambient_map_bake.py",
-               "test_bake_matches_direct_casts_at_lattice_points")),
+           ("tests/blender/test_references.py::"
+            "test_map_by_a_wall_in_rain_matches_the_closed_form[UNIFORM-4.0]",
+            "tests/blender/test_ambient_map_bake.py::"
+            "test_uniform_error_estimate_matches_measurement")),
     Mutant("error-x2-adaptive", "adaptive bake reports twice its error estimate",
            "rain_addon/blender/bake_adaptive.py",
            'return {"error_rms": rms, "error_max_check": worst,',
            'return {"error_rms": 2.0 * rms, "error_max_check": worst,',
-           _in("tests/blender/test_adaptive_bake.py",
-               "test_canyon_error_estimate_matches_measurement")),
+           ("tests/blender/test_references.py::"
+            "test_map_by_a_wall_in_rain_matches_the_closed_form[ADAPTIVE-4.0]",
+            "tests/blender/test_adaptive_bake.py::"
+            "test_canyon_error_estimate_matches_measurement")),
     Mutant("error-x055-uniform", "uniform bake reports 0.55 of its error estimate",
            "rain_addon/blender/bake.py",
            '"error_rms": float(np.hypot(qmc_rms, interp_rms))}',
            '"error_rms": 0.55 * float(np.hypot(qmc_rms, interp_rms))}',
-           _in("tests/blender/test_ambient_map_bake.py",
-               "test_bake_matches_direct_casts_at_lattice_points")),
+           ("tests/blender/test_references.py::"
+            "test_map_by_a_wall_in_rain_matches_the_closed_form[UNIFORM-4.0]",
+            "tests/blender/test_ambient_map_bake.py::"
+            "test_uniform_error_estimate_matches_measurement")),
     Mutant("error-x055-adaptive", "adaptive bake reports 0.55 of its error estimate",
            "rain_addon/blender/bake_adaptive.py",
            'return {"error_rms": rms, "error_max_check": worst,',
            'return {"error_rms": 0.55 * rms, "error_max_check": worst,',
-           _in("tests/blender/test_adaptive_bake.py",
-               "test_canyon_error_estimate_matches_measurement")),
-    # (d)-(f) To be caught by the batch helper's tests (several --preset in order; the --bake
-    # default bakes a missing or stale map and keeps a fresh one):
+           ("tests/blender/test_references.py::"
+            "test_map_by_a_wall_in_rain_matches_the_closed_form[ADAPTIVE-4.0]",
+            "tests/blender/test_adaptive_bake.py::"
+            "test_canyon_error_estimate_matches_measurement")),
+    # (d)-(f) Several --preset in order; the --bake default bakes a missing or stale map and
+    # keeps a fresh one (through the CLI, read back from the saved .blend):
     Mutant("preset-last-only", "batch --preset applies only the last of several presets",
            "rain_addon/batch.py",
            "for ref in args.preset:",
@@ -160,6 +164,20 @@ MUTANTS: tuple[Mutant, ...] = (
            'bake = status["state"] != "fresh"',
            "bake = True",
            _in("tests/blender/test_batch.py", "test_default_keeps_a_fresh_map")),
+    # Issue 11's one declaration per setting: limits compared as the property stores them, and a
+    # setting's change reaching exactly the parts that depend on it.
+    Mutant("float32-limits", "setting limits compared in double instead of float32",
+           "rain_addon/physics/settings_table.py",
+           "return (lo is None or x >= _f32(lo)) and (hi is None or x <= _f32(hi))",
+           "return (lo is None or v >= lo) and (hi is None or v <= hi)",
+           ("tests/physics/test_settings_table.py::"
+            "test_every_storable_limit_validates_and_the_next_float32_does_not",)),
+    Mutant("hook-deps", "the direction count no longer updates the haze",
+           "rain_addon/physics/settings_table.py",
+           'depends=frozenset({"map", "haze"}), panel=(Place("map", 80),)),',
+           'depends=frozenset({"map"}), panel=(Place("map", 80),)),',
+           _in("tests/blender/test_settings.py",
+               "test_haze_values_need_only_the_haze_dependencies")),
 )
 
 #: Seconds one mutant's tests may run before the mutant counts as an error.
