@@ -32,8 +32,10 @@ Tree handling: with no compositor tree, the add-on makes its own ("Ambient Rain 
 Render Layers -> haze -> Group Output) and removal unsets and deletes it. With a user tree, the
 haze node goes right after the Render Layers Image output: every link from RL.Image is rewired to
 come from the haze node; removal links RL.Image back to the same sockets and deletes only the
-add-on's nodes. What removal restores (pass flags, film transparency, use_compositing) is kept as
-custom properties on the add-on's nodes, which are marked with keys.ROLE.
+add-on's nodes (marked with keys.ROLE). What build_haze changed (the tree, the links it moved,
+the Z pass and use_compositing) is recorded in the scene and removal works from that record and
+the links of the add-on's own node, not from names (blender/haze_record.py); the streak slot
+keeps what it changes on its own nodes (blender/streak_slot.py).
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ import numpy as np
 from ..physics import haze as hz
 from ..log import LOG
 from ..physics.errors import RainError
-from . import camera, handlers, keys, map_store, settings, streak_slot
+from . import camera, handlers, haze_record, keys, map_store, settings, streak_slot
 from .nodes import math_node, role_node
 from .settings import params_from_scene
 from .sky_light import sky_illuminance
@@ -124,15 +126,6 @@ def _build_group(ng) -> None:
 def haze_node(scene):
     """The haze group node in the scene's compositor tree, or None."""
     return role_node(scene.compositing_node_group, "haze")
-
-
-def _main_rlayers(tree, scene):
-    rls = [n for n in tree.nodes if n.bl_idname == "CompositorNodeRLayers"
-           and n.get(keys.ROLE) is None and (n.scene is None or n.scene == scene)]
-    if not rls:
-        return None
-    linked = [n for n in rls if n.outputs["Image"].is_linked]
-    return min(linked or rls, key=lambda n: n.name)
 
 
 def _view_layer(scene, rl):
@@ -280,8 +273,10 @@ def build_haze(scene):
     if node is not None:
         _set_values(node, values)
         return node
+    if keys.HAZE_STATE in scene:
+        remove_haze(scene)  # a haze deleted by hand or in another tree: put that back first
     tree = scene.compositing_node_group
-    if tree is not None and _main_rlayers(tree, scene) is None:
+    if tree is not None and haze_record.main_rlayers(tree, scene) is None:
         raise RainError(f"the compositor tree '{tree.name}' has no Render Layers node to add "
                         "the haze after")
     group = haze_group()
@@ -297,21 +292,19 @@ def build_haze(scene):
         tree.links.new(rl.outputs["Image"], go.inputs[0])
         tree[keys.OWNED] = True
     else:
-        rl = _main_rlayers(tree, scene)
+        rl = haze_record.main_rlayers(tree, scene)
+    vl = _view_layer(scene, rl)
+    targets = [lk.to_socket for lk in rl.outputs["Image"].links]
+    haze_record.write(scene, tree, own, rl, vl, targets)
     node = tree.nodes.new("CompositorNodeGroup")
     node.node_tree = group
     node.name = node.label = GROUP_NAME
     node.location = (rl.location.x + 300, rl.location.y)
     node[keys.ROLE] = "haze"
-    node["own_tree"] = own
-    node["rlayers"] = rl.name
-    vl = _view_layer(scene, rl)
+    node["rlayers"] = rl.name           # for streak_slot
     node["view_layer"] = vl.name
-    node["prev_use_pass_z"] = bool(vl.use_pass_z)
-    node["prev_use_compositing"] = bool(scene.render.use_compositing)
     vl.use_pass_z = True
     scene.render.use_compositing = True
-    targets = [lk.to_socket for lk in rl.outputs["Image"].links]
     for lk in list(rl.outputs["Image"].links):
         tree.links.remove(lk)
     tree.links.new(rl.outputs["Image"], node.inputs["Image"])
@@ -325,32 +318,41 @@ def build_haze(scene):
     return node
 
 
+def haze_set_up(scene) -> bool:
+    """Whether the scene holds a haze node or what one changed (its record)."""
+    return haze_node(scene) is not None or keys.HAZE_STATE in scene
+
+
 def remove_haze(scene) -> None:
-    """Remove the haze (and streak) nodes and restore the compositor and flags as they were."""
-    tree = scene.compositing_node_group
-    node = haze_node(scene)
-    if node is None:
+    """Remove the haze (and streak) nodes and restore the compositor and flags as they were,
+    found from the record build_haze left (haze_record.py), whatever the user renamed, moved,
+    deleted or switched since. Raises RainError naming what could not be put back, after
+    putting back all the rest."""
+    rec = haze_record.read(scene, haze_node(scene))
+    if rec is None:
         return
-    streak_slot.remove_slot(scene, tree)
-    _clear_track(tree, node)
-    rl = tree.nodes.get(node.get("rlayers", ""))
-    vl = scene.view_layers.get(node.get("view_layer", ""))
-    if vl is not None:
-        vl.use_pass_z = bool(node.get("prev_use_pass_z", False))
-    scene.render.use_compositing = bool(node.get("prev_use_compositing", True))
-    if node.get("own_tree"):
-        scene.compositing_node_group = None
-        if tree.users == 0 and tree.get(keys.OWNED):
-            bpy.data.node_groups.remove(tree)
-    else:
-        targets = [lk.to_socket for lk in node.outputs["Image"].links]
-        tree.nodes.remove(node)
-        if rl is not None:
-            for s in targets:
-                tree.links.new(rl.outputs["Image"], s)
+    tree = rec["tree"]                  # None: the user deleted the tree
+    node = role_node(tree, "haze")
+    problems, drop, layer = [], False, None
+    if tree is not None:
+        streak_slot.remove_slot(scene, tree)
+        if node is not None:
+            _clear_track(tree, node)
+        for other in haze_record.haze_nodes(tree):     # copies, and nodes grouped by the user
+            if other != node:
+                problems += haze_record.dissolve(other)
+        lost, drop, layer = haze_record.put_back_tree(scene, rec, tree, node)
+        problems += lost
+    problems += haze_record.put_back_flags(scene, rec, layer)
+    if keys.HAZE_STATE in scene:
+        del scene[keys.HAZE_STATE]
+    if drop and tree.users == 0 and tree.get(keys.OWNED):
+        bpy.data.node_groups.remove(tree)
     group = bpy.data.node_groups.get(GROUP_NAME)
     if group is not None and group.users == 0:
         bpy.data.node_groups.remove(group)
+    if problems:
+        raise RainError("; ".join(problems))
 
 
 # --- Hooks and handlers -------------------------------------------------------------------------

@@ -13,8 +13,13 @@ SKY_WORLD = "ambient_rain_sky"
 SKY_VERSION = "ambient_rain_sky_version"
 #: On the haze node group: the version of its node layout.
 HAZE_VERSION = "ambient_rain_version"
-#: Scene: the view exposure the user had before the sky world set its own.
+#: Scene: the view exposure the user had before the sky world set its own (present while the
+#: sky world's set-up is to be undone), and the name of the world it replaced ("" for none).
 PREV_EXPOSURE = "ambient_rain_prev_exposure"
+PREV_WORLD = "ambient_rain_prev_world"
+#: Scene: what build_haze changed (its tree, the links it moved, the flags it set), kept until
+#: remove_haze has put it back (blender/haze_record.py).
+HAZE_STATE = "ambient_rain_haze_state"
 #: Scene: the baked ambient-light map.
 MAP = "ambient_rain_map"
 #: Scene: the streak object, the rain-shadow map, and what build_streaks changed.
