@@ -30,7 +30,8 @@ The three values (horizon radiance L_h/110, optical depth sigma H, ground radian
 nodes updated by settings.HOOKS['world'] (sky illuminance, albedo, rain rate, aerosol, extinction
 model, cloud base, ground level, method) without a rebuild. The scene's view exposure is set to
 the fixed photometry.EXPOSURE_EV; the user's world and exposure are kept
-(Scene.rain.previous_world, a scene custom property) and restore_world puts them back.
+(Scene.rain.previous_world, scene custom properties) and restore_world puts them back, keeping
+what the user changed since (another world, another exposure).
 """
 
 from __future__ import annotations
@@ -145,14 +146,25 @@ def sky_world() -> bpy.types.World:
     return world
 
 
+def sky_set_up(scene) -> bool:
+    """Whether the scene shows the sky world or holds what setting it up changed."""
+    return _is_own(scene.world) or keys.PREV_EXPOSURE in scene
+
+
 def setup_sky_world(scene):
     """Make the add-on's CIE overcast world the scene's world (idempotent) and set the fixed
-    exposure; the user's world and exposure are kept for restore_world. Returns the world."""
+    exposure; the user's world and exposure are kept for restore_world. Returns the world.
+
+    Set up again over a world the user chose since (or with the sky world deleted), the
+    exposure kept is still the one from before the first set-up, not the add-on's."""
     sky_values(params_from_scene(scene))  # validate first
     if not _is_own(scene.world):
         world = sky_world()
-        scene.rain.previous_world = scene.world
-        scene[keys.PREV_EXPOSURE] = float(scene.view_settings.exposure)
+        if keys.PREV_EXPOSURE not in scene:
+            scene[keys.PREV_EXPOSURE] = float(scene.view_settings.exposure)
+        if scene.world is not None or keys.PREV_WORLD not in scene:
+            scene.rain.previous_world = scene.world
+            scene[keys.PREV_WORLD] = scene.world.name if scene.world is not None else ""
         scene.world = world
     scene.view_settings.exposure = photometry.EXPOSURE_EV
     update_world(scene)
@@ -160,17 +172,36 @@ def setup_sky_world(scene):
 
 
 def restore_world(scene) -> None:
-    """Put back the user's world and exposure; delete the sky world when nothing uses it."""
-    if not _is_own(scene.world):
+    """Put back the user's world and exposure; delete the sky world when nothing uses it.
+
+    The user's later edits win: a world the user chose since, or an exposure other than the
+    add-on's, stays. With the sky world deleted, the user's world is put back. Raises RainError,
+    after all the rest, if the user's own world was deleted since."""
+    if not sky_set_up(scene):
         return
-    own = scene.world
-    scene.world = scene.rain.previous_world
-    scene.rain.previous_world = None
+    problems = []
+    if scene.world is None or _is_own(scene.world):
+        scene.world = scene.rain.previous_world
+        name = scene.get(keys.PREV_WORLD, "")
+        if scene.world is None and name:
+            problems.append(f"the world '{name}' the scene had before set-up was deleted: "
+                            "the scene has no world now")
     if keys.PREV_EXPOSURE in scene:
-        scene.view_settings.exposure = float(scene[keys.PREV_EXPOSURE])
-        del scene[keys.PREV_EXPOSURE]
-    if own.users == 0:
-        bpy.data.worlds.remove(own)
+        if scene.view_settings.exposure == photometry.EXPOSURE_EV:   # float32-exact
+            scene.view_settings.exposure = float(scene[keys.PREV_EXPOSURE])
+    scene.rain.previous_world = None
+    _remove_orphans()
+    for key in (keys.PREV_EXPOSURE, keys.PREV_WORLD):
+        if key in scene:
+            del scene[key]
+    if problems:
+        raise RainError("; ".join(problems))
+
+
+def _remove_orphans() -> None:
+    """Delete the add-on's sky worlds that no scene uses (nor a fake user keeps)."""
+    for w in [w for w in bpy.data.worlds if _is_own(w) and w.users == 0]:
+        bpy.data.worlds.remove(w)
 
 
 def _hook(scene) -> None:
