@@ -172,14 +172,15 @@ def streaks_for_frame(scene, frame):
 
 def rain_parts(scene=None) -> list[str]:
     """Which parts of the rain set-up the scene holds now: 'sky world', 'map', 'haze',
-    'streaks', 'map preview' (for the panel, Remove's poll and set-up's undo)."""
+    'streaks', 'map preview' (for the panel and Remove's poll). A part counts while anything
+    it changed is still to be put back (its node or world deleted by hand included)."""
     scene = _scene(scene)
     parts = []
-    if scene.world is not None and scene.world.get(keys.SKY_WORLD):
+    if world.sky_set_up(scene):
         parts.append("sky world")
     if map_store.has_map(scene):
         parts.append("map")
-    if compositor.haze_node(scene) is not None:
+    if compositor.haze_set_up(scene):
         parts.append("haze")
     if keys.STREAKS_OBJECT in scene or keys.STREAKS_STATE in scene:
         parts.append("streaks")
@@ -200,58 +201,87 @@ def setup_rain(scene=None, bake: bool = True) -> None:
     ambient-light map bake (``bake=False`` keeps the map stored in the scene), the haze in the
     compositor (if Scene.rain.use_haze) and the streak layer (if use_streaks).
 
-    All or nothing: when a step fails, the steps already done are undone (the user's world and
-    compositor restored, the previous map put back; a part that was set up before the call is
-    left set up) and RainError is raised.
+    All or nothing, whatever stops it: when a step fails or is interrupted (KeyboardInterrupt
+    included), the steps already done are undone (the user's world and compositor restored,
+    the previous map put back; a part that was set up before the call is left set up). An
+    Exception becomes a RainError; KeyboardInterrupt and the like are raised again as they are,
+    after the undo.
     """
     scene = _scene(scene)
     p = params_from_scene(scene)
     old_map = ambient_map(scene)
-    had = set(rain_parts(scene))
+    had_sky = scene.world is not None and bool(scene.world.get(keys.SKY_WORLD))
+    had_haze = compositor.haze_node(scene) is not None
+    had_streaks = "streaks" in rain_parts(scene)
     undo = []
     try:
+        if not had_sky:                  # each undo is registered before its step begins
+            undo.append(("sky world", restore_world))
         setup_sky_world(scene)
-        if "sky world" not in had:
-            undo.append(restore_world)
         if bake:
-            undo.append(lambda sc: _put_back_map(sc, old_map))
+            undo.append(("map", lambda sc: _put_back_map(sc, old_map)))
             bake_ambient_map(scene, bounds=map_bounds(scene))
         elif old_map is None and p.method == "PHYSICAL":
             raise RainError("the scene has no baked ambient-light map: bake it first (or set up "
                             "with baking)")
         if scene.rain.use_haze:
-            if "haze" not in had:
-                undo.append(remove_haze)
+            if not had_haze:
+                undo.append(("haze", remove_haze))
             build_haze(scene)
         if scene.rain.use_streaks:
-            if "streaks" not in had:
-                undo.append(remove_streaks)
+            if not had_streaks:
+                undo.append(("streaks", remove_streaks))
             build_streaks(scene)
-    except Exception as e:
-        for step in reversed(undo):
-            try:
-                step(scene)
-            except Exception as e2:  # keep undoing the rest; the first error is the news
-                LOG.warning(f"while undoing a failed set-up: {e2}")
-        if isinstance(e, RainError):
+    except BaseException as e:
+        failed = _undo(scene, undo)
+        if not isinstance(e, Exception):     # KeyboardInterrupt, SystemExit: not ours to hide
             raise
-        raise RainError(f"setting up rain failed: {type(e).__name__}: {e}") from e
+        if isinstance(e, RainError) and not failed:
+            raise
+        msg = str(e) if isinstance(e, RainError) else \
+            f"setting up rain failed: {type(e).__name__}: {e}"
+        if failed:
+            msg += "; undoing it failed too: " + "; ".join(failed)
+        raise RainError(msg) from e
+
+
+def _undo(scene, undo) -> list[str]:
+    """Run the undo steps last first, each whatever the others do; what failed, one line each."""
+    failed = []
+    for name, step in reversed(undo):
+        try:
+            step(scene)
+        except Exception as e:
+            failed.append(f"{name}: {_said(e)}")
+    for line in failed:
+        LOG.warning(f"while undoing a failed set-up: {line}")
+    return failed
+
+
+def _said(e: Exception) -> str:
+    return str(e) if isinstance(e, RainError) else f"{type(e).__name__}: {e}"
 
 
 def remove_rain(scene=None) -> None:
     """Remove everything the add-on added to the scene: streak layer, haze, sky world (the
     user's world and compositor restored), the baked map and its viewport preview.
 
-    Every part is attempted; if any fails, RainError lists what was left.
+    Every part is attempted, whatever the user edited since set-up. What could not be put back,
+    and any part still set up afterwards, is named in one RainError line: Remove never reports
+    success while something it added is left.
     """
     scene = _scene(scene)
-    errors = []
+    errors, failed = [], set()
     for name, step in (("streaks", streaks.remove_streaks), ("haze", compositor.remove_haze),
-                       ("world", world.restore_world), ("map", map_store.clear_map),
+                       ("sky world", world.restore_world), ("map", map_store.clear_map),
                        ("map preview", map_preview.remove_preview)):
         try:
             step(scene)
         except Exception as e:
-            errors.append(f"{name}: {type(e).__name__}: {e}")
+            errors.append(f"{name}: {_said(e)}")
+            failed.add(name)
+    left = [part for part in rain_parts(scene) if part not in failed]
+    if left:
+        errors.append("still set up: " + ", ".join(left))
     if errors:
         raise RainError("removing rain did not finish: " + "; ".join(errors))
