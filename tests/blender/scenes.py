@@ -89,7 +89,8 @@ def _tree(nt):
 def scene_snapshot(scene) -> dict:
     """What a set-up may change and a removal must put back: objects, collections, view layers
     and their passes, world (and its nodes), compositor group (nodes, values, links), view
-    exposure, transparent film, Cycles transparent bounces, custom keys (but 'rain')."""
+    exposure, transparent film, use_compositing, Cycles transparent bounces, custom keys (but
+    'rain')."""
     passes = {vl.name: {p.identifier: getattr(vl, p.identifier) for p in vl.bl_rna.properties
                         if p.identifier.startswith("use_pass_")} for vl in scene.view_layers}
     w = scene.world
@@ -102,6 +103,7 @@ def scene_snapshot(scene) -> dict:
         "exposure": scene.view_settings.exposure,
         "view_transform": scene.view_settings.view_transform,
         "film_transparent": scene.render.film_transparent,
+        "use_compositing": scene.render.use_compositing,
         "transparent_max_bounces": scene.cycles.transparent_max_bounces,
         "keys": sorted(k for k in scene.keys() if k != "rain"),
     }
