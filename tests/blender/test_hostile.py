@@ -505,6 +505,25 @@ def test_second_remove_after_a_failed_one_does_not_pretend(scene, monkeypatch):
     assert snap(scene) == before
 
 
+def test_a_node_of_the_addon_left_without_its_record_is_named_each_time(scene):
+    """A node of the add-on whose record is gone (a removal that failed half-way, as the streak
+    slot's did with a renamed Render Layers node) is neither deleted blindly nor forgotten."""
+    tree = _rain_scene(scene)
+    _set_up(scene)
+    stray = tree.nodes.new("ShaderNodeMix")
+    stray.name = "Ambient Rain Background"
+    stray[keys.ROLE] = "env_over"
+    msg = ("removing rain did not finish: haze: the add-on's node 'Ambient Rain Background' is "
+           "left in 'User Compositor' without a record of what it changed: delete by hand")
+    for _ in range(2):                            # the second Remove does not pretend either
+        with pytest.raises(RainError) as e:
+            api.remove_rain(scene)
+        assert str(e.value) == msg
+        assert api.rain_parts(scene) == ["haze"]
+    tree.nodes.remove(stray)
+    _removed(scene)
+
+
 def test_remove_never_says_done_while_a_part_is_left(scene, monkeypatch):
     """A removal step that returns without removing its part (a bug, or a case it does not
     know) does not make Remove report success."""
