@@ -321,11 +321,7 @@ def build_haze(scene):
 def haze_set_up(scene) -> bool:
     """Whether the scene holds a haze node, what one changed (its record), or any other node of
     the add-on in its compositor tree."""
-    return keys.HAZE_STATE in scene or bool(_left_nodes(scene.compositing_node_group))
-
-
-def _left_nodes(tree) -> list[str]:
-    return [] if tree is None else sorted(f"'{n.name}'" for n in tree.nodes if n.get(keys.ROLE))
+    return keys.HAZE_STATE in scene or bool(haze_record.left_nodes(scene.compositing_node_group))
 
 
 def remove_haze(scene) -> None:
@@ -335,7 +331,7 @@ def remove_haze(scene) -> None:
     putting back all the rest."""
     rec = haze_record.read(scene, haze_node(scene))
     if rec is None:
-        _raise_left(scene.compositing_node_group, [])
+        haze_record.raise_left(scene.compositing_node_group, [])
         return
     tree = rec["tree"]                  # None: the user deleted the tree
     node = role_node(tree, "haze")
@@ -357,19 +353,7 @@ def remove_haze(scene) -> None:
     group = bpy.data.node_groups.get(GROUP_NAME)
     if group is not None and group.users == 0:
         bpy.data.node_groups.remove(group)
-    _raise_left(scene.compositing_node_group, problems)
-
-
-def _raise_left(tree, problems: list[str]) -> None:
-    """Raise RainError with ``problems`` and any node of the add-on still in ``tree`` (left by a
-    removal that failed half-way: what it changed is not known any more)."""
-    left = _left_nodes(tree)
-    if left:
-        what = f"node {left[0]} is" if len(left) == 1 else f"nodes {', '.join(left)} are"
-        problems = problems + [f"the add-on's {what} left in '{tree.name}' without a record "
-                               "of what it changed: delete by hand"]
-    if problems:
-        raise RainError("; ".join(problems))
+    haze_record.raise_left(scene.compositing_node_group, problems)
 
 
 # --- Hooks and handlers -------------------------------------------------------------------------

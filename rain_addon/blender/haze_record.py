@@ -21,6 +21,7 @@ of the add-on is left to undo there.
 
 from __future__ import annotations
 
+from ..physics.errors import RainError
 from . import keys
 
 RLAYERS = "CompositorNodeRLayers"
@@ -187,3 +188,20 @@ def put_back_flags(scene, rec: dict, layer: str | None = None) -> list[str]:
                         "off: no such view layer")
     scene.render.use_compositing = bool(rec["use_compositing"])
     return problems
+
+
+def left_nodes(tree) -> list[str]:
+    """The names (quoted) of the add-on's nodes in ``tree``."""
+    return [] if tree is None else sorted(f"'{n.name}'" for n in tree.nodes if n.get(keys.ROLE))
+
+
+def raise_left(tree, problems: list[str]) -> None:
+    """Raise RainError with ``problems`` and any node of the add-on still in ``tree`` (left by a
+    removal that failed half-way: what it changed is not known any more)."""
+    left = left_nodes(tree)
+    if left:
+        what = f"node {left[0]} is" if len(left) == 1 else f"nodes {', '.join(left)} are"
+        problems = problems + [f"the add-on's {what} left in '{tree.name}' without a record "
+                               "of what it changed: delete by hand"]
+    if problems:
+        raise RainError("; ".join(problems))
