@@ -187,10 +187,17 @@ class AdaptiveMap:
             raise RainError("adaptive map is corrupt: a leaf corner has no value")
         return j
 
-    def sample(self, points, exact: bool = True) -> np.ndarray:
-        """E (lux) at world points (N, 3): the interpolant, clamped to the region outside it,
-        except in hard leaves when an ``exact`` evaluator is attached (and ``exact`` is True):
-        there the evaluator's value. Each point's value depends only on the point itself.
+    def outside(self, points) -> np.ndarray:
+        """(N,) bool: which world points (N, 3) lie outside the map's region (beyond rounding)."""
+        from .ambient_map import outside_box
+        return outside_box(points, *self.bounds)
+
+    def sample(self, points, exact: bool = True, return_outside: bool = False):
+        """E (lux) at world points (N, 3): the interpolant, clamped to the region outside it
+        (a point outside takes the value at the nearest point of the region), except in hard
+        leaves when an ``exact`` evaluator is attached (and ``exact`` is True): there the
+        evaluator's value. Each point's value depends only on the point itself. With
+        ``return_outside``, (E, outside): outside (N,) bool says which points lay outside.
 
         The interpolant is continuous everywhere; inside geometry it holds the ghost values (0
         deep inside). The exact answers are the direct estimate at the point; where a hard leaf
@@ -203,6 +210,10 @@ class AdaptiveMap:
         interpolation there. Large batches (the streaks' drops, every frame) take that path.
         """
         P = np.asarray(points, np.float64).reshape(-1, 3)
+        E = self._evaluate(P, exact)
+        return (E, self.outside(P)) if return_outside else E
+
+    def _evaluate(self, P: np.ndarray, exact: bool) -> np.ndarray:
         if len(P) == 0:
             return np.zeros(0)
         out = None

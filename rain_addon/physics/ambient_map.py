@@ -28,6 +28,15 @@ def lattice_shape(lo, hi, spacing: float) -> tuple[int, int, int]:
     return tuple(int(v) for v in np.maximum(n, 2))
 
 
+def outside_box(points, lo, hi) -> np.ndarray:
+    """(N,) bool: which points (N, 3) lie outside the box [lo, hi] by more than float rounding
+    (1e-9 of the box's size and distance from the origin)."""
+    P = np.asarray(points, np.float64).reshape(-1, 3)
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    tol = 1e-9 * max(1.0, float(np.max(np.abs(lo))), float(np.max(np.abs(hi))))
+    return np.any((P < lo - tol) | (P > hi + tol), axis=1)
+
+
 def lattice_points(origin, spacing, shape) -> np.ndarray:
     """(nx*ny*nz, 3) world points, x slowest, z fastest (C order of an (nx, ny, nz) array)."""
     axes = [origin[i] + spacing[i] * np.arange(shape[i]) for i in range(3)]
@@ -61,7 +70,18 @@ class AmbientMap:
     def points(self) -> np.ndarray:
         return lattice_points(self.origin, self.spacing, self.shape)
 
-    def sample(self, points) -> np.ndarray:
+    def outside(self, points) -> np.ndarray:
+        """(N,) bool: which world points (N, 3) lie outside the map's box (beyond rounding)."""
+        return outside_box(points, *self.bounds)
+
+    def sample(self, points, return_outside: bool = False):
+        """Trilinear E (lux) at world points (N, 3), clamped to the lattice outside it: a point
+        outside the box takes the value at the nearest point of the box. With
+        ``return_outside``, (E, outside): outside (N,) bool says which points lay outside."""
+        E = self._interpolate(points)
+        return (E, self.outside(points)) if return_outside else E
+
+    def _interpolate(self, points) -> np.ndarray:
         """Trilinear E (lux) at world points (N, 3), clamped to the lattice outside it.
 
         Invalid corners get weight zero and the rest are renormalised; where all eight corners

@@ -136,6 +136,23 @@ def test_outside_the_region_samples_are_clamped_and_finite():
     np.testing.assert_allclose(v[0], m.sample(np.array([[15.0, 0.0, 5.0]]))[0])
 
 
+def test_sample_says_which_points_lay_outside():
+    """Issue 13 item 6: points beyond the region are flagged (the value is still the clamped
+    one), points inside or on its faces are not, on both lookup paths (octree and the dense
+    lattice of large batches)."""
+    m = drive(refine_iter(LO, HI, 4.0, 0.5, tol=0.01), wall_field, inside_wall)
+    lo, hi = m.bounds
+    Q = np.array([[100.0, 0.0, 5.0], [5.0, 0.0, -0.5], lo, hi, [5.0, 0.0, 5.0]])
+    want = [True, True, False, False, False]
+    E, out = m.sample(Q, return_outside=True)
+    np.testing.assert_array_equal(out, want)
+    np.testing.assert_array_equal(E, m.sample(Q))
+    big = np.repeat(Q, 2000, axis=0)            # the dense path (DENSE_MIN_QUERIES)
+    E2, out2 = m.sample(big, return_outside=True)
+    np.testing.assert_array_equal(out2, np.repeat(want, 2000))
+    np.testing.assert_allclose(E2[::2000], E, rtol=1e-9)
+
+
 def test_budget_caps_the_cost_and_worst_cells_are_refined_first():
     full, capped = [], []
     drive(refine_iter(LO, HI, 4.0, 0.125, tol=0.005), wall_field, inside_wall, full)

@@ -26,6 +26,21 @@ def test_trilinear_reproduces_linear_functions_and_clamps():
     np.testing.assert_allclose(m.sample(out), lin(np.array([lo])), rtol=1e-12)
 
 
+def test_sample_says_which_points_lay_outside():
+    """Issue 13 item 6: a point beyond the box (by more than rounding) is flagged, one on the
+    box's faces, corners or a rounding step outside (1e-12 m) is not; the values are the
+    plain sample's."""
+    lin = lambda P: 3 * P[:, 0] - 2 * P[:, 1] + 5 * P[:, 2] + 7  # noqa: E731
+    m = make_map(lin)
+    lo, hi = m.bounds
+    Q = np.array([(lo + hi) / 2, lo, hi, hi + 1e-12, [lo[0] - 0.01, lo[1], lo[2]],
+                  [hi[0], hi[1] + 3.0, hi[2]], [lo[0], lo[1], lo[2] - 1e-6]])
+    E, out = m.sample(Q, return_outside=True)
+    np.testing.assert_array_equal(out, [False, False, False, False, True, True, True])
+    np.testing.assert_array_equal(out, m.outside(Q))
+    np.testing.assert_array_equal(E, m.sample(Q))
+
+
 def test_invalid_corners_are_dropped_and_renormalised():
     m = make_map(lambda P: np.full(len(P), 8000.0), shape=(2, 2, 2), spacing=(1, 1, 1),
                  origin=(0, 0, 0))
