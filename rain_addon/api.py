@@ -1,8 +1,13 @@
 """The public Python API: the operators, the batch entry and the tests all go through here.
 
-Every function takes ``scene=None`` for the context scene. Errors in the input raise
-``RainError`` with a message for the user; nothing is changed in the scene then. This module
-only delegates: the work is done in blender/ (bpy) and physics/ (numpy), which never call back.
+Every function takes ``scene=None`` for the context scene, and works on that scene's own
+geometry and camera. Errors in the input raise ``RainError`` with a message for the user;
+nothing is changed in the scene then. This module only delegates: the work is done in blender/
+(bpy) and physics/ (numpy), which never call back.
+
+Lengths: what the API is given (``points``, ``bounds``, ``spacing``) is in scene units, as in
+Blender's fields; what it returns from the physics (the map, RainParams, the streak arrays) is
+in metres (scene units times Scene.unit_settings.scale_length; blender/units.py).
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ import time
 import numpy as np
 
 from .blender import (bake, bake_adaptive, compositor, keys, map_preview, map_store, settings,
-                      sky_light, streaks, world)
+                      sky_light, streaks, units, world)
 from .log import LOG
 from .physics.ambient_map import AmbientMap
 from .physics.errors import RainError
@@ -45,18 +50,20 @@ def occluder(scene=None):
 
 
 def sky_illuminance(points, scene=None, directions=None, occluder_=None) -> np.ndarray:
-    """E_h (lux) at world points (N, 3) by direct ray casting with the scene's settings."""
+    """E_h (lux) at world points (N, 3) in scene units by direct ray casting with the scene's
+    settings (with Ground on Detect, on the ground detected under the camera now)."""
     return sky_light.sky_illuminance(_scene(scene), points, directions, occluder_)
 
 
 # --- The ambient-light map (blender/bake*.py, blender/map_store.py) ------------------------
 
 def bake_iter(scene=None, bounds=None, spacing=None, directions=None):
-    """Generator form of bake_ambient_map: yields (fraction, message); stores at the end."""
+    """Generator form of bake_ambient_map: yields (fraction, message); stores at the end.
+    ``bounds`` (two corners) and ``spacing`` are in scene units."""
     scene = _scene(scene)
     p = params_from_scene(scene)
     if spacing is not None:
-        p = dataclasses.replace(p, lattice_spacing=spacing)
+        p = dataclasses.replace(p, lattice_spacing=units.to_m(scene, float(spacing)))
     if directions is not None:
         p = dataclasses.replace(p, direction_count=directions)
     if p.map_mode == "ADAPTIVE":
@@ -107,7 +114,8 @@ def _log_progress():
 
 def ambient_map(scene=None) -> AmbientMap | None:
     """The map stored in the scene, or None: an AmbientMap (uniform lattice) or, for the default
-    map type, an AdaptiveMap; both have .sample(points), .bounds, .points() and .info."""
+    map type, an AdaptiveMap; both have .sample(points), .bounds, .points() and .info, in metres
+    (.sample(points, return_outside=True) also says which points lay outside its box)."""
     return map_store.load_map(_scene(scene))
 
 
@@ -122,7 +130,8 @@ def map_status(scene=None, check_geometry: bool = True) -> dict:
 
 
 def map_bounds(scene=None):
-    """The bake region Scene.rain asks for: the custom box, or None for the camera near region."""
+    """The bake region Scene.rain asks for: the custom box (scene units), or None for the camera
+    near region."""
     s = _scene(scene).rain
     if s.map_bounds_mode == "CUSTOM":
         return tuple(s.map_bounds_min), tuple(s.map_bounds_max)

@@ -13,6 +13,7 @@ from ..physics.errors import RainError
 from ..physics.illuminance import illuminance
 from ..physics.params import RainParams
 from ..physics.sky import open_sky_illuminance
+from . import ground
 from .bake_common import CHECK_POINTS, bake_bounds, bake_info, check_time, confirm_inside
 from .geometry import Occluder, geometry_digest, scene_triangles
 
@@ -35,6 +36,7 @@ def bake_iter(scene, p: RainParams, bounds=None):
                         "larger lattice spacing or smaller bounds")
     V, T = scene_triangles(scene)
     occ = Occluder(V, T)
+    p, detected = ground.params_on_ground(scene, p, occ)
     dirs = overcast_directions(M, p.seed)
     origin = np.asarray(lo, np.float64)
     sp = np.full(3, spacing)
@@ -58,7 +60,7 @@ def bake_iter(scene, p: RainParams, bounds=None):
     errors = error_estimate(amap, occ, dirs, p, lo, hi, err[valid])
     amap.info = bake_info(t0, dataclasses.replace(p, lattice_spacing=spacing), M,
                           occ.rays_cast, occ.n_triangles, geometry_digest(V, T), lo, hi)
-    amap.info.update(points=n, **errors)
+    amap.info.update(points=n, **errors, **ground.record(p, detected))
     yield 1.0, "done"
     return amap
 
@@ -80,4 +82,4 @@ def error_estimate(amap: AmbientMap, occ: Occluder, dirs, p: RainParams, lo, hi,
     interp_rms = float(np.sqrt(np.mean(((Ei - Eq)[ok] / Es) ** 2))) if ok.any() else 0.0
     qmc_rms = float(np.sqrt(np.nanmean((point_err / Es) ** 2))) if len(point_err) else 0.0
     return {"error_sampling_rms": qmc_rms, "error_interp_rms": interp_rms,
-            "error_rms": float(np.hypot(qmc_rms, interp_rms))}
+            "error_rms": float(np.hypot(qmc_rms, interp_rms)), "check_points": int(ok.sum())}

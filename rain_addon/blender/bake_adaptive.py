@@ -23,6 +23,7 @@ from ..physics.errors import RainError
 from ..physics.illuminance import illuminance
 from ..physics.params import MAP_FIELDS, RainParams
 from ..physics.sky import open_sky_illuminance
+from . import ground
 from .bake_common import (CHECK_POINTS, bake_bounds, bake_info, confirm_inside, cores,
                           rays_per_second, refuse_if_too_long)
 from .geometry import Occluder, geometry_digest, scene_triangles
@@ -184,6 +185,7 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
         occ, gdig = Occluder(V, T), geometry_digest(V, T)
     else:
         occ, gdig = occluder, getattr(occluder, "digest", "")
+    p, detected = ground.params_on_ground(scene, p, occ)
     dirs = overcast_directions(M, p.seed)
     # The tolerance is a fraction of E_open at the ground: the largest E the map holds here.
     Es = max(float(open_sky_illuminance(p.ground_level, p)[0]), 1e-12)
@@ -209,6 +211,7 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
         # what the exact answers need to match the bake when the map is read back
         "map_params": json.dumps({k: getattr(p, k) for k in MAP_FIELDS}),
         "hard_leaves": int(amap.leaf_hard.sum()),
+        **ground.record(p, detected),
     })
     yield 1.0, "done"
     return amap

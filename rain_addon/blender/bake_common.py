@@ -13,6 +13,7 @@ import numpy as np
 from ..physics.errors import RainError
 from ..physics.params import MAP_FIELDS, RainParams
 from . import camera as cam_mod
+from . import units
 from .geometry import Occluder
 
 #: Random points at which each bake checks its interpolation against direct ray casts.
@@ -20,10 +21,11 @@ CHECK_POINTS = 1024
 
 
 def bake_bounds(scene, p: RainParams, bounds=None) -> tuple[np.ndarray, np.ndarray]:
-    """The box a bake covers: ``bounds`` (two 3-vectors) or the camera's near region."""
+    """The box (m) a bake covers: ``bounds`` (two 3-vectors in scene units) or the camera's
+    near region."""
     if bounds is None:
         return near_region_bounds(scene, p)
-    return np.asarray(bounds[0], float), np.asarray(bounds[1], float)
+    return units.to_m(scene, bounds[0]), units.to_m(scene, bounds[1])
 
 
 def near_box(cam, p: RainParams, pad: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -37,7 +39,7 @@ def near_box(cam, p: RainParams, pad: float = 1.0) -> tuple[np.ndarray, np.ndarr
 def near_region_bounds(scene, p: RainParams) -> tuple[np.ndarray, np.ndarray]:
     """Box over the camera's near region across the frame range, padded by
     Scene.rain.map_padding."""
-    pad = float(scene.rain.map_padding)
+    pad = units.to_m(scene, float(scene.rain.map_padding))
     boxes = [near_box(m, p, pad) for m in cam_mod.camera_models_over_frames(scene)]
     return (np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0))
 

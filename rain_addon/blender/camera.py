@@ -8,6 +8,8 @@ import numpy as np
 
 from ..physics.camera import CameraModel
 from ..physics.errors import RainError
+from . import units
+from .geometry import scene_depsgraph
 
 #: True while the add-on steps through frames itself; frame handlers skip their work then.
 SAMPLING_FRAMES = False
@@ -20,8 +22,9 @@ def render_resolution(scene) -> tuple[int, int]:
 
 
 def camera_model(scene, camera=None, depsgraph=None) -> CameraModel:
-    """The scene camera (or ``camera``) as a CameraModel at the current frame, evaluated in
-    ``depsgraph`` (default: the context's; a freshly moved object has no up-to-date
+    """The scene camera (or ``camera``) as a CameraModel at the current frame, in metres
+    (position and clip distances times the unit scale), evaluated in ``depsgraph`` (default:
+    the scene's own, geometry.scene_depsgraph; a freshly moved object has no up-to-date
     matrix_world otherwise, and in render_pre the original still holds the previous frame)."""
     cam = camera or scene.camera
     if cam is None:
@@ -30,27 +33,25 @@ def camera_model(scene, camera=None, depsgraph=None) -> CameraModel:
         raise RainError(f"'{cam.name}' is not a camera")
     if cam.data.type != "PERSP":
         raise RainError(f"camera '{cam.name}' must be perspective for rain streaks and the map")
-    import bpy
-    ev = cam.evaluated_get(depsgraph or bpy.context.evaluated_depsgraph_get())
+    ev = cam.evaluated_get(depsgraph or scene_depsgraph(scene))
     c = np.array([tuple(v) for v in ev.data.view_frame(scene=scene)])
     zc = -c[:, 2]
     sx, sy = c[:, 0] / zc, c[:, 1] / zc
-    return CameraModel(matrix=np.array(ev.matrix_world, dtype=np.float64),
-                       frame=(float(sx.min()), float(sx.max()), float(sy.min()),
-                              float(sy.max())),
-                       resolution=render_resolution(scene), clip_start=float(ev.data.clip_start),
-                       clip_end=float(ev.data.clip_end))
+    M = np.array(ev.matrix_world, dtype=np.float64)
+    M[:3, 3] = units.to_m(scene, M[:3, 3])
+    return CameraModel(matrix=M, frame=(float(sx.min()), float(sx.max()), float(sy.min()),
+                                        float(sy.max())),
+                       resolution=render_resolution(scene),
+                       clip_start=units.to_m(scene, float(ev.data.clip_start)),
+                       clip_end=units.to_m(scene, float(ev.data.clip_end)))
 
 
 def camera_position(scene) -> np.ndarray:
-    """The scene camera's world position at the scene's current frame (evaluated: in render_pre
-    of an animation render the original camera still holds the previous frame's transform)."""
-    import bpy
-    cam = scene.camera
-    ctx = bpy.context
-    if getattr(ctx, "scene", None) == scene and getattr(ctx, "view_layer", None) is not None:
-        cam = cam.evaluated_get(ctx.evaluated_depsgraph_get())
-    return np.array(cam.matrix_world.translation, np.float64)
+    """The scene camera's world position (m) at the scene's current frame (evaluated: in
+    render_pre of an animation render the original camera still holds the previous frame's
+    transform)."""
+    cam = scene.camera.evaluated_get(scene_depsgraph(scene))
+    return units.to_m(scene, np.array(cam.matrix_world.translation, np.float64))
 
 
 def is_animated(cam) -> bool:
@@ -81,13 +82,20 @@ def frames_sampled(scene):
         SAMPLING_FRAMES = False
 
 
+def _sampled_frames(scene, max_samples: int):
+    """At most max_samples frames of the scene's range, ends included; None for a still camera
+    (or a one-frame range)."""
+    f0, f1 = scene.frame_start, scene.frame_end
+    if not is_animated(scene.camera) or f1 <= f0:
+        return None
+    return np.unique(np.round(np.linspace(f0, f1, min(max_samples, f1 - f0 + 1))).astype(int))
+
+
 def camera_models_over_frames(scene, max_samples: int = 48) -> list[CameraModel]:
     """Camera models over the scene's frame range (at most max_samples frames, ends included)."""
-    f0, f1 = scene.frame_start, scene.frame_end
-    cam = scene.camera
-    if not is_animated(cam) or f1 <= f0:
+    frames = _sampled_frames(scene, max_samples)
+    if frames is None:
         return [camera_model(scene)]
-    frames = np.unique(np.round(np.linspace(f0, f1, min(max_samples, f1 - f0 + 1))).astype(int))
     out = []
     with frames_sampled(scene):
         for f in frames:
@@ -96,9 +104,24 @@ def camera_models_over_frames(scene, max_samples: int = 48) -> list[CameraModel]
     return out
 
 
+def positions_over_frames(scene, max_samples: int = 48) -> np.ndarray:
+    """(F, 3) world positions (m) of the scene camera over the frame range, at the frames of
+    camera_models_over_frames (one row for a still camera); any camera type."""
+    frames = _sampled_frames(scene, max_samples)
+    if frames is None:
+        return camera_position(scene).reshape(1, 3)
+    out = []
+    with frames_sampled(scene):
+        for f in frames:
+            scene.frame_set(int(f))
+            out.append(camera_position(scene))
+    return np.array(out)
+
+
 def camera_track(scene):
-    """(frames, positions (F, 3), clip_end (F,)) of an animated camera over the frame range, or
-    None for a still camera (or a one-frame range)."""
+    """(frames, positions (F, 3) in metres, clip_end (F,) in scene units, as the depth pass) of
+    an animated camera over the frame range, or None for a still camera (or a one-frame
+    range)."""
     cam = scene.camera
     if not is_animated(cam) or scene.frame_end <= scene.frame_start:
         return None
@@ -108,6 +131,7 @@ def camera_track(scene):
     with frames_sampled(scene):
         for i, f in enumerate(frames):
             scene.frame_set(int(f))
-            P[i] = cam.matrix_world.translation
-            clip[i] = cam.data.clip_end
-    return frames, P, clip
+            ev = cam.evaluated_get(scene_depsgraph(scene))
+            P[i] = ev.matrix_world.translation
+            clip[i] = ev.data.clip_end
+    return frames, units.to_m(scene, P), clip

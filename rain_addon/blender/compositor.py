@@ -26,7 +26,7 @@ unchanged; the 'CONVENTIONAL' method and use_haze = False set sigma = 0. Depth i
 so Sigma is sigma (1/m) times unit_settings.scale_length.
 
 E_hv (the horizontal sky illuminance at the camera) is read from the stored ambient-light map
-when the camera is inside the map's box, else cast directly (sky_light.sky_illuminance).
+when the camera is inside the map's box, else cast directly (sky_light.illuminance_at).
 
 Tree handling: with no compositor tree, the add-on makes its own ("Ambient Rain Compositor":
 Render Layers -> haze -> Group Output) and removal unsets and deletes it. With a user tree, the
@@ -47,7 +47,7 @@ from ..physics.errors import RainError
 from . import camera, handlers, keys, map_store, settings, streak_slot
 from .nodes import math_node, role_node
 from .settings import params_from_scene
-from .sky_light import sky_illuminance
+from .sky_light import illuminance_at
 
 GROUP_NAME = "Ambient Rain Haze"
 TREE_NAME = "Ambient Rain Compositor"
@@ -156,7 +156,7 @@ def camera_illuminance(scene, positions) -> np.ndarray:
             E[inside] = amap.sample(P[inside])
         rest = ~inside
     if rest.any():
-        E[rest] = sky_illuminance(scene, P[rest])
+        E[rest] = illuminance_at(scene, P[rest])
     return E
 
 

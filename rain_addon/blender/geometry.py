@@ -15,7 +15,7 @@ import os
 import bpy
 import numpy as np
 
-from . import keys
+from . import keys, units
 
 #: Collection holding the add-on's own objects; they never occlude the sky.
 RAIN_COLLECTION = "Rain (Ambient Rain)"
@@ -46,12 +46,58 @@ def is_own(ob) -> bool:
     return any(c.name == RAIN_COLLECTION for c in ob.users_collection)
 
 
+def scene_depsgraph(scene):
+    """The evaluated depsgraph of ``scene``: the context's when it is the context scene, else
+    that of the scene's first rendered view layer (built and brought up to date here), so
+    that a function given a scene reads that scene's geometry and camera, never another's."""
+    ctx = bpy.context
+    if getattr(ctx, "scene", None) == scene and getattr(ctx, "view_layer", None) is not None:
+        return ctx.evaluated_depsgraph_get()
+    layers = [vl for vl in scene.view_layers if vl.use] or list(scene.view_layers)
+    vl = layers[0]
+    if vl.depsgraph is None:
+        with ctx.temp_override(scene=scene, view_layer=vl):
+            return bpy.context.evaluated_depsgraph_get()
+    vl.depsgraph.update()
+    return vl.depsgraph
+
+
+def _instance_key(ob, is_instance: bool) -> tuple:
+    """What identifies an instance's geometry: the evaluated object and its data-block by session
+    id and address, with the mesh's element counts as a check. Names do not: every mesh a
+    Geometry Nodes tree instances is called 'Mesh', on the same object."""
+    d = ob.data
+    if d is None:
+        return (ob.name, ob.type, is_instance)
+    counts = (len(d.vertices), len(d.polygons)) if ob.type == "MESH" else ()
+    return (ob.name, ob.type, is_instance, d.session_uid, d.as_pointer()) + counts
+
+
+def _local_mesh(ob):
+    """(vertices (V, 3) float64 in object space, triangles (T, 3) int32) of an evaluated object,
+    or None when it has no mesh."""
+    try:
+        me = ob.to_mesh()
+    except RuntimeError:
+        me = None
+    if me is None:
+        return None
+    me.calc_loop_triangles()
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    tri = np.empty(len(me.loop_triangles) * 3, np.int32)
+    me.loop_triangles.foreach_get("vertices", tri)
+    ob.to_mesh_clear()
+    return co.reshape(-1, 3).astype(np.float64), tri.reshape(-1, 3)
+
+
 def scene_triangles(scene, depsgraph=None) -> tuple[np.ndarray, np.ndarray]:
-    """World-space vertices (V, 3) float64 and triangles (T, 3) int64 of every object that
-    renders: modifiers, geometry nodes and collection instances evaluated; objects hidden for
-    rendering and the add-on's own rain objects left out."""
+    """World-space vertices (V, 3) float64, in metres (scene units times the unit scale), and
+    triangles (T, 3) int64 of every object of ``scene`` that renders: modifiers, geometry nodes
+    and collection instances evaluated; objects hidden for rendering and the add-on's own rain
+    objects left out. ``depsgraph``: the scene's own by default (scene_depsgraph)."""
     if depsgraph is None:
-        depsgraph = bpy.context.evaluated_depsgraph_get()
+        depsgraph = scene_depsgraph(scene)
     hidden = _render_hidden_objects(scene)
     local_cache: dict = {}
     verts, tris = [], []
@@ -64,22 +110,9 @@ def scene_triangles(scene, depsgraph=None) -> tuple[np.ndarray, np.ndarray]:
         src = inst.parent.original if inst.is_instance and inst.parent else orig
         if orig.hide_render or src.hide_render or src.name in hidden or is_own(orig):
             continue
-        key = (ob.data.name if ob.data else ob.name, ob.name, inst.is_instance)
+        key = _instance_key(ob, inst.is_instance)
         if key not in local_cache:
-            try:
-                me = ob.to_mesh()
-            except RuntimeError:
-                me = None
-            if me is None:
-                local_cache[key] = None
-            else:
-                me.calc_loop_triangles()
-                co = np.empty(len(me.vertices) * 3, np.float32)
-                me.vertices.foreach_get("co", co)
-                tri = np.empty(len(me.loop_triangles) * 3, np.int32)
-                me.loop_triangles.foreach_get("vertices", tri)
-                local_cache[key] = (co.reshape(-1, 3).astype(np.float64), tri.reshape(-1, 3))
-                ob.to_mesh_clear()
+            local_cache[key] = _local_mesh(ob)
         data = local_cache[key]
         if data is None or len(data[1]) == 0:
             continue
@@ -90,7 +123,7 @@ def scene_triangles(scene, depsgraph=None) -> tuple[np.ndarray, np.ndarray]:
         n += len(co)
     if not verts:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-    return np.concatenate(verts), np.concatenate(tris)
+    return units.to_m(scene, np.concatenate(verts)), np.concatenate(tris)
 
 
 def geometry_digest(V: np.ndarray, T: np.ndarray) -> str:
@@ -157,6 +190,25 @@ class Occluder:
     def top(self) -> float:
         """World z of the highest occluder (-inf when there is none)."""
         return float(self.hi[2]) if self.bvh is not None else -np.inf
+
+    def first_hits_below(self, points) -> np.ndarray:
+        """(N,) world z of the first surface straight below each point (NaN: none), stepping
+        over a surface the point lies on, as the sky rays do."""
+        from mathutils import Vector
+        P = np.asarray(points, np.float64).reshape(-1, 3)
+        out = np.full(len(P), np.nan)
+        if self.bvh is None:
+            return out
+        down = Vector((0.0, 0.0, -1.0))
+        for i, q in enumerate((P - self.origin).tolist()):
+            loc, _, _, t = self.bvh.ray_cast(Vector(q), down)
+            for _ in range(4):
+                if loc is None or t >= self.eps:
+                    break
+                loc, _, _, t = self.bvh.ray_cast(loc + down * self.eps, down)
+            if loc is not None:
+                out[i] = loc.z + self.origin[2]
+        return out
 
     def candidate_distances(self, P_local: np.ndarray, D: np.ndarray) -> np.ndarray:
         """(N, M) ray lengths to leave the geometry's box, or 0 where the ray misses the box

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..physics.errors import RainError
 from ..physics.sky import open_sky_illuminance
-from . import handlers, keys, map_store
+from . import handlers, keys, map_store, units
 from .settings import params_from_scene
 
 PREVIEW_NAME = "Rain Map Preview"
@@ -119,8 +119,8 @@ def build_preview(scene=None, max_markers: int = MAX_MARKERS):
         r = 0.12 * float(np.min(amap.spacing)) * step
     else:   # adaptive: a fraction of the median leaf size
         r = 0.12 * float(np.median(np.min(amap.leaf_sizes(), axis=1)))
-    V, F = _octahedra(P, r)
     col = np.repeat(colormap(open_fraction(scene, P, E)), 6, axis=0)
+    V, F = _octahedra(units.from_m(scene, P), units.from_m(scene, r))  # map (m) -> scene units
     remove_preview(scene, keep_material=True)
     me = bpy.data.meshes.new(PREVIEW_NAME)
     me.vertices.add(len(V))

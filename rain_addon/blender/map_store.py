@@ -13,7 +13,7 @@ from bpy.app.handlers import persistent
 from ..physics.ambient_map import AmbientMap
 from ..physics.errors import RainError
 from ..physics.params import MAP_FIELDS
-from . import camera, handlers, keys
+from . import camera, ground, handlers, keys
 from .geometry import GEOMETRY_TYPES, is_own
 
 #: The last map read per scene, with the identity of the bake it came from: the streaks read
@@ -22,10 +22,14 @@ _LOADED: dict = {}
 
 
 def store_map(scene, amap: AmbientMap) -> None:
-    """Write the map into the scene (saved with the .blend) in one assignment."""
-    scene[keys.MAP] = amap.to_dict()
-    _LOADED.pop(scene.as_pointer(), None)
-    clear_geometry_change(scene)
+    """Write the map into the scene (saved with the .blend) in one assignment. With Ground on
+    Detect, Ground Level becomes the ground the map was baked on (ground.adopt)."""
+    from .settings import batched_updates
+    with batched_updates():  # the world and haze follow the ground once, with the new map
+        ground.adopt(scene, amap.info)
+        scene[keys.MAP] = amap.to_dict()
+        _LOADED.pop(scene.as_pointer(), None)
+        clear_geometry_change(scene)
     handlers.map_changed(scene)
 
 

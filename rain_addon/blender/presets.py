@@ -7,7 +7,9 @@ import os
 import bpy
 
 from ..physics import presets as pr
+from ..physics import settings_table as table
 from ..physics.errors import RainError
+from . import units
 
 #: Shipped presets: presets/ beside rain_addon/ in the extension (read-only at run time).
 BUILTIN_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
@@ -54,12 +56,14 @@ def get_preset(ref) -> pr.Preset:
 
 
 def current_settings(scene) -> dict:
-    """Scene.rain as plain values of every preset key (no validation)."""
+    """Scene.rain as plain values of every preset key (no validation), in the physics' units as
+    presets hold them (lengths in metres, not scene units)."""
     s = scene.rain
     out = {}
     for k in pr.setting_keys():
         v = getattr(s, k)
-        out[k] = tuple(float(x) for x in v) if k == "wind" else v
+        v = tuple(float(x) for x in v) if k == "wind" else v
+        out[k] = units.setting_to_physics(scene, table.get(k), v)
     return out
 
 
@@ -82,7 +86,7 @@ def apply_preset(scene, ref) -> pr.Preset:
     s = scene.rain
     with st.batched_updates():  # one update of haze/streaks after all values, not one per value
         for k in p.settings:
-            setattr(s, k, getattr(merged, k))
+            setattr(s, k, units.setting_from_physics(scene, table.get(k), getattr(merged, k)))
     return p
 
 

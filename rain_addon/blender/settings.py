@@ -17,7 +17,7 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorPro
 from ..physics import settings_table as table
 from ..physics.errors import RainError
 from ..physics.params import RainParams
-from . import handlers
+from . import handlers, units
 
 #: Functions ``f(scene)`` called after a setting that ``dep`` depends on changes, by ``dep``.
 #: Modules add themselves in their own register() and remove themselves in unregister().
@@ -86,9 +86,12 @@ def _prop(s: table.Setting):
     kw = {"name": s.label, "description": s.description}
     if s.depends:
         kw["update"] = _updater(s)
+    if units.is_length(s):  # limits in metres, applied at the scene's unit scale
+        kw.update(units.length_property_callbacks(s))
     if s.kind in ("float", "int", "vector"):
         kw.update({k: getattr(s, k) for k in ("min", "max", "soft_min", "soft_max")
-                   if getattr(s, k) is not None})
+                   if getattr(s, k) is not None and not (units.is_length(s) and k in ("min",
+                                                                                          "max"))})
     if s.kind == "float":
         kw.update({k: getattr(s, k) for k in ("precision", "step") if getattr(s, k) is not None})
         return FloatProperty(default=s.default, unit=s.bl_unit, subtype=s.bl_subtype, **kw)
@@ -129,13 +132,15 @@ def _plain(s: table.Setting, v):
 
 
 def params_from_scene(scene=None) -> RainParams:
-    """Scene.rain as a validated RainParams (raises RainError on NaN or out-of-range values)."""
+    """Scene.rain as a validated RainParams (raises RainError on NaN or out-of-range values),
+    in the physics' units: the length settings (scene units) in metres (blender/units.py)."""
     if scene is None:
         scene = bpy.context.scene
     if scene is None:
         raise RainError("no scene")
     s = scene.rain
-    return RainParams(**{t.name: _plain(t, getattr(s, t.name)) for t in table.PARAMS})
+    return RainParams(**{t.name: units.setting_to_physics(scene, t, _plain(t, getattr(s, t.name)))
+                         for t in table.PARAMS})
 
 
 CLASSES = (RainSettings,)

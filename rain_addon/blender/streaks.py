@@ -38,11 +38,12 @@ from ..physics.errors import RainError
 from ..physics.photometry import LUMINOUS_EFFICACY
 from ..physics.sky import open_sky_illuminance
 from . import camera as cam_mod
-from . import handlers, keys, map_store, settings
+from . import handlers, keys, map_store, settings, units
 from .bake_common import near_box, near_region_bounds
 from . import rain_shadow_bake
 from .rain_shadow_bake import bake_shadow, load_shadow, shadow_for, shadow_status  # noqa: F401
 from .settings import params_from_scene
+from .sky_light import map_light
 from .streak_layer import (HOLDOUT_COLLECTION, TRANSPARENT_BOUNCES, VIEW_LAYER,  # noqa: F401
                            collection, find_collection, restore_render_flags, set_render_flags,
                            set_streak_layer, setup_view_layers)
@@ -100,7 +101,7 @@ def _layer(scene, frame, depsgraph=None, cam=None) -> drops_mod.StreakLayer:
     amap = map_store.load_map(scene) if p.method == "PHYSICAL" else None
     t1 = time.perf_counter()
     L = drops_mod.streak_layer(p, cam, frame_time(scene, frame), exposure(scene), shadow=sh,
-                               sample_E=amap.sample if amap is not None else None,
+                               sample_E=map_light(scene, amap, p) if amap is not None else None,
                                sky_E=_sky_sampler(p), timings=LAST_TIMINGS)
     LAST_TIMINGS.update(inputs=t1 - t0, layer=time.perf_counter() - t1)
     return L
@@ -199,10 +200,11 @@ def _object(scene, create: bool = False):
     return ob
 
 
-def write_mesh(ob, L: drops_mod.StreakLayer, cam) -> None:
+def write_mesh(ob, L: drops_mod.StreakLayer, cam, scale: float = 1.0) -> None:
     """Upload one frame's streaks: positions and the two face attributes (the mesh grows by
     doubling when needed, shrinking below a quarter; unused quads collapse onto the object's
-    origin)."""
+    origin). The streaks are in metres, the mesh in scene units: ``scale`` metres each
+    (units.scale)."""
     t0 = time.perf_counter()
     me = ob.data
     origin = np.round(cam.position / 64.0) * 64.0  # float32 precision far from the origin
@@ -225,6 +227,8 @@ def write_mesh(ob, L: drops_mod.StreakLayer, cam) -> None:
     pos, alpha, emis, used = buf
     drops_mod.streak_quads(cam, L.positions, L.velocities, L.diameters, L.widths,
                            L.exposure, origin, out=pos)
+    if scale != 1.0:
+        pos[:n] /= np.float32(scale)
     t1 = time.perf_counter()
     if used > n:                  # collapse the quads the last frame used and this one does not
         pos[n:used] = 0.0
@@ -237,8 +241,9 @@ def write_mesh(ob, L: drops_mod.StreakLayer, cam) -> None:
     me.attributes[ALPHA_ATTR].data.foreach_set("value", alpha)
     me.attributes[EMISSION_ATTR].data.foreach_set("value", emis)
     me.update_tag()
-    if tuple(ob.location) != tuple(origin):
-        ob.location = tuple(float(v) for v in origin)
+    location = tuple(float(v) for v in origin / scale)
+    if tuple(ob.location) != location:
+        ob.location = location
     LAST_TIMINGS.update(quads=t1 - t0, upload=time.perf_counter() - t1, count=n)
 
 
@@ -265,7 +270,7 @@ def update(scene, depsgraph=None, force: bool = True) -> bool:
         L = drops_mod.StreakLayer.empty(lit=True)
     else:
         L = _layer(scene, scene.frame_current, depsgraph, cam=cam)
-    write_mesh(ob, L, cam)
+    write_mesh(ob, L, cam, units.scale(scene))
     _WRITTEN[scene.as_pointer()] = key
     return True
 

@@ -171,11 +171,23 @@ TABLE: tuple[Setting, ...] = (
             "less dimmed path for the sky light",
             min=1.0, max=20000.0, unit="m", bl_unit="LENGTH", depends=_SKY,
             panel=(Place("sky", 50),), active_if=("cloud_base_model", ("FIXED",))),
+    # how ground_level is found: 'AUTO' detected from the geometry (blender/ground.py) at each
+    # bake, 'MANUAL' as typed. Not used by the physics; in the map's digest, so that switching
+    # it marks the map stale and the next bake finds the ground again.
+    Setting("ground_mode", "enum", "AUTO", "Ground",
+            "How Ground Level is found",
+            choices=_choices(
+                ("AUTO", "Detect", "The first surface straight below the camera (the median over "
+                 "an animated camera's frames), found when the map is baked: Ground Level is then "
+                 "set to it. With nothing below the camera, Ground Level stays as it is"),
+                ("MANUAL", "Manual", "Ground Level as typed")),
+            depends=frozenset({"map"}), panel=(Place("sky", 55),)),
     # m, world z of the ground the cloud base is measured from
     Setting("ground_level", "float", 0.0, "Ground Level",
-            "World Z of the ground the cloud base is measured from (set it to your street level)",
+            "World Z of the ground the cloud base is measured from (your street level). Set by "
+            "the bake when Ground is on Detect",
             min=-1e7, max=1e7, unit="m", bl_unit="LENGTH", depends=_SKY,
-            panel=(Place("sky", 60),)),
+            panel=(Place("sky", 60),), active_if=("ground_mode", ("MANUAL",))),
     # the world below the horizon (blender/world.py)
     Setting("ground_albedo", "float", 0.2, "Ground Albedo",
             "Reflectance of the ground the world shows below the horizon: a brighter ground "
@@ -195,13 +207,13 @@ TABLE: tuple[Setting, ...] = (
                 ("CUSTOM", "Custom Box", "The box given by Min and Max")),
             panel=(Place("map", 10),), param=False),
     Setting("map_bounds_min", "vector", (-10.0, -10.0, 0.0), "Min",
-            "Lower corner of the custom map box: streaks outside the box take the nearest map "
-            "value",
+            "Lower corner of the custom map box: streaks outside the box are lit by direct "
+            "sky rays, each frame (slower)",
             unit="m", bl_unit="LENGTH", bl_subtype="XYZ", panel=(Place("map", 20),),
             visible_if=("map_bounds_mode", ("CUSTOM",)), param=False),
     Setting("map_bounds_max", "vector", (10.0, 10.0, 10.0), "Max",
-            "Upper corner of the custom map box: streaks outside the box take the nearest map "
-            "value",
+            "Upper corner of the custom map box: streaks outside the box are lit by direct "
+            "sky rays, each frame (slower)",
             unit="m", bl_unit="LENGTH", bl_subtype="XYZ", panel=(Place("map", 30),),
             visible_if=("map_bounds_mode", ("CUSTOM",)), param=False),
     Setting("map_padding", "float", 1.0, "Padding",

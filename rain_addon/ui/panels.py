@@ -8,7 +8,7 @@ from .. import api
 from ..physics import settings_table as table
 from ..physics.errors import RainError
 from ..physics.sky import cloud_base_height, extinction_per_m, open_sky_illuminance
-from ..blender import map_preview, map_store
+from ..blender import map_preview, map_store, units
 
 #: Koschmieder: visibility (2% contrast) = 3.912 / sigma.
 _KOSCHMIEDER = 3.912
@@ -31,10 +31,7 @@ def status_lines(st: dict) -> list[tuple[str, str]]:
                  f"in {float(st.get('bake_seconds', 0.0)):.1f} s"),
         ("LIGHTPROBE_VOLUME", f"{int(st.get('points', 0)):,} points ({shape}), "
                               f"{int(st.get('directions', 0))} rays each"),
-        ("INFO", f"Error ~{float(st.get('error_rms', 0.0)) * 100:.2f}% of E (RMS: sampling "
-                 f"{float(st.get('error_sampling_rms', 0.0)) * 100:.2f}%, interpolation "
-                 f"{float(st.get('error_interp_rms', 0.0)) * 100:.2f}%)"),
-    ]
+    ] + error_lines(st)
     if st.get("kind") == "adaptive" and st.get("exact") and int(st.get("hard_leaves", 0)):
         lines.append(("MOD_PHYSICS", f"Exact near walls: {int(st['hard_leaves']):,} cells, "
                                      f"~{float(st.get('hard_fraction', 0.0)) * 100:.0f}% of "
@@ -42,9 +39,53 @@ def status_lines(st: dict) -> list[tuple[str, str]]:
     return lines
 
 
+def error_lines(st: dict) -> list[tuple[str, str]]:
+    """The bake's error figures, each said for what it is (fractions of E_soc, in %).
+
+    Adaptive: error_rms is measured, the map against direct casts with other directions at
+    check_points random points; error_sampling_rms is the ray-noise estimate of the map's own
+    points (the spread of four ray subsets: it overstates a low-discrepancy set's error, and
+    interpolation between points averages noise down), so it can exceed the measured error and
+    is shown apart, never as a part of it. Uniform: error_rms combines the interpolation error
+    measured at check_points points with that noise estimate in quadrature (both parts shown;
+    neither exceeds it)."""
+    total, noise, interp = (float(st.get(k, 0.0)) * 100 for k in (
+        "error_rms", "error_sampling_rms", "error_interp_rms"))
+    n = int(st.get("check_points", 0))
+    at = f" at {n:,} points" if n else ""
+    if st.get("kind") == "adaptive":
+        return [("INFO", f"Error ~{total:.2f}% of E (RMS, measured against direct casts{at})"),
+                ("INFO", f"Ray-noise estimate per map point {noise:.2f}% (an upper bound)")]
+    return [("INFO", f"Error ~{total:.2f}% of E (RMS of interpolation {interp:.2f}% measured"
+                     f"{at} and ray noise {noise:.2f}% estimated)")]
+
+
 def open_sky_label(p) -> str:
-    """'Open sky at ground: N lux': sky.open_sky_illuminance at ground_level for RainParams p."""
-    return f"Open sky at ground: {float(open_sky_illuminance(p.ground_level, p)[0]):,.0f} lux"
+    """'Open sky at ground (z = Z m): N lux': sky.open_sky_illuminance at the ground in effect
+    (RainParams p's ground_level, m)."""
+    E = float(open_sky_illuminance(p.ground_level, p)[0])
+    return f"Open sky at ground (z = {p.ground_level:,.2f} m): {E:,.0f} lux"
+
+
+def ground_lines(scene, p, st: dict) -> list[tuple[str, str]]:
+    """Where the ground in effect comes from (Detect: the last bake's finding), and a warning
+    when the camera is below it or above the cloud base."""
+    if p.ground_mode == "MANUAL":
+        lines = []
+    elif st.get("ground_source") == "detected":
+        lines = [("INFO", "Ground detected under the camera by the bake")]
+    elif st.get("ground_source") == "set":
+        lines = [("ERROR", "Nothing under the camera at the bake: Ground Level as set")]
+    else:
+        lines = [("INFO", "Ground is detected when the map is baked")]
+    cam = scene.camera
+    if cam is not None:
+        z = float(cam.matrix_world.translation.z) * units.scale(scene)
+        if z < p.ground_level:
+            lines.append(("ERROR", f"Camera {p.ground_level - z:,.2f} m below Ground Level"))
+        elif z > p.ground_level + cloud_base_height(p):
+            lines.append(("ERROR", "Camera above the cloud base: check Ground Level"))
+    return lines
 
 
 def _shown(s, cond) -> bool:
@@ -119,6 +160,8 @@ class RAIN_PT_sky(_RainPanel, bpy.types.Panel):
             # What the rain layer leaves of E_soc in the open at street level: the light the
             # world, the map, the haze's airlight and the streaks all use (world.py).
             col.label(text=open_sky_label(p), icon="LIGHT_SUN")
+            for icon, text in ground_lines(context.scene, p, map_state(context.scene)):
+                col.label(text=text, icon=icon)
             if p.method == "CONVENTIONAL":
                 col.label(text="Conventional method: the world keeps the full sky", icon="INFO")
         except RainError as e:

@@ -75,6 +75,10 @@ def test_property_is_the_tables(addon, s):
         assert p.array_length == 0
         assert p.default == (f32(s.default) if s.kind == "float" else s.default)
     lo, hi = table.limits(s)
+    if s.bl_unit == "LENGTH":
+        # metres: the property clamps at the scene's unit scale itself (units.py; at scale 1
+        # test_property_at_a_limit_reads_back_and_validates), its own range is unbounded
+        lo = hi = None
     if s.kind == "int":
         assert (p.hard_min, p.hard_max) == (lo, hi)
     else:
@@ -343,7 +347,7 @@ def test_user_preset_file_round_trip_at_limits(scene, recorded):
 OLD_PANEL = {
     "Ambient Rain": ["rain_rate", "sky_illuminance", "method"],
     "Sky": ["sky_illuminance", "sky_reference", "ground_albedo", "cloud_base_model",
-            "cloud_base_height", "ground_level"],
+            "cloud_base_height", "ground_mode", "ground_level"],     # ground_mode: issue 13
     "Rain": ["rain_rate", "aerosol_extinction", "extinction_model", "extinction_a",
              "extinction_b", "wind"],
     "Haze": ["use_haze", "aerosol_extinction", "method"],

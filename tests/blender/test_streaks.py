@@ -266,6 +266,26 @@ def test_a_baked_map_and_the_open_sky_fallback(scene):
     assert m["E_R"].min() < 0.9 * m["E_R"].max()
 
 
+def test_drops_outside_the_map_are_lit_by_direct_casts(scene):
+    """Issue 13 item 6: a custom map box covering only the near half of the near region; the
+    drops beyond it take the direct casts' E (sky_illuminance, the same 32 directions), not
+    the value at the box's far face, which under the roof's edge is far from it."""
+    street(scene, res=(640, 360))
+    box(scene, "roof", (-3, -7, 3.0), (3, -3, 3.2))
+    scene.rain.direction_count = 32
+    api.build_streaks(scene)
+    api.bake_ambient_map(scene, bounds=((-4, -8, 0), (4, -7.5, 4)), spacing=0.5)
+    m = api.streaks_for_frame(scene, 1)
+    P, E = m["positions"], m["E_R"]
+    amap = api.ambient_map(scene)
+    out = amap.outside(P)
+    assert 20 < out.sum() < len(P) - 20
+    np.testing.assert_allclose(E[out], api.sky_illuminance(P[out], scene), rtol=1e-9)
+    np.testing.assert_allclose(E[~out], amap.sample(P[~out]), rtol=1e-12)
+    # the clamped value would have been off by more than the estimator's noise (1% of E)
+    assert np.abs(amap.sample(P[out]) - E[out]).max() > 0.05 * E.max()
+
+
 def test_conventional_mode_is_constant_white_light(scene, tmp_path):
     street(scene, res=(64, 48), lens=300.0, rate=100.0)
     scene.render.engine = "CYCLES"

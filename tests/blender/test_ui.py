@@ -1,6 +1,7 @@
 """The N-panel, presets in Blender, the map preview and the Set up / Remove chain."""
 
 import os
+import re
 import types
 
 import bpy
@@ -147,7 +148,7 @@ def test_every_setting_is_drawn_with_a_unit_and_tooltip(scene):
     # rounding edge, far beyond the float32 settings' 1e-6
     E = 10000.0 * cie_open_fraction(rain_optical_depth(4.0)) / cie_open_fraction(
         rain_optical_depth(0.0))
-    assert f"Open sky at ground: {E:,.0f} lux" in logs["Sky"]["labels"]
+    assert f"Open sky at ground (z = 0.00 m): {E:,.0f} lux" in logs["Sky"]["labels"]
 
 
 def test_menus_draw_every_preset(scene):
@@ -185,6 +186,37 @@ def test_bake_state_of_the_default_adaptive_map(scene):
     sc.rain.map_exact = False
     bake(sc)
     assert not any("Exact near walls" in t for _, t in ui.status_lines(ui.map_state(sc)))
+
+
+def _percents(text):
+    return [float(x) for x in re.findall(r"([0-9.]+)%", text)]
+
+
+def test_error_lines_say_what_each_figure_is(scene):
+    """Issue 13 item 6: 'Error ~0.26% (sampling 0.47%)' showed a part larger than its total.
+    The adaptive error_rms is measured (the map against direct casts at random points), while
+    error_sampling_rms is the ray-subset noise estimate of the map's own points, which
+    overstates a low-discrepancy set's error (demo street, 128 rays: 1.02% estimated against
+    0.44% measured at the same 300 vertices by a 4096-ray reference): so each gets its own
+    line, the estimate named a bound and not a part. The uniform total is the quadrature sum
+    of its two parts, each shown and neither larger."""
+    ad = {"state": "fresh", "kind": "adaptive", "error_rms": 0.0026,
+          "error_sampling_rms": 0.0047, "error_interp_rms": 0.0, "check_points": 512}
+    lines = [t for _, t in ui.status_lines(ad)]
+    assert "Error ~0.26% of E (RMS, measured against direct casts at 512 points)" in lines
+    assert "Ray-noise estimate per map point 0.47% (an upper bound)" in lines
+    assert [_percents(t) for t in lines if t.startswith("Error")] == [[0.26]]
+    sc = box_scene(scene)
+    sc.rain.map_mode = "UNIFORM"
+    info = bake(sc).info
+    line = next(t for _, t in ui.status_lines(ui.map_state(sc)) if t.startswith("Error"))
+    total, interp, noise = _percents(line)
+    assert total == pytest.approx(np.hypot(interp, noise), abs=0.01) and total >= max(
+        interp, noise)
+    assert (total, interp, noise) == pytest.approx(
+        [100 * info[k] for k in ("error_rms", "error_interp_rms", "error_sampling_rms")],
+        abs=0.005)
+    assert f"at {info['check_points']:,} points" in line and info["check_points"] > 900
 
 
 def test_map_preview_of_the_default_adaptive_map(scene):

@@ -119,11 +119,12 @@ def test_panel_sections_order_each_setting_once():
 def test_map_fields_are_the_map_dependencies():
     assert MAP_FIELDS == tuple(s.name for s in table.PARAMS if "map" in s.depends)
     # What the map is baked from (unchanged by the table): the sky model (every input of
-    # sky.py and illuminance.py), the direction set (count and seed) and the lattice.
+    # sky.py and illuminance.py), the direction set (count and seed) and the lattice; and how
+    # the ground was found (ground_mode: switching it asks for a bake that finds it again).
     assert set(MAP_FIELDS) == {
         "rain_rate", "sky_illuminance", "sky_reference", "aerosol_extinction",
         "extinction_model", "extinction_a", "extinction_b", "extinction_linear",
-        "cloud_base_model", "cloud_base_height", "ground_level",
+        "cloud_base_model", "cloud_base_height", "ground_mode", "ground_level",
         "lattice_spacing", "direction_count", "seed", "map_mode", "map_exact"}
 
 
