@@ -76,7 +76,9 @@ def bake_iter(scene=None, bounds=None, spacing=None, directions=None):
 
 def bake_ambient_map(scene=None, bounds=None, spacing=None, directions=None,
                      progress=None) -> AmbientMap:
-    """Bake the ambient-light map and store it in the scene (saved with the .blend).
+    """Bake the ambient-light map and store it in the scene (saved with the .blend):
+    ``bounds`` two corners and ``spacing`` the lattice spacing, in scene units (None: the
+    camera's near region, Scene.rain.lattice_spacing).
 
     ``progress(fraction, message)`` is called as the bake goes; by default progress is logged
     (printed in background mode). Raises RainError on bad input, leaving any previous map in

@@ -86,12 +86,12 @@ def _prop(s: table.Setting):
     kw = {"name": s.label, "description": s.description}
     if s.depends:
         kw["update"] = _updater(s)
+    limits = ("min", "max", "soft_min", "soft_max")
     if units.is_length(s):  # limits in metres, applied at the scene's unit scale
         kw.update(units.length_property_callbacks(s))
+        limits = ("soft_min", "soft_max")
     if s.kind in ("float", "int", "vector"):
-        kw.update({k: getattr(s, k) for k in ("min", "max", "soft_min", "soft_max")
-                   if getattr(s, k) is not None and not (units.is_length(s) and k in ("min",
-                                                                                          "max"))})
+        kw.update({k: getattr(s, k) for k in limits if getattr(s, k) is not None})
     if s.kind == "float":
         kw.update({k: getattr(s, k) for k in ("precision", "step") if getattr(s, k) is not None})
         return FloatProperty(default=s.default, unit=s.bl_unit, subtype=s.bl_subtype, **kw)

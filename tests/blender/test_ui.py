@@ -196,9 +196,8 @@ def test_error_lines_say_what_each_figure_is(scene):
     """Issue 13 item 6: 'Error ~0.26% (sampling 0.47%)' showed a part larger than its total.
     The adaptive error_rms is measured (the map against direct casts at random points), while
     error_sampling_rms is the ray-subset noise estimate of the map's own points, which
-    overstates a low-discrepancy set's error (demo street, 128 rays: 1.02% estimated against
-    0.44% measured at the same 300 vertices by a 4096-ray reference): so each gets its own
-    line, the estimate named a bound and not a part. The uniform total is the quadrature sum
+    overstates a low-discrepancy set's error (illuminance.py): so each gets its own line, the
+    estimate named a bound and not a part. The uniform total is the quadrature sum
     of its two parts, each shown and neither larger."""
     ad = {"state": "fresh", "kind": "adaptive", "error_rms": 0.0026,
           "error_sampling_rms": 0.0047, "error_interp_rms": 0.0, "check_points": 512}

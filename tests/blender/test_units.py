@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from rain_addon import api
-from rain_addon.blender import map_store, streaks
+from rain_addon.blender import map_preview, map_store, streaks
 from rain_addon.physics.sky import open_sky_illuminance
 from rain_addon.ui import panels
 
@@ -73,6 +73,11 @@ def test_a_centimetre_scene_is_the_metre_scene(scene):
         np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-6)
     assert m.shape == c.shape and m.shape[1] > 4       # the near region is metres deep
     np.testing.assert_allclose(c.E, m.E, rtol=1e-6)
+    ob = map_preview.build_preview(B)           # markers at the map's points, in scene units
+    co = np.empty(len(ob.data.vertices) * 3, np.float32)
+    ob.data.vertices.foreach_get("co", co)
+    np.testing.assert_allclose(co.reshape(-1, 6, 3).mean(axis=1) * 0.01,
+                               map_preview.preview_points(c)[0], rtol=1e-6, atol=1e-6)
     api.build_streaks(scene)
     api.build_streaks(B)
     d, e = api.streaks_for_frame(scene, 1), api.streaks_for_frame(B, 1)
