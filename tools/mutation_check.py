@@ -116,8 +116,8 @@ MUTANTS: tuple[Mutant, ...] = (
     # (b), (c) The reported error_rms against the error measured at independent points:
     Mutant("error-x2-uniform", "uniform bake reports twice its error estimate",
            "rain_addon/blender/bake.py",
-           '"error_rms": float(np.hypot(qmc_rms, interp_rms))}',
-           '"error_rms": 2.0 * float(np.hypot(qmc_rms, interp_rms))}',
+           '"error_rms": float(np.hypot(qmc_rms, interp_rms)),',
+           '"error_rms": 2.0 * float(np.hypot(qmc_rms, interp_rms)),',
            ("tests/blender/test_references.py::"
             "test_map_by_a_wall_in_rain_matches_the_closed_form[UNIFORM-4.0]",
             "tests/blender/test_ambient_map_bake.py::"
@@ -132,8 +132,8 @@ MUTANTS: tuple[Mutant, ...] = (
             "test_canyon_error_estimate_matches_measurement")),
     Mutant("error-x055-uniform", "uniform bake reports 0.55 of its error estimate",
            "rain_addon/blender/bake.py",
-           '"error_rms": float(np.hypot(qmc_rms, interp_rms))}',
-           '"error_rms": 0.55 * float(np.hypot(qmc_rms, interp_rms))}',
+           '"error_rms": float(np.hypot(qmc_rms, interp_rms)),',
+           '"error_rms": 0.55 * float(np.hypot(qmc_rms, interp_rms)),',
            ("tests/blender/test_references.py::"
             "test_map_by_a_wall_in_rain_matches_the_closed_form[UNIFORM-4.0]",
             "tests/blender/test_ambient_map_bake.py::"
@@ -178,6 +178,31 @@ MUTANTS: tuple[Mutant, ...] = (
            'depends=frozenset({"map"}), panel=(Place("map", 80),)),',
            _in("tests/blender/test_settings.py",
                "test_haze_values_need_only_the_haze_dependencies")),
+
+    # Issue 13 items 4-6: units, the ground, instances, outside the map.
+    Mutant("units-ignored", "scene coordinates taken as metres whatever the unit scale",
+           "rain_addon/blender/units.py",
+           "return x * s if np.isscalar(x) else np.asarray(x, np.float64) * s",
+           "return x if np.isscalar(x) else np.asarray(x, np.float64)",
+           _in("tests/blender/test_units.py",
+               "test_open_sky_at_the_ground_is_the_closed_form_at_any_scale")),
+    Mutant("ground-never-detected", "Ground on Detect never detects (Ground Level as set)",
+           "rain_addon/blender/ground.py",
+           "return dataclasses.replace(p, ground_level=as_stored(scene, z)), True",
+           "return p, False",
+           _in("tests/blender/test_units.py", "test_the_ground_is_detected_under_the_camera")),
+    Mutant("instance-key-by-name", "instance meshes cached by object name only",
+           "rain_addon/blender/geometry.py",
+           "return (ob.name, ob.type, is_instance, d.session_uid, d.as_pointer()) + counts",
+           "return (ob.name, ob.type, is_instance)",
+           _in("tests/blender/test_instances.py",
+               "test_geometry_nodes_instances_of_several_meshes_are_the_realized_geometry")),
+    Mutant("outside-lit-by-the-edge", "streaks outside the map take the map's edge value",
+           "rain_addon/blender/sky_light.py",
+           "        if out.any():\n            E[out] = _direct(",
+           "        if False:\n            E[out] = _direct(",
+           _in("tests/blender/test_streaks.py",
+               "test_drops_outside_the_map_are_lit_by_direct_casts")),
 )
 
 #: Seconds one mutant's tests may run before the mutant counts as an error.
