@@ -22,6 +22,8 @@ import dataclasses
 import math
 import os
 import re
+import reprlib
+import stat
 import tomllib
 
 from . import settings_table as st
@@ -33,6 +35,13 @@ _HEADER_KEYS = {"name": True, "description": False, "kind": True, "source": Fals
 #: The keys a [settings] table may hold: the RainParams fields, from the settings table.
 _FIELDS = {s.name: s for s in st.PARAMS}
 _NUMBER_WORDS = {2: "two", 3: "three"}
+#: A preset is a few hundred bytes; a larger file is not one (and is not read whole).
+MAX_BYTES = 1 << 20
+#: Values in messages: short, and never deeper than a few levels (a hostile file can nest
+#: tables thousands deep, which plain repr cannot print).
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxstring, _REPR.maxother, _REPR.maxlong = 3, 60, 60, 40
+_r = _REPR.repr
 
 #: The keys a saved preset of each kind holds (a "full" preset holds every field).
 KIND_KEYS = {
@@ -87,33 +96,42 @@ def _check_value(key: str, v, where: str):
         if (not isinstance(v, (list, tuple)) or len(v) != s.size
                 or not all(_is_number(w) for w in v)):
             raise RainError(f"{where}: '{key}' must be a list of "
-                            f"{_NUMBER_WORDS.get(s.size, s.size)} numbers{_in(s.unit)}, got {v!r}")
-        w = tuple(float(x) for x in v)
-        if not all(math.isfinite(x) and st.in_range(s, x) for x in w):
-            raise RainError(f"{where}: '{key}' = {list(w)}{_unit(s.unit)} must be within "
+                            f"{_NUMBER_WORDS.get(s.size, s.size)} numbers{_in(s.unit)}, "
+                            f"got {_r(v)}")
+        if not all(_finite(x) and st.in_range(s, float(x)) for x in v):
+            raise RainError(f"{where}: '{key}' = {_r(list(v))}{_unit(s.unit)} must be within "
                             f"[{lo}, {hi}]")
-        return w
+        return tuple(float(x) for x in v)
     if s.kind == "bool":
         if not isinstance(v, bool):
-            raise RainError(f"{where}: '{key}' must be true or false, got {v!r}")
+            raise RainError(f"{where}: '{key}' must be true or false, got {_r(v)}")
         return v
     if s.kind == "enum":
         if v not in s.choice_ids:
             raise RainError(f"{where}: '{key}' must be one of {', '.join(s.choice_ids)}, "
-                            f"got {v!r}")
+                            f"got {_r(v)}")
         return v
     if s.kind == "int":
         if not isinstance(v, int) or isinstance(v, bool):
-            raise RainError(f"{where}: '{key}' must be an integer, got {v!r}")
+            raise RainError(f"{where}: '{key}' must be an integer, got {_r(v)}")
     elif not _is_number(v):
-        raise RainError(f"{where}: '{key}' must be a number{_unit(s.unit)}, got {v!r}")
-    if not math.isfinite(v) or not st.in_range(s, v):
-        raise RainError(f"{where}: '{key}' = {v}{_unit(s.unit)} is out of range [{lo}, {hi}]")
+        raise RainError(f"{where}: '{key}' must be a number{_unit(s.unit)}, got {_r(v)}")
+    if not _finite(v) or not st.in_range(s, v):
+        raise RainError(f"{where}: '{key}' = {_r(v)}{_unit(s.unit)} is out of range "
+                        f"[{lo}, {hi}]")
     return int(v) if s.kind == "int" else float(v)
 
 
 def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _finite(v) -> bool:
+    """A finite number that a float (and so a property) can hold: 10**400 is not."""
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
 
 
 def _unit(unit: str) -> str:
@@ -129,6 +147,10 @@ def parse_preset(text: str, where: str = "preset", path: str = "") -> Preset:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
+        raise RainError(f"{where}: not valid TOML: {e}") from None
+    except RecursionError:
+        raise RainError(f"{where}: not a preset: nested too deeply") from None
+    except ValueError as e:   # e.g. an integer of more than 4300 digits
         raise RainError(f"{where}: not valid TOML: {e}") from None
     for table in data:
         if table not in ("preset", "settings"):
@@ -149,7 +171,7 @@ def parse_preset(text: str, where: str = "preset", path: str = "") -> Preset:
         raise RainError(f"{where}: 'preset.name' is empty")
     if head["kind"] not in KINDS:
         raise RainError(f"{where}: 'preset.kind' must be one of {', '.join(KINDS)}, "
-                        f"got {head['kind']!r}")
+                        f"got {_r(head['kind'])}")
     settings = validate_settings(data.get("settings", {}), where)
     if not settings:
         raise RainError(f"{where}: [settings] is empty: a preset must set something")
@@ -159,18 +181,36 @@ def parse_preset(text: str, where: str = "preset", path: str = "") -> Preset:
 
 
 def load_preset(path: str) -> Preset:
-    """Read and validate one .toml preset file."""
+    """Read and validate one .toml preset file: a regular file of at most MAX_BYTES (a FIFO,
+    device or folder named *.toml is refused without waiting on it)."""
     where = os.path.basename(path)
     try:
-        with open(path, "rb") as f:
-            raw = f.read()
+        raw = _read_regular(path)
     except OSError as e:
-        raise RainError(f"{where}: cannot read preset: {e.strerror}") from None
+        raise RainError(f"{where}: cannot read preset: {e.strerror or e}") from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
         raise RainError(f"{where}: not UTF-8 text") from None
     return parse_preset(text, where, os.path.abspath(path))
+
+
+def _read_regular(path: str) -> bytes:
+    """The bytes of a regular file of at most MAX_BYTES; OSError otherwise. Opened without
+    blocking and checked on the open descriptor, so a FIFO never hangs the caller."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OSError("not a regular file")
+        with os.fdopen(fd, "rb") as f:
+            fd = None
+            raw = f.read(MAX_BYTES + 1)
+    finally:
+        if fd is not None:
+            os.close(fd)
+    if len(raw) > MAX_BYTES:
+        raise OSError(f"larger than {MAX_BYTES // 1024} KiB, not a preset")
+    return raw
 
 
 def merged_params(base: RainParams, preset: Preset) -> RainParams:
@@ -187,7 +227,9 @@ def merged_params(base: RainParams, preset: Preset) -> RainParams:
 def discover(folders) -> list[Preset]:
     """Every valid preset in the folders, sorted by kind, then its main value, then name.
 
-    A file that fails to load is skipped here; ``discover_errors`` lists them for the UI.
+    A file that fails to load (bad TOML or settings, nested too deeply, too large, not a
+    regular file) is skipped here; ``discover_errors`` lists them, each naming its file, for
+    the menu and the batch's warnings.
     """
     return sorted(_scan(folders)[0], key=_sort_key)
 
@@ -201,7 +243,12 @@ def _scan(folders):
     for folder in folders:
         if not folder or not os.path.isdir(folder):
             continue
-        for fn in sorted(os.listdir(folder)):
+        try:
+            names = sorted(os.listdir(folder))
+        except OSError as e:
+            errors.append(f"{folder}: cannot list presets: {e.strerror or e}")
+            continue
+        for fn in names:
             if fn.endswith(".toml"):
                 try:
                     found.append(load_preset(os.path.join(folder, fn)))
@@ -218,7 +265,7 @@ def _sort_key(p: Preset):
 def find_preset(ref: str, folders) -> Preset:
     """A preset by file path, file id (name without .toml) or display name."""
     if ref.endswith(".toml") or os.sep in ref:
-        if not os.path.isfile(ref):
+        if not os.path.lexists(ref):
             raise RainError(f"preset file not found: {ref}")
         return load_preset(ref)
     presets, errors = _scan(folders)

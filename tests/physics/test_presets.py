@@ -197,3 +197,75 @@ def test_kind_keys_are_real_fields():
 def test_safe_file_id():
     assert pr.safe_file_id("My Rain  #2!") == "my_rain_2"
     assert pr.safe_file_id("強い雨") == "preset"
+
+
+# --- Discovery: one bad file never breaks the others -------------------------------------------
+
+GOOD = HEAD + "rain_rate = 7.0\n"
+#: Nested 5,000 deep: deeper than Python's recursion limit (1,000) allows tomllib to parse.
+DEEP = HEAD + "rain_rate = " + "[" * 5000 + "]" * 5000 + "\n"
+
+
+def _scan_in_subprocess(folder, timeout=60):
+    """discover/discover_errors/find_preset in a fresh process (a hang fails by the timeout
+    instead of hanging the test run): the ids found, the errors, and the lookup of 'good'."""
+    code = ("import sys, json; import rain_addon.physics.presets as p; f = [sys.argv[1]]; "
+            "print(json.dumps([[x.id for x in p.discover(f)], p.discover_errors(f), "
+            "p.find_preset('good', f).settings]))")
+    r = subprocess.run([sys.executable, "-c", code, str(folder)], cwd=ROOT, capture_output=True,
+                       text=True, timeout=timeout)
+    assert r.returncode == 0, r.stderr[-2000:]
+    import json
+    return json.loads(r.stdout)
+
+
+def test_a_fifo_named_toml_is_skipped_with_a_warning_naming_it(tmp_path):
+    _write(tmp_path, GOOD, "good.toml")
+    os.mkfifo(tmp_path / "pipe.toml")     # nobody writes to it: opening it to read would block
+    (tmp_path / "folder.toml").mkdir()
+    ids, errors, settings = _scan_in_subprocess(tmp_path)
+    assert ids == ["good"] and settings == {"rain_rate": 7.0}
+    assert sorted(e.split(":")[0] for e in errors) == ["folder.toml", "pipe.toml"], errors
+    assert all("not a regular file" in e for e in errors), errors
+
+
+def test_a_deeply_nested_file_is_skipped_with_a_warning_naming_it(tmp_path):
+    _write(tmp_path, GOOD, "good.toml")
+    _write(tmp_path, DEEP, "deep.toml")
+    # the same nesting as dotted table names: tomllib parses those, the message must still print
+    _write(tmp_path, HEAD.replace("[settings]\n", "") + "[settings.rain_rate" + ".a" * 5000
+           + "]\n", "dotted.toml")
+    ids, errors, settings = _scan_in_subprocess(tmp_path)
+    assert ids == ["good"] and settings == {"rain_rate": 7.0}
+    by_file = {e.split(":")[0]: e for e in errors}
+    assert set(by_file) == {"deep.toml", "dotted.toml"}, errors
+    assert "nested too deeply" in by_file["deep.toml"]
+    assert "'rain_rate' must be a number" in by_file["dotted.toml"]
+    assert all(len(e) < 300 for e in errors)   # one short line each, not 5,000 levels printed
+    with pytest.raises(RainError, match="deep.toml: not a preset: nested too deeply"):
+        pr.find_preset("deep", [str(tmp_path)])    # a lookup by its name says why
+
+
+@pytest.mark.parametrize("body, words", [
+    # an integer no float can hold (float(10**400) overflows): out of range, not OverflowError
+    ("rain_rate = 1" + "0" * 400 + "\n", ["'rain_rate'", "out of range"]),
+    ("wind = [0, 1" + "0" * 400 + "]\n", ["'wind'", "must be within"]),
+    ("seed = 1" + "0" * 400 + "\n", ["'seed'", "out of range"]),
+    # more digits than Python converts (4300): tomllib raises ValueError, not a TOML error
+    ("seed = 1" + "0" * 5000 + "\n", ["not valid TOML"]),
+])
+def test_numbers_beyond_float_are_refused_naming_the_key(tmp_path, body, words):
+    with pytest.raises(RainError) as e:
+        pr.load_preset(_write(tmp_path, HEAD + body))
+    assert str(e.value).startswith("bad.toml:") and len(str(e.value)) < 300, str(e.value)
+    for w in words:
+        assert w in str(e.value)
+
+
+def test_a_file_too_large_to_be_a_preset_is_not_read_whole(tmp_path):
+    # valid TOML: a comment of MAX_BYTES after a good preset; refused for its size alone
+    _write(tmp_path, GOOD + "#" + "x" * pr.MAX_BYTES + "\n", "huge.toml")
+    _write(tmp_path, GOOD, "good.toml")
+    assert [p.id for p in pr.discover([str(tmp_path)])] == ["good"]
+    (err,) = pr.discover_errors([str(tmp_path)])
+    assert err.startswith("huge.toml: cannot read preset: larger than")
