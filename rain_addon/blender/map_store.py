@@ -12,6 +12,7 @@ from bpy.app.handlers import persistent
 
 from ..physics.ambient_map import AmbientMap
 from ..physics.errors import RainError
+from ..physics.map_check import CorruptMap, check_stored
 from ..physics.params import MAP_FIELDS
 from . import camera, handlers, keys
 from .geometry import GEOMETRY_TYPES, is_own
@@ -43,24 +44,44 @@ def has_map(scene) -> bool:
 
 
 def _bake_identity(d) -> tuple:
-    info = d.get("info", {})
+    """What tells one stored bake from another, read without trusting the stored map: every
+    value as text, and the length of its value array."""
+    get = getattr(d, "get", None)
+    if get is None:
+        return (type(d).__name__,)
+    info = get("info")
+    info = info if hasattr(info, "get") else {}
+    vals = get("vE", get("E"))
     return tuple(str(info.get(k)) for k in ("kind", "baked_at", "bake_seconds", "rays_cast",
                                             "settings_digest", "geometry_digest")) + (
-        str(d.get("kind")), len(d.get("vE", d.get("E", ()))))
+        str(get("kind")), len(vals) if hasattr(vals, "__len__") else -1)
 
 
 def load_map(scene) -> AmbientMap | None:
     """The stored map (an AmbientMap, or an AdaptiveMap whose hard leaves cast directly), or
-    None. Read once per bake and cached."""
+    None. Read once per bake and cached. A map that cannot be used (a corrupt or foreign one:
+    map_check) raises map_check.CorruptMap, a RainError saying why."""
     d = scene.get(keys.MAP)
     if d is None:
         _LOADED.pop(scene.as_pointer(), None)
         return None
     ident = _bake_identity(d)
     hit = _LOADED.get(scene.as_pointer())
-    if hit is not None and hit[0] == ident:
-        return hit[1]
-    if d.get("kind") == "adaptive":
+    if hit is None or hit[0] != ident:
+        hit = (ident, _read(scene, d))
+        _LOADED[scene.as_pointer()] = hit
+    if isinstance(hit[1], CorruptMap):
+        raise CorruptMap(hit[1].reason)
+    return hit[1]
+
+
+def _read(scene, d):
+    """The map in ``d``, or the CorruptMap saying why it cannot be used."""
+    try:
+        kind = check_stored(d)
+    except CorruptMap as e:
+        return e
+    if kind == "adaptive":
         from ..physics.adaptive_map import AdaptiveMap
         from .bake_adaptive import attach_scene_exact
         from .settings import params_from_scene
@@ -69,20 +90,23 @@ def load_map(scene) -> AmbientMap | None:
             attach_scene_exact(amap, scene, params_from_scene(scene))
         except RainError:
             pass  # settings typed wrong: the panel says so; the interpolant still reads
-    else:
-        amap = AmbientMap.from_dict(d)
-    _LOADED[scene.as_pointer()] = (ident, amap)
-    return amap
+        return amap
+    return AmbientMap.from_dict(d)
 
 
 def map_status(scene, check_geometry: bool = True) -> dict:
-    """{'state': 'missing'|'fresh'|'stale', 'reasons': [...], **info} of the stored map."""
+    """{'state': 'missing'|'corrupt'|'fresh'|'stale', 'reasons': [...], **info} of the stored
+    map (a corrupt map's reasons say why it cannot be used, and it has no info)."""
     from .geometry import geometry_digest, scene_triangles
     from .settings import params_from_scene
-    amap = load_map(scene)
+    try:
+        amap = load_map(scene)
+    except CorruptMap as e:
+        return {"state": "corrupt", "reasons": [e.reason]}
     if amap is None:
         return {"state": "missing", "reasons": ["no map baked"]}
     info = dict(amap.info)
+    info.setdefault("shape", amap.shape)
     reasons = []
     try:
         p = params_from_scene(scene)
@@ -103,29 +127,26 @@ _status_cache: dict = {}
 
 def cached_status(scene) -> dict:
     """map_status without the geometry hash (cheap), plus the geometry watcher's flag: what the
-    panel draws. Cached on the stored map's bake time and the current settings, so a redraw
+    panel draws. Cached on the stored bake's identity and the current settings, so a redraw
     does not unpack a large map again."""
     from .settings import params_from_scene
     d = scene.get(keys.MAP)
     if d is None:
         st = {"state": "missing", "reasons": ["no map baked"]}
     else:
-        info = d.get("info", {})
         try:
             digest = params_from_scene(scene).digest()
         except RainError as e:
             digest = str(e)
-        key = (scene.name_full, str(info.get("baked_at")), float(info.get("bake_seconds", 0.0)),
-               digest)
+        key = (scene.name_full, _bake_identity(d), digest)
         st = _status_cache.get(scene.name_full)
         if st is None or st[0] != key:
             st = (key, map_status(scene, check_geometry=False))
             _status_cache[scene.name_full] = st
         st = dict(st[1])
         st["reasons"] = list(st.get("reasons", []))
-        st.setdefault("shape", tuple(int(n) for n in d.get("shape", ())))
     why = geometry_change(scene)
-    if why and st["state"] != "missing":
+    if why and st["state"] in ("fresh", "stale"):
         st["state"] = "stale"
         st["reasons"].append(why)
     return st
@@ -191,6 +212,10 @@ def _on_depsgraph_update(scene, depsgraph) -> None:
 
 @persistent
 def _on_load(*_args) -> None:
+    # A loaded file's scenes may reuse a freed scene's address and name: nothing read before
+    # stands for their maps.
+    _LOADED.clear()
+    _status_cache.clear()
     _GEOMETRY_CHANGED.clear()
     _OBJECT_COUNTS.clear()
 

@@ -266,6 +266,8 @@ class AdaptiveMap:
     @classmethod
     def from_dict(cls, d) -> "AdaptiveMap":
         from .ambient_map import _plain
+        from .map_check import check_fields
+        check_fields(d, "adaptive")   # map_check.CorruptMap, saying why, when d is not a map
         hi = np.array(d["vkeys_hi"], np.int64)
         lo = np.array(d["vkeys_lo"], np.int64)
         return cls(

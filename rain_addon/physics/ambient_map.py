@@ -24,8 +24,9 @@ def lattice_shape(lo, hi, spacing: float) -> tuple[int, int, int]:
         raise RainError(f"map bounds are empty: min {tuple(lo)} must be below max {tuple(hi)}")
     if not (np.isfinite(spacing) and spacing > 0):
         raise RainError(f"lattice spacing must be a positive length, got {spacing}")
-    n = np.ceil((hi - lo) / spacing - 1e-9).astype(np.int64) + 1
-    return tuple(int(v) for v in np.maximum(n, 2))
+    n = np.ceil((hi - lo) / spacing - 1e-9) + 1
+    # exact Python ints (a huge box must read as a huge count, not wrap around in int64)
+    return tuple(max(int(v), 2) for v in n)
 
 
 def lattice_points(origin, spacing, shape) -> np.ndarray:
@@ -170,6 +171,10 @@ class AmbientMap:
 
     @classmethod
     def from_dict(cls, d) -> "AmbientMap":
+        """The map stored by to_dict; map_check.CorruptMap (a RainError saying why) when ``d``
+        is not one (checked in bounded work before any array is converted)."""
+        from .map_check import check_fields
+        check_fields(d, "uniform")
         shape = tuple(int(v) for v in np.asarray(d["shape"]))
         return cls(
             origin=np.array(d["origin"], dtype=np.float64),

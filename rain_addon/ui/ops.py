@@ -103,7 +103,7 @@ class RAIN_OT_clear_map(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context) -> bool:
-        if context.scene is None or api.ambient_map(context.scene) is None:
+        if context.scene is None or "map" not in api.rain_parts(context.scene):
             cls.poll_message_set("No map is baked")
             return False
         return True

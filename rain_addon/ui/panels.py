@@ -19,6 +19,9 @@ def status_lines(st: dict) -> list[tuple[str, str]]:
     """(icon, text) lines describing a map state, for the panel."""
     if st["state"] == "missing":
         return [("ERROR", "No map baked: streaks have no sky light")]
+    if st["state"] == "corrupt":   # nothing of it is shown: its info is not to be trusted
+        return [("ERROR", "Map corrupt: " + "; ".join(st["reasons"])),
+                ("INFO", "Bake it again or clear it")]
     lines = [("CHECKMARK", "Map fresh")] if st["state"] == "fresh" else \
             [("ERROR", "Map stale: " + "; ".join(st["reasons"]))]
     if st.get("kind") == "adaptive":

@@ -21,7 +21,7 @@ class RAIN_OT_map_preview(bpy.types.Operator):
         scene = context.scene
         if scene is None:
             return False
-        if map_preview.preview_object(scene) is None and map_store.load_map(scene) is None:
+        if map_preview.preview_object(scene) is None and not map_store.has_map(scene):
             cls.poll_message_set("Bake the ambient map first")
             return False
         return True
@@ -57,7 +57,7 @@ class RAIN_OT_check_map(bpy.types.Operator):
         if st["state"] == "fresh":
             self.report({"INFO"}, "The map is up to date")
         else:
-            self.report({"WARNING"}, "The map is stale: " + "; ".join(st["reasons"]))
+            self.report({"WARNING"}, f"The map is {st['state']}: " + "; ".join(st["reasons"]))
         return {"FINISHED"}
 
 
