@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 
-from .blender import (bake, bake_adaptive, compositor, keys, map_preview, map_store, settings,
-                      sky_light, streaks, world)
+from .blender import (args, bake, bake_adaptive, compositor, keys, map_preview, map_store,
+                      settings, sky_light, streaks, world)
 from .log import LOG
 from .physics.ambient_map import AmbientMap
 from .physics.errors import RainError
@@ -29,9 +29,9 @@ def _scene(scene):
     if scene is None:
         import bpy
         scene = bpy.context.scene
-    if scene is None:
-        raise RainError("no scene")
-    return scene
+        if scene is None:
+            raise RainError("no scene")
+    return args.scene(scene)
 
 
 def params_from_scene(scene=None) -> RainParams:
@@ -46,19 +46,29 @@ def occluder(scene=None):
 
 def sky_illuminance(points, scene=None, directions=None, occluder_=None) -> np.ndarray:
     """E_h (lux) at world points (N, 3) by direct ray casting with the scene's settings."""
-    return sky_light.sky_illuminance(_scene(scene), points, directions, occluder_)
+    scene, P = _scene(scene), sky_light.as_points(points)
+    if directions is not None:
+        directions = args.count("directions", directions, "direction_count")
+    return sky_light.sky_illuminance(scene, P, directions, args.occluder(occluder_))
 
 
 # --- The ambient-light map (blender/bake*.py, blender/map_store.py) ------------------------
 
 def bake_iter(scene=None, bounds=None, spacing=None, directions=None):
-    """Generator form of bake_ambient_map: yields (fraction, message); stores at the end."""
-    scene = _scene(scene)
+    """Generator form of bake_ambient_map: yields (fraction, message); stores at the end.
+    The arguments and settings are checked when it is called (RainError), before any work."""
+    scene, bounds = _scene(scene), args.bounds(bounds)
     p = params_from_scene(scene)
     if spacing is not None:
-        p = dataclasses.replace(p, lattice_spacing=spacing)
+        p = dataclasses.replace(p, lattice_spacing=args.length("spacing", spacing,
+                                                               "lattice_spacing"))
     if directions is not None:
-        p = dataclasses.replace(p, direction_count=directions)
+        p = dataclasses.replace(p, direction_count=args.count("directions", directions,
+                                                              "direction_count"))
+    return _bake(scene, p, bounds)
+
+
+def _bake(scene, p: RainParams, bounds):
     if p.map_mode == "ADAPTIVE":
         amap = yield from bake_adaptive.bake_iter(scene, p, bounds)
     else:
@@ -75,6 +85,7 @@ def bake_ambient_map(scene=None, bounds=None, spacing=None, directions=None,
     (printed in background mode). Raises RainError on bad input, leaving any previous map in
     place.
     """
+    progress = args.callback("progress", progress)
     return run_to_end(bake_iter(_scene(scene), bounds, spacing, directions),
                       progress or _log_progress())
 
@@ -107,7 +118,8 @@ def _log_progress():
 
 def ambient_map(scene=None) -> AmbientMap | None:
     """The map stored in the scene, or None: an AmbientMap (uniform lattice) or, for the default
-    map type, an AdaptiveMap; both have .sample(points), .bounds, .points() and .info."""
+    map type, an AdaptiveMap; both have .sample(points), .bounds, .points() and .info.
+    A stored map that is corrupt or foreign raises RainError saying why (map_status: 'corrupt')."""
     return map_store.load_map(_scene(scene))
 
 
@@ -117,8 +129,9 @@ def clear_ambient_map(scene=None) -> None:
 
 
 def map_status(scene=None, check_geometry: bool = True) -> dict:
-    """{'state': 'missing'|'fresh'|'stale', 'reasons': [...], **info} of the stored map."""
-    return map_store.map_status(_scene(scene), check_geometry)
+    """{'state': 'missing'|'corrupt'|'fresh'|'stale', 'reasons': [...], **info} of the stored
+    map ('corrupt': it cannot be used, the reason says why; it has no info then)."""
+    return map_store.map_status(_scene(scene), args.flag("check_geometry", check_geometry))
 
 
 def map_bounds(scene=None):
@@ -165,7 +178,7 @@ def remove_streaks(scene=None) -> None:
 
 def streaks_for_frame(scene, frame):
     """The drops of a frame as numpy arrays (positions, velocities, diameters, E_R, opacity)."""
-    return streaks.streaks_for_frame(_scene(scene), frame)
+    return streaks.streaks_for_frame(_scene(scene), args.frame("frame", frame))
 
 
 # --- The whole chain (the panel's Set up / Remove buttons and the batch entry) ---------------

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -28,7 +29,7 @@ def bake_iter(scene, p: RainParams, bounds=None):
     spacing, M = float(p.lattice_spacing), int(p.direction_count)
     lo, hi = bake_bounds(scene, p, bounds)
     shape = lattice_shape(lo, hi, spacing)
-    n = int(np.prod(shape))
+    n = math.prod(shape)   # exact: np.prod wraps around in int64 for a huge box
     if n > p.max_lattice_points:
         raise RainError(f"the map would have {n:,} lattice points ({shape[0]}x{shape[1]}x"
                         f"{shape[2]}), more than the limit of {p.max_lattice_points:,}: use a "

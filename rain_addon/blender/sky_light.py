@@ -15,8 +15,9 @@ def as_points(points) -> np.ndarray:
     """``points`` as a finite (N, 3) float64 array (one 3-vector is one point), else RainError."""
     try:
         P = np.asarray(points, np.float64)
-    except (TypeError, ValueError) as e:
-        raise RainError(f"points must be numbers of shape (N, 3): {e}") from None
+    except (TypeError, ValueError):
+        raise RainError(f"points must be numbers of shape (N, 3), got {type(points).__name__} "
+                        "that is not one") from None
     if P.ndim == 1 and P.shape == (3,):
         P = P.reshape(1, 3)
     if P.ndim != 2 or P.shape[1] != 3:
