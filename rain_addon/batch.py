@@ -12,135 +12,24 @@ With bpy as a module::
 
 Each frame is rendered on its own (frame_set, then a still render) from the scene as loaded,
 with the ambient-light map stored in the .blend, so any split of the frames over processes or
-machines gives the same images. Exit status: 0 done, 1 failed (message on stderr), 2 bad option.
+machines gives the same images.
+
+Exit status: 0 done; 2 for an option value that is wrong by itself, found before any file is
+opened or anything baked (a misspelt preset, a rate out of range, frames beyond Blender's
+range, --samples 0, an --output or --save folder that cannot be written); 1 for every other
+failure, options that do not fit the file included (--scene naming no scene, a preset that
+contradicts the file's settings, a setting stored invalid in the .blend). The reason is one
+line on stderr.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
 
-PROG = "ambient-rain"
-#: Accepted --engine names -> Blender 5.0 identifiers (5.0 calls EEVEE 'BLENDER_EEVEE' again;
-#: 'BLENDER_EEVEE_NEXT' was its name in 4.2-4.5).
-ENGINES = {
-    "CYCLES": "CYCLES",
-    "EEVEE": "BLENDER_EEVEE", "BLENDER_EEVEE": "BLENDER_EEVEE",
-    "BLENDER_EEVEE_NEXT": "BLENDER_EEVEE",
-    "WORKBENCH": "BLENDER_WORKBENCH", "BLENDER_WORKBENCH": "BLENDER_WORKBENCH",
-}
-#: Output file extension -> (file_format, color_depth)
-FORMATS = {".png": ("PNG", "8"), ".exr": ("OPEN_EXR", "32"), ".jpg": ("JPEG", "8"),
-           ".jpeg": ("JPEG", "8"), ".tif": ("TIFF", "16"), ".tiff": ("TIFF", "16")}
-MAX_FRAMES = 1_000_000
-
-
-class BatchError(Exception):
-    """A problem with the command line or the input files; the message is for the user."""
-
-
-def parse_frames(text: str) -> list[int]:
-    """'7', '1-10', '1..10' (Blender's notation) or a comma list of those -> sorted frames."""
-    frames: set[int] = set()
-    for part in text.replace(" ", "").split(","):
-        if not part:
-            raise BatchError(f"--frames: empty item in '{text}'")
-        sep = ".." if ".." in part else ("-" if "-" in part[1:] else None)
-        try:
-            if sep is None:
-                a = b = int(part)
-            else:
-                i = part.index(sep, 1 if sep == "-" else 0)
-                a, b = int(part[:i]), int(part[i + len(sep):])
-        except ValueError:
-            raise BatchError(f"--frames: '{part}' is not a frame or a range a-b") from None
-        if b < a:
-            raise BatchError(f"--frames: range '{part}' ends before it starts")
-        if b - a >= MAX_FRAMES:
-            raise BatchError(f"--frames: range '{part}' is too long")
-        frames.update(range(a, b + 1))
-    return sorted(frames)
-
-
-def parse_resolution(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise BatchError(f"--resolution: '{text}' is not WIDTHxHEIGHT, e.g. 1920x1080") from None
-    if not (1 <= w <= 65536 and 1 <= h <= 65536):
-        raise BatchError(f"--resolution: {w}x{h} is out of range 1..65536")
-    return w, h
-
-
-def _arg_type(fn):
-    def conv(text):
-        try:
-            return fn(text)
-        except BatchError as e:
-            raise argparse.ArgumentTypeError(str(e).split(": ", 1)[-1]) from None
-    conv.__name__ = fn.__name__
-    return conv
-
-
-def _engine(text: str) -> str:
-    key = text.upper()
-    if key not in ENGINES:
-        raise BatchError(f"unknown engine '{text}' (use CYCLES, BLENDER_EEVEE or "
-                         "BLENDER_WORKBENCH)")
-    return ENGINES[key]
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG, description="Ambient Rain: set up rain on a scene, bake the ambient-light "
-        "map and render frames. Inside Blender put these options after '--'.")
-    p.add_argument("blend", nargs="?", help="the .blend file to open (blender -b: the file "
-                   "already loaded when left out)")
-    p.add_argument("--builtin", choices=("boxes", "street"),
-                   help="render a built-in scene instead of a .blend file")
-    p.add_argument("--scene", help="the scene to use (default: the file's active scene)")
-    g = p.add_argument_group("rain settings (applied in this order: presets, then values)")
-    g.add_argument("--preset", action="append", default=[], metavar="NAME",
-                   help="a preset id (e.g. rain_jma_heavy, sky_overcast_dark), name or .toml "
-                   "path; may be given more than once")
-    g.add_argument("--rain-rate", type=float, metavar="MM_PER_H", help="rain rate R in mm/h")
-    g.add_argument("--sky-illuminance", type=float, metavar="LUX",
-                   help="horizontal illuminance of the open overcast sky E_soc in lux")
-    g.add_argument("--method", choices=("PHYSICAL", "CONVENTIONAL"),
-                   help="PHYSICAL (ambient light, haze) or CONVENTIONAL (constant light)")
-    g = p.add_argument_group("pipeline")
-    g.add_argument("--setup", action=argparse.BooleanOptionalAction, default=True,
-                   help="set up world, haze and streak layer before rendering (default: on; "
-                   "--no-setup renders the file as saved)")
-    g.add_argument("--bake", action=argparse.BooleanOptionalAction, default=None,
-                   help="bake the ambient map (--no-bake: use the map saved in the .blend and "
-                   "fail if there is none; default: bake only when it is missing or stale)")
-    g.add_argument("--save", metavar="BLEND", help="save the prepared scene (map inside) to this "
-                   ".blend before rendering, for farm workers to render with --no-bake")
-    g.add_argument("--render", action=argparse.BooleanOptionalAction, default=True,
-                   help="render the frames (default: on)")
-    g = p.add_argument_group("render")
-    g.add_argument("--frames", type=_arg_type(parse_frames), metavar="A-B",
-                   help="frames to render: 7, 1-10, 1..10 or 1-3,7 (default: the scene range)")
-    g.add_argument("--engine", type=_arg_type(_engine),
-                   help="CYCLES, BLENDER_EEVEE (EEVEE, BLENDER_EEVEE_NEXT) or BLENDER_WORKBENCH")
-    g.add_argument("--samples", type=int, help="render samples (Cycles or EEVEE)")
-    g.add_argument("--resolution", type=_arg_type(parse_resolution), metavar="WxH",
-                   help="output size in pixels, e.g. 1280x720 (percentage set to 100)")
-    g.add_argument("--output", metavar="PATH", help="output path; # marks the frame number "
-                   "(f_####.png), // starts a path relative to the .blend; the extension "
-                   ".png/.exr/.jpg/.tif picks the format")
-    return p
-
-
-def _argv_after_dashes(argv=None) -> list[str]:
-    if argv is not None:
-        return list(argv)
-    if "--" in sys.argv:
-        return sys.argv[sys.argv.index("--") + 1:]
-    return []
+from .batch_options import (ENGINES, FORMATS, PROG, BatchError, OptionError,  # noqa: F401
+                            _argv_after_dashes, build_parser, parse_frames, parse_resolution)
 
 
 def main(argv=None, exit: bool = True) -> int:
@@ -170,7 +59,7 @@ def main(argv=None, exit: bool = True) -> int:
             import traceback
             traceback.print_exc()
             _err(f"{type(e).__name__}: {e}")
-        code = 1
+        code = 2 if isinstance(e, OptionError) else 1
     else:
         return 0
     if exit:
@@ -219,7 +108,10 @@ def load_scene(args):
             raise BatchError(f"cannot open {args.blend}: {e}") from None
         _say(f"opened {path}")
     elif args.builtin:
-        bpy.ops.wm.read_factory_settings(use_empty=True)
+        # Factory data, not factory preferences: read_factory_settings would also disable the
+        # installed extension running this (and every other add-on of the user).
+        bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+        ensure_registered()
         build_builtin(bpy.context.scene, args.builtin)
         _say(f"built the built-in '{args.builtin}' scene")
     elif not bpy.data.filepath:
@@ -239,34 +131,70 @@ def load_scene(args):
     return scene
 
 
-def apply_settings(scene, args) -> None:
-    """Presets in order, then --rain-rate/--sky-illuminance/--method; all checked before any
-    is applied."""
+def resolve_presets(args) -> list:
+    """The --preset files, found and checked before any file is opened (OptionError naming
+    the one that is wrong); warns of preset files skipped in the folders and of a preset
+    whose values an earlier one set too (the later wins)."""
+    if not args.preset:
+        return []
     from .blender import presets as presets_ui
     from .physics import presets as pr
-    from .physics.params import RainParams
     from .physics.errors import RainError
-    settings = presets_ui.current_settings(scene)
-    names, keys = [], set()
+    for e in pr.discover_errors(presets_ui.folders()):
+        _say(f"warning: preset file skipped: {e}")
+    found, first = [], {}
     for ref in args.preset:
-        p = presets_ui.get_preset(ref)
+        try:
+            p = presets_ui.get_preset(ref)
+        except RainError as e:
+            raise OptionError(f"--preset {ref}: {e}") from None
+        again = sorted(k for k in p.settings if k in first)
+        if again:
+            _say(f"warning: --preset {p.id} sets {', '.join(again)} again (set by "
+                 f"{', '.join(sorted({first[k] for k in again}))}): the later one wins")
+        first.update({k: p.id for k in p.settings if k not in first})
+        found.append(p)
+    return found
+
+
+def apply_settings(scene, args, presets=()) -> None:
+    """Presets in order, then --rain-rate/--sky-illuminance/--method; all checked before any
+    is applied. Settings stored invalid in the .blend are reported as the file's (and nothing
+    is applied over them)."""
+    from .blender import presets as presets_ui
+    from .physics import presets as pr
+    from .physics.errors import RainError
+    from .physics.params import RainParams
+    settings = presets_ui.current_settings(scene)
+    try:
+        RainParams(**settings)
+    except RainError as e:
+        raise BatchError(f"{_file_name()}: the rain settings stored in the file are invalid: "
+                         f"{e}") from None
+    source = {}
+    for p in presets:
         settings.update(p.settings)
-        keys.update(p.settings)
-        names.append(p.id)
+        source.update({k: f"--preset {p.id}" for k in p.settings})
     over = {k: v for k, v in (("rain_rate", args.rain_rate),
                               ("sky_illuminance", args.sky_illuminance),
                               ("method", args.method)) if v is not None}
     settings.update(pr.validate_settings(over, "command line"))
-    keys.update(over)
+    source.update({k: "--" + k.replace("_", "-") for k in over})
     try:
         RainParams(**settings)
     except RainError as e:
-        raise BatchError(f"settings {' + '.join(names + ['command line'])}: {e}") from None
-    changed = {k: settings[k] for k in settings if k in keys}
+        raise BatchError(f"{' + '.join(dict.fromkeys(source.values()))} do not fit the "
+                         f"settings of {_file_name()}: {e}") from None
+    changed = {k: settings[k] for k in settings if k in source}
     if changed:
         presets_ui.apply_preset(scene, pr.Preset(name="command line", kind="full",
                                                  settings=changed))
         _say("settings: " + ", ".join(f"{k}={v}" for k, v in changed.items()))
+
+
+def _file_name() -> str:
+    import bpy
+    return os.path.basename(bpy.data.filepath) or "the scene"
 
 
 def apply_render_settings(scene, args) -> None:
@@ -275,10 +203,8 @@ def apply_render_settings(scene, args) -> None:
         try:
             r.engine = args.engine
         except TypeError:
-            raise BatchError(f"render engine {args.engine} is not available here") from None
+            raise OptionError(f"render engine {args.engine} is not available here") from None
     if args.samples is not None:
-        if args.samples < 1:
-            raise BatchError("--samples must be at least 1")
         if r.engine == "CYCLES":
             scene.cycles.samples = args.samples
         elif r.engine == "BLENDER_EEVEE":
@@ -299,8 +225,46 @@ def apply_render_settings(scene, args) -> None:
         r.filepath = out
 
 
+def check_outputs(scene, args, frames) -> None:
+    """Before any bake: the render's output folder and --save's can be written (a folder that
+    does not exist yet is made for the test and removed again)."""
+    import bpy
+    if args.render:
+        if not scene.render.filepath:
+            raise BatchError("no output path: give --output (or set one in the file)")
+        path = bpy.path.abspath(scene.render.frame_path(frame=frames[0]))
+        _check_writable(os.path.dirname(path) or ".",
+                        "--output" if args.output else "the file's output path")
+    if args.save:
+        _check_writable(os.path.dirname(os.path.abspath(args.save)), "--save")
+
+
+def _check_writable(folder: str, what: str) -> None:
+    import tempfile
+    missing, d = [], os.path.abspath(folder)
+    while not os.path.lexists(d) and os.path.dirname(d) != d:
+        missing.append(d)
+        d = os.path.dirname(d)
+    try:
+        for m in reversed(missing):
+            os.mkdir(m)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".ambient_rain_write_test_")
+        os.close(fd)
+        os.remove(tmp)
+    except OSError as e:
+        err = OptionError if what.startswith("--") else BatchError
+        raise err(f"{what}: cannot write to {folder}: {e.strerror or e}") from None
+    finally:
+        for m in missing:
+            try:
+                os.rmdir(m)
+            except OSError:
+                pass
+
+
 def prepare(scene, args) -> None:
-    """Set up and/or bake as asked."""
+    """Set up and/or bake as asked (a corrupt stored map is baked again, or refused with
+    --no-bake)."""
     from . import api
     status = api.map_status(scene, check_geometry=True)
     if args.bake is None:
@@ -313,15 +277,19 @@ def prepare(scene, args) -> None:
         if status["state"] == "missing" and scene.rain.method == "PHYSICAL":
             raise BatchError("--no-bake: the .blend holds no baked ambient map; bake it first "
                              "(run once with --bake --save prepared.blend --no-render)")
+        if status["state"] == "corrupt":
+            raise BatchError(f"--no-bake: the stored ambient map is corrupt "
+                             f"({'; '.join(status['reasons'])}): bake it again with --bake")
         if status["state"] == "stale":
             _say("warning: the stored map is stale (" + "; ".join(status["reasons"]) +
                  "), rendering with it as --no-bake asks")
     t0 = time.perf_counter()
-    if args.setup:
-        api.setup_rain(scene, bake=bake)
-        _say(f"rain set up in {time.perf_counter() - t0:.1f} s")
-    elif bake:
+    if bake and (status["state"] == "corrupt" or not args.setup):
+        # the corrupt map cannot be kept to put back if the set-up fails: bake over it first
         api.bake_ambient_map(scene, bounds=api.map_bounds(scene))
+    if args.setup:
+        api.setup_rain(scene, bake=bake and status["state"] != "corrupt")
+        _say(f"rain set up in {time.perf_counter() - t0:.1f} s")
     if bake:
         info = api.map_status(scene, check_geometry=False)
         _say(f"map: {int(info['points']):,} points, baked in {info['bake_seconds']:.1f} s, "
@@ -332,8 +300,6 @@ def render_frames(scene, frames) -> list[str]:
     import bpy
     r = scene.render
     pattern = r.filepath
-    if not pattern:
-        raise BatchError("no output path: give --output (or set one in the file)")
     t0 = time.perf_counter()
     written = []
     try:
@@ -372,20 +338,22 @@ def run(args) -> list[str]:
         raise BatchError("bpy is not available: run inside Blender or with bpy installed "
                          "(pip install bpy==5.0.1)") from None
     ensure_registered()
+    presets = resolve_presets(args)
     scene = load_scene(args)
     import bpy
     if scene == bpy.context.scene:
-        return _run_scene(scene, args)
+        return _run_scene(scene, args, presets)
     # --scene names another scene: make it the context scene, since the evaluated depsgraph
     # (geometry for the bake and the streaks) is the context's
     with bpy.context.temp_override(scene=scene, view_layer=scene.view_layers[0]):
-        return _run_scene(scene, args)
+        return _run_scene(scene, args, presets)
 
 
-def _run_scene(scene, args) -> list[str]:
-    apply_settings(scene, args)
+def _run_scene(scene, args, presets) -> list[str]:
+    apply_settings(scene, args, presets)
     apply_render_settings(scene, args)
     frames = args.frames or list(range(scene.frame_start, scene.frame_end + 1))
+    check_outputs(scene, args, frames)
     prepare(scene, args)
     if args.save:
         import bpy

@@ -306,11 +306,12 @@ def test_failures_exit_non_zero_with_a_message(prepared, tmp_path):
         ([prepared, "--frames", "9-3"], 2, ["--frames", "ends before it starts"]),
         ([prepared, "--resolution", "big"], 2, ["--resolution"]),
         ([prepared, "--bogus"], 2, ["unrecognized arguments: --bogus"]),
-        ([prepared, "--preset", bad], 1, ["wet.toml", "'rain_rate' = 900.0 mm/h is out of range"]),
-        ([prepared, "--preset", typo], 1, ["typo.toml", "unknown setting 'rain_rat'"]),
-        ([prepared, "--preset", "drizzle"], 1, ["no preset named 'drizzle'"]),
-        ([prepared, "--rain-rate", "-4"], 1, ["command line", "'rain_rate'", "out of range"]),
-        ([prepared, "--samples", "0", "--no-render"], 1, ["--samples must be at least 1"]),
+        # a bad option value is refused before the file is read: exit 2
+        ([prepared, "--preset", bad], 2, ["wet.toml", "'rain_rate' = 900.0 mm/h is out of range"]),
+        ([prepared, "--preset", typo], 2, ["typo.toml", "unknown setting 'rain_rat'"]),
+        ([prepared, "--preset", "drizzle"], 2, ["no preset named 'drizzle'"]),
+        ([prepared, "--rain-rate", "-4"], 2, ["--rain-rate", "rain_rate = -4.0 mm/h is out of"]),
+        ([prepared, "--samples", "0", "--no-render"], 2, ["--samples", "out of range 1.."]),
         ([prepared, "--scene", "Nope", "--no-render"], 1, ["no scene named 'Nope'"]),
         ([prepared, "--builtin", "boxes"], 1, ["either a .blend file or --builtin"]),
     ]
@@ -390,7 +391,7 @@ def test_inside_blender_as_installed_extension(prepared, tmp_path):
         "import bl_ext.user_default.ambient_rain.rain_addon.batch as b; b.main()", ANY_REPO)
     r = subprocess.run([sys.executable, "-c", bad], capture_output=True, text=True, env=env,
                        cwd=str(tmp_path), timeout=300)
-    assert r.returncode == 1 and "no preset named 'drizzle'" in r.stderr
+    assert r.returncode == 2 and "no preset named 'drizzle'" in r.stderr
 
 
 #: The README's repository-agnostic --python-expr.
