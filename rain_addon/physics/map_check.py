@@ -44,9 +44,6 @@ _INFO = {
     "tolerance": "number", "hard_fraction": "number",
     "bounds_min": "vec3", "bounds_max": "vec3", "exact": "flag",
 }
-#: What every bake writes.
-_REQUIRED_INFO = ("baked_at", "bake_seconds", "directions", "settings_digest",
-                  "geometry_digest", "points")
 
 _REPR = reprlib.Repr()
 _REPR.maxstring, _REPR.maxother, _REPR.maxlevel = 40, 40, 2
@@ -133,14 +130,12 @@ def _array(d, key: str, n: int, kinds: str) -> np.ndarray:
     return a
 
 
-def _finite(d, key: str, n: int, positive: bool = False, nonnegative: bool = False):
+def _finite(d, key: str, n: int, positive: bool = False):
     a = _array(d, key, n, "iuf")
     if not np.all(np.isfinite(a)):
         raise CorruptMap(f"{_name(key)} holds NaN or infinite values")
     if positive and not np.all(a > 0):
         raise CorruptMap(f"{_name(key)} must be positive")
-    if nonnegative and not np.all(a >= 0):
-        raise CorruptMap(f"{_name(key)} holds negative values")
     return a
 
 
@@ -178,7 +173,7 @@ def _check_uniform(d) -> None:
     spacing = _finite(d, "spacing", 3, positive=True)
     if not np.all(np.isfinite(origin + spacing * (np.array(shape) - 1))):
         raise CorruptMap("its far corner is not a finite point")
-    _finite(d, "E", n, nonnegative=True)
+    _finite(d, "E", n)
     _flags(d, "valid", n)
     if "links" in d:
         _flags(d, "links", 3 * n)
@@ -241,12 +236,12 @@ def _check_tiling(level, ijk, dims, D: int, keys) -> None:
 # --- Info ----------------------------------------------------------------------------------------
 
 def check_info(info, kind: str) -> None:
-    """The bake's info record: the fields the add-on reads, of their types and ranges."""
+    """The bake's info record: the fields the add-on reads, where present, of their types and
+    ranges (a map without its bake's digests is stale, not corrupt: map_status says so)."""
+    if info is None:
+        return
     if not (hasattr(info, "keys") and hasattr(info, "get")):
         raise CorruptMap(f"'info' is a {type(info).__name__}, not a group of fields")
-    for key in _REQUIRED_INFO:
-        if key not in info:
-            raise CorruptMap(f"'info.{key}' is missing")
     for key in info.keys():
         v = info[key]
         if isinstance(v, str) and len(v) > MAX_INFO_STRING or \
@@ -255,8 +250,9 @@ def check_info(info, kind: str) -> None:
         if hasattr(v, "keys"):
             raise CorruptMap(f"'info.{key}' is a group, not a value")
         _check_info_value(key, v, _INFO.get(key))
-    s = table.get("direction_count")
-    _count_of(info, "directions", int(s.min), int(s.max), "info.")
+    if "directions" in info:
+        s = table.get("direction_count")
+        _count_of(info, "directions", int(s.min), int(s.max), "info.")
     if "kind" in info and info["kind"] != kind:
         raise CorruptMap(f"'info.kind' {_REPR.repr(info['kind'])} is not the map's kind {kind}")
     if "hard_fraction" in info and float(info["hard_fraction"]) > 1.0:
