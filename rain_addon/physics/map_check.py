@@ -42,7 +42,8 @@ _INFO = {
     "error_rms": "number", "error_sampling_rms": "number", "error_interp_rms": "number",
     "error_max_check": "number", "root_cell": "number", "min_cell": "number",
     "tolerance": "number", "hard_fraction": "number",
-    "bounds_min": "vec3", "bounds_max": "vec3", "exact": "flag",
+    "bounds_min": "vec3", "bounds_max": "vec3", "exact": "flag", "kind": "text",
+    "map_params": "text",
 }
 
 _REPR = reprlib.Repr()
@@ -244,8 +245,8 @@ def check_info(info, kind: str) -> None:
         raise CorruptMap(f"'info' is a {type(info).__name__}, not a group of fields")
     for key in info.keys():
         v = info[key]
-        if isinstance(v, str) and len(v) > MAX_INFO_STRING or \
-                hasattr(v, "__len__") and not isinstance(v, str) and len(v) > MAX_INFO_ARRAY:
+        if (isinstance(v, str) and len(v) > MAX_INFO_STRING) or \
+                (not isinstance(v, str) and hasattr(v, "__len__") and len(v) > MAX_INFO_ARRAY):
             raise CorruptMap(f"'info.{key}' is too large")
         if hasattr(v, "keys"):
             raise CorruptMap(f"'info.{key}' is a group, not a value")
@@ -265,7 +266,8 @@ def _check_info_value(key: str, v, what: str | None) -> None:
     name = f"'info.{key}'"
     if what == "text" and not isinstance(v, str):
         raise CorruptMap(f"{name} is a {type(v).__name__}, not text")
-    if what == "flag" and not (isinstance(v, (bool, np.bool_)) or v in (0, 1)):
+    if what == "flag" and not (isinstance(v, (bool, np.bool_))
+                               or isinstance(v, (int, np.integer)) and v in (0, 1)):
         raise CorruptMap(f"{name} is not true or false")
     if what in ("count", "number"):
         ok = not isinstance(v, bool) and (isinstance(v, (int, np.integer)) if what == "count"
@@ -273,10 +275,17 @@ def _check_info_value(key: str, v, what: str | None) -> None:
         if not ok:
             raise CorruptMap(f"{name} is a {type(v).__name__}, not "
                              f"{'an integer' if what == 'count' else 'a number'}")
-        if not (math.isfinite(float(v)) and v >= 0):
+        if not (_finite_number(v) and v >= 0):
             raise CorruptMap(f"{name} = {_REPR.repr(v)} is not a finite number >= 0")
     if what == "vec3":
         _finite({key: v}, key, 3)
+
+
+def _finite_number(v) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:   # an integer no float holds
+        return False
 
 
 def _check_map_params(text) -> None:
