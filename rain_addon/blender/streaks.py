@@ -236,6 +236,10 @@ def write_mesh(ob, L: drops_mod.StreakLayer, cam) -> None:
     me.attributes["position"].data.foreach_set("vector", pos.ravel())
     me.attributes[ALPHA_ATTR].data.foreach_set("value", alpha)
     me.attributes[EMISSION_ATTR].data.foreach_set("value", emis)
+    # The attribute write leaves the mesh's cached bounds (and normals) as they were; setting a
+    # vertex's co through RNA tags the positions changed (Mesh::tag_positions_changed), so the
+    # bounds EEVEE culls the object by follow the streaks.
+    me.vertices[0].co = me.vertices[0].co
     me.update_tag()
     if tuple(ob.location) != tuple(origin):
         ob.location = tuple(float(v) for v in origin)
