@@ -134,11 +134,11 @@ def _strip(L: drops_mod.StreakLayer) -> dict:
 def _material():
     mat = bpy.data.materials.get(MATERIAL_NAME)
     if mat is not None and mat.get(keys.OWNED):
+        _eevee_settings(mat)      # a material saved before these settings gets them too
         return mat
     mat = bpy.data.materials.new(MATERIAL_NAME)
     mat[keys.OWNED] = True
-    if hasattr(mat, "surface_render_method"):
-        mat.surface_render_method = "BLENDED"
+    _eevee_settings(mat)
     nt = mat.node_tree
     nt.nodes.clear()
     out = nt.nodes.new("ShaderNodeOutputMaterial")
@@ -161,6 +161,18 @@ def _material():
     L.new(em.outputs["Emission"], mix.inputs[2])
     L.new(mix.outputs["Shader"], out.inputs["Surface"])
     return mat
+
+
+def _eevee_settings(mat) -> None:
+    """EEVEE draws the material as Cycles does: alpha-blended ('BLENDED'; 'DITHERED' is
+    stochastic alpha, a streak of alpha 0.05 is then noise at few samples), every overlapping
+    streak of the one mesh blended (use_transparency_overlap; without it only the front one
+    is), both faces (the quads face the camera, with either winding). No shadow: the
+    object's visible_shadow (_object). Cycles ignores these settings."""
+    for attr, value in (("surface_render_method", "BLENDED"),
+                        ("use_transparency_overlap", True), ("use_backface_culling", False)):
+        if getattr(mat, attr) != value:
+            setattr(mat, attr, value)
 
 
 def _set_capacity(me, n_quads: int) -> None:
@@ -194,6 +206,7 @@ def _object(scene, create: bool = False):
                  "visible_volume_scatter"):
         if hasattr(ob, flag):
             setattr(ob, flag, False)
+    ob.hide_probe_volume = ob.hide_probe_sphere = ob.hide_probe_plane = True  # EEVEE's probes
     collection(scene, "rain").objects.link(ob)
     scene[keys.STREAKS_OBJECT] = ob
     return ob
