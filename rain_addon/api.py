@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 
-from .blender import (bake, bake_adaptive, compositor, keys, map_preview, map_store, settings,
-                      sky_light, streaks, world)
+from .blender import (bake, bake_adaptive, compositor, engine, keys, map_preview, map_store,
+                      settings, sky_light, streaks, world)
 from .log import LOG
 from .physics.ambient_map import AmbientMap
 from .physics.errors import RainError
@@ -134,7 +134,7 @@ def map_bounds(scene=None):
 def build_haze(scene=None):
     """Add (or update) the add-on's haze node group in the scene's compositor tree; idempotent.
     The user's own compositor nodes stay and stay connected around it."""
-    return compositor.build_haze(_scene(scene))
+    return compositor.build_haze(engine.checked(_scene(scene)))
 
 
 def remove_haze(scene=None) -> None:
@@ -156,7 +156,7 @@ def restore_world(scene=None) -> None:
 
 def build_streaks(scene=None):
     """Create the streak layer (collection, view layer, material, frame handler)."""
-    return streaks.build_streaks(_scene(scene))
+    return streaks.build_streaks(engine.checked(_scene(scene)))
 
 
 def remove_streaks(scene=None) -> None:
@@ -204,7 +204,7 @@ def setup_rain(scene=None, bake: bool = True) -> None:
     compositor restored, the previous map put back; a part that was set up before the call is
     left set up) and RainError is raised.
     """
-    scene = _scene(scene)
+    scene = engine.checked(_scene(scene))
     p = params_from_scene(scene)
     old_map = ambient_map(scene)
     had = set(rain_parts(scene))

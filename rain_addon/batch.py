@@ -302,6 +302,9 @@ def apply_render_settings(scene, args) -> None:
 def prepare(scene, args) -> None:
     """Set up and/or bake as asked."""
     from . import api
+    from .blender.engine import checked
+    if args.setup:
+        checked(scene)       # refuse Workbench before the map's status and bake messages
     status = api.map_status(scene, check_geometry=True)
     if args.bake is None:
         bake = status["state"] != "fresh"
