@@ -11,7 +11,8 @@ per-frame work split into: reading inputs (settings, stored maps), cell query, g
 (hashing the drops of those cells), culling (frustum, per-drop visible distance, rain shadow,
 drop budget), light (E_R from the map, width, opacity), quad build, upload (the position and
 two face attributes), and frame_set() as a whole (all add-on handlers). Target: cells through
-upload <= 30 ms. Then steps through --frames
+upload <= 30 ms. Then what keeping the mesh's bounds right costs (the positions tag, and the
+evaluation that recomputes them). Then steps through --frames
 frames and prints the process RSS (VmRSS from /proc/self/status) at the start and end and its
 peak in between: the layer should not grow. Nothing is asserted.
 """
@@ -85,6 +86,43 @@ def build_scene(res, rate: float = 100.0, lens: float = 50.0,
     return sc
 
 
+def bounds_cost(sc, repeats: int) -> None:
+    """What keeping the mesh's bounds right costs (EEVEE culls by them). The positions are
+    written as write_mesh writes them (the position attribute), moved by 1 m each time, then
+    each way of telling Blender: its own cost, the evaluation after it (which recomputes the
+    bounds, and the normals, when the positions were tagged as changed), and whether the
+    evaluated bound box then holds the positions. Medians, wall and process CPU time."""
+    from mathutils import Matrix
+    ob = streaks._object(sc)
+    me = ob.data
+    pos = next(iter(streaks._BUFFERS.values()))[0].reshape(-1, 3).copy()
+    ident = Matrix.Identity(4)
+    ways = (("update_tag() alone", lambda p: None), ("me.update()", lambda p: me.update()),
+            ("vertices[0].co = itself (write_mesh)",
+             lambda p: setattr(me.vertices[0], "co", me.vertices[0].co)),
+            ("me.transform(identity)", lambda p: me.transform(ident)),
+            ("vertices.foreach_set('co') instead", lambda p: me.vertices.foreach_set("co", p)))
+    print(f"bounds ({len(me.vertices):,} vertices; medians, wall / CPU ms):")
+    for k, (name, way) in enumerate(ways):
+        rows, right = [], True
+        for i in range(repeats):
+            p = (pos + np.float32(k * repeats + i + 1)).ravel()
+            me.attributes["position"].data.foreach_set("vector", p)
+            t0, c0 = time.perf_counter(), time.process_time()
+            way(p)
+            me.update_tag()
+            t1, c1 = time.perf_counter(), time.process_time()
+            bpy.context.view_layer.update()
+            bb = np.array(ob.evaluated_get(bpy.context.evaluated_depsgraph_get()).bound_box)
+            rows.append([t1 - t0, c1 - c0, time.perf_counter() - t1, time.process_time() - c1])
+            q = p.reshape(-1, 3)
+            right &= bool(np.allclose(bb.min(0), q.min(0), atol=1e-3)
+                          and np.allclose(bb.max(0), q.max(0), atol=1e-3))
+        m = np.median(np.array(rows), axis=0) * 1e3
+        print(f"  {name:<38} call {m[0]:7.2f} / {m[1]:7.2f}   evaluation {m[2]:5.2f} / "
+              f"{m[3]:5.2f}   bounds {'right' if right else 'STALE'}")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=250)
@@ -127,6 +165,7 @@ def main(argv=None) -> None:
           f"frame_set: the work without other processes' share; load average "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
+    bounds_cost(sc, a.repeats)
     r0 = rss_mb()
     trace = []
     t0 = time.perf_counter()
