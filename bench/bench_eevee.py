@@ -2,7 +2,7 @@
 and the hazed background.
 
     .venv/bin/python -m bench.bench_eevee [--res 320 180] [--samples 4] [--frame 1]
-                                          [--rate 50]
+                                          [--rate 50] [--film-only]
 
 Scene: the batch entry's built-in boxes (rain_addon/demo/boxes.py: ground, boxes, a roof on
 posts, a 24 mm camera), rain set up with a bake (api.setup_rain), the set-up's view exposure
@@ -22,8 +22,9 @@ without streaks B, per engine:
 
 Then EEVEE's film on its own: the add-on's streak object and material holding vertical bands
 0.5, 1, 1.4, 2 and 3 pixels wide (alpha 0.05, radiance 10) on a transparent film, 64x16 pixels,
-16 samples; per band, the summed alpha of a row in pixels of alpha (the band's width if drawn
-right), in the Combined pass at view exposure 0 and -5 and in the Transparent pass at -5.
+16 samples; per band, the summed alpha and light of a row in pixels of the band's alpha and
+light (its width if drawn right), in the Combined pass at view exposure 0 and -5 and in the
+Transparent pass at -5 (--film-only: this part alone).
 
 Nothing is asserted (tests/blender/test_eevee.py does); the figures go into bench/report.md.
 """
@@ -116,8 +117,8 @@ def film_check(tmp) -> None:
     ng.interface.new_socket(name="Image", in_out="OUTPUT", socket_type="NodeSocketColor")
     ng.links.new(ng.nodes.new("CompositorNodeRLayers").outputs["Transparent"],
                  ng.nodes.new("NodeGroupOutput").inputs[0])
-    print(f"\nEEVEE's film, bands of alpha {a} and radiance {e:g}, 16 samples: summed alpha "
-          f"of a row / {a} (right: {', '.join(f'{b:g}' for b in BANDS)})")
+    print(f"\nEEVEE's film, bands of alpha {a} and radiance {e:g}, 16 samples: a row's summed "
+          f"alpha / {a} and light / {a * e:g} (right: {', '.join(f'{b:g}' for b in BANDS)})")
     for name, ev, tree in (("Combined, exposure 0", 0.0, None),
                            ("Combined, exposure -5", -5.0, None),
                            ("Transparent pass, exposure -5", -5.0, ng)):
@@ -125,9 +126,12 @@ def film_check(tmp) -> None:
         sc.compositing_node_group = tree
         r.filepath = os.path.join(tmp, f"film_{ev:g}_{tree is not None}.exr")
         bpy.ops.render.render(write_still=True)
-        row = load(r.filepath)[h // 2, :, 3]
-        sums = [row[12 * i:12 * i + 12].sum() / a for i in range(len(BANDS))]
-        print(f"  {name:<32}" + "  ".join(f"{v:6.3f}" for v in sums))
+        row = load(r.filepath)[h // 2]
+        cov = [row[12 * i:12 * i + 12, 3].sum() / a for i in range(len(BANDS))]
+        light = [row[12 * i:12 * i + 12, :3].mean(axis=1).sum() / (a * e)
+                 for i in range(len(BANDS))]
+        print(f"  {name:<30} alpha " + " ".join(f"{v:6.3f}" for v in cov) + "   light "
+              + " ".join(f"{v:6.3f}" for v in light))
 
 
 def main(argv=None) -> None:
@@ -136,8 +140,13 @@ def main(argv=None) -> None:
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--frame", type=int, default=1)
     ap.add_argument("--rate", type=float, default=50.0, help="rain rate, mm/h")
+    ap.add_argument("--film-only", action="store_true", help="only EEVEE's film on bands")
     a = ap.parse_args(argv)
     rain_addon.register()
+    if a.film_only:
+        film_check(tempfile.mkdtemp(prefix="rain_bench_eevee_"))
+        rain_addon.unregister()
+        return
     bpy.ops.wm.read_factory_settings(use_empty=True)
     sc = bpy.context.scene
     build_boxes_scene(sc)
