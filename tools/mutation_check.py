@@ -160,6 +160,25 @@ MUTANTS: tuple[Mutant, ...] = (
            'bake = status["state"] != "fresh"',
            "bake = True",
            _in("tests/blender/test_batch.py", "test_default_keeps_a_fresh_map")),
+
+    # Issue 13's EEVEE items: the streak mesh's bounds, the streak material, Workbench refused.
+    Mutant("streak-bounds-stale", "write_mesh no longer tags the positions changed (the bounds "
+           "EEVEE culls by stay stale)",
+           "rain_addon/blender/streaks.py",
+           "me.vertices[0].co = me.vertices[0].co",
+           "me.vertices[0]",
+           _in("tests/blender/test_eevee.py", "test_mesh_bounds_follow_the_streaks")),
+    Mutant("streak-dithered", "streak material dithered in EEVEE instead of blended",
+           "rain_addon/blender/streaks.py",
+           '("surface_render_method", "BLENDED")',
+           '("surface_render_method", "DITHERED")',
+           _in("tests/blender/test_eevee.py", "test_streak_material_blends_in_eevee")),
+    Mutant("engine-any", "set-up accepts any render engine (Workbench too)",
+           "rain_addon/blender/engine.py",
+           "if engine in SUPPORTED:",
+           "if True:",
+           _in("tests/blender/test_eevee.py",
+               "test_workbench_is_refused_before_anything_changes")),
 )
 
 #: Seconds one mutant's tests may run before the mutant counts as an error.
