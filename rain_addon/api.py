@@ -17,8 +17,8 @@ import time
 
 import numpy as np
 
-from .blender import (args, bake, bake_adaptive, compositor, keys, map_preview, map_store,
-                      settings, sky_light, streaks, units, world)
+from .blender import (args, bake, bake_adaptive, compositor, engine, keys, map_preview,
+                      map_store, settings, sky_light, streaks, units, world)
 from .log import LOG
 from .physics.ambient_map import AmbientMap
 from .physics.errors import RainError
@@ -158,7 +158,7 @@ def map_bounds(scene=None):
 def build_haze(scene=None):
     """Add (or update) the add-on's haze node group in the scene's compositor tree; idempotent.
     The user's own compositor nodes stay and stay connected around it."""
-    return compositor.build_haze(_scene(scene))
+    return compositor.build_haze(engine.checked(_scene(scene)))
 
 
 def remove_haze(scene=None) -> None:
@@ -180,7 +180,7 @@ def restore_world(scene=None) -> None:
 
 def build_streaks(scene=None):
     """Create the streak layer (collection, view layer, material, frame handler)."""
-    return streaks.build_streaks(_scene(scene))
+    return streaks.build_streaks(engine.checked(_scene(scene)))
 
 
 def remove_streaks(scene=None) -> None:
@@ -231,7 +231,7 @@ def setup_rain(scene=None, bake: bool = True) -> None:
     Exception becomes a RainError; KeyboardInterrupt and the like are raised again as they are,
     after the undo.
     """
-    scene = _scene(scene)
+    scene = engine.checked(_scene(scene))
     p = params_from_scene(scene)
     old_map = ambient_map(scene)
     had_sky = scene.world is not None and bool(scene.world.get(keys.SKY_WORLD))

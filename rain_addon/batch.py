@@ -266,6 +266,9 @@ def prepare(scene, args) -> None:
     """Set up and/or bake as asked (a corrupt stored map is baked again, or refused with
     --no-bake)."""
     from . import api
+    from .blender.engine import checked
+    if args.setup:
+        checked(scene)       # refuse Workbench before the map's status and bake messages
     status = api.map_status(scene, check_geometry=True)
     if args.bake is None:
         bake = status["state"] != "fresh"
