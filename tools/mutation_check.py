@@ -212,7 +212,7 @@ MUTANTS: tuple[Mutant, ...] = (
            "me.vertices[0]",
            _in("tests/blender/test_eevee.py", "test_mesh_bounds_follow_the_streaks")),
     Mutant("streak-dithered", "streak material dithered in EEVEE instead of blended",
-           "rain_addon/blender/streaks.py",
+           "rain_addon/blender/streak_material.py",
            '("surface_render_method", "BLENDED")',
            '("surface_render_method", "DITHERED")',
            _in("tests/blender/test_eevee.py", "test_streak_material_blends_in_eevee")),

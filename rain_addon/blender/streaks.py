@@ -44,14 +44,13 @@ from . import rain_shadow_bake
 from .rain_shadow_bake import bake_shadow, load_shadow, shadow_for, shadow_status  # noqa: F401
 from .settings import params_from_scene
 from .sky_light import map_light
+from .streak_material import ALPHA_ATTR, EMISSION_ATTR, MATERIAL_NAME, streak_material
 from .streak_layer import (HOLDOUT_COLLECTION, TRANSPARENT_BOUNCES, VIEW_LAYER,  # noqa: F401
                            collection, find_collection, restore_render_flags, set_render_flags,
                            set_streak_layer, setup_view_layers)
 
 
 OBJECT_NAME = "Ambient Rain Streaks"
-MATERIAL_NAME = "Ambient Rain Streaks"
-ALPHA_ATTR, EMISSION_ATTR = "rain_alpha", "rain_emission"
 MIN_CAPACITY = 1024
 
 #: Timings (s) of the last update, for the benchmark.
@@ -132,50 +131,6 @@ def _strip(L: drops_mod.StreakLayer) -> dict:
     return d
 
 
-def _material():
-    mat = bpy.data.materials.get(MATERIAL_NAME)
-    if mat is not None and mat.get(keys.OWNED):
-        _eevee_settings(mat)      # a material saved before these settings gets them too
-        return mat
-    mat = bpy.data.materials.new(MATERIAL_NAME)
-    mat[keys.OWNED] = True
-    _eevee_settings(mat)
-    nt = mat.node_tree
-    nt.nodes.clear()
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
-    mix = nt.nodes.new("ShaderNodeMixShader")
-    tr = nt.nodes.new("ShaderNodeBsdfTransparent")
-    em = nt.nodes.new("ShaderNodeEmission")
-    a = nt.nodes.new("ShaderNodeAttribute")
-    e = nt.nodes.new("ShaderNodeAttribute")
-    a.attribute_type = e.attribute_type = "GEOMETRY"
-    a.attribute_name, e.attribute_name = ALPHA_ATTR, EMISSION_ATTR
-    tr.inputs["Color"].default_value = (1, 1, 1, 1)
-    em.inputs["Color"].default_value = (1, 1, 1, 1)
-    for n, x, y in ((a, -600, 200), (e, -600, -200), (tr, -300, 100), (em, -300, -100),
-                    (mix, 0, 0), (out, 250, 0)):
-        n.location = (x, y)
-    L = nt.links
-    L.new(a.outputs["Fac"], mix.inputs["Fac"])
-    L.new(e.outputs["Fac"], em.inputs["Strength"])
-    L.new(tr.outputs["BSDF"], mix.inputs[1])
-    L.new(em.outputs["Emission"], mix.inputs[2])
-    L.new(mix.outputs["Shader"], out.inputs["Surface"])
-    return mat
-
-
-def _eevee_settings(mat) -> None:
-    """EEVEE draws the material as Cycles does: alpha-blended ('BLENDED'; 'DITHERED' is
-    stochastic alpha, a streak of alpha 0.05 is then noise at few samples), every overlapping
-    streak of the one mesh blended (use_transparency_overlap; without it only the front one
-    is), both faces (the quads face the camera, with either winding). No shadow: the
-    object's visible_shadow (_object). Cycles ignores these settings."""
-    for attr, value in (("surface_render_method", "BLENDED"),
-                        ("use_transparency_overlap", True), ("use_backface_culling", False)):
-        if getattr(mat, attr) != value:
-            setattr(mat, attr, value)
-
-
 def _set_capacity(me, n_quads: int) -> None:
     """Rebuild the mesh as n_quads separate quads (4 vertices each) at the origin."""
     me.clear_geometry()
@@ -199,7 +154,7 @@ def _object(scene, create: bool = False):
         return None
     me = bpy.data.meshes.new(OBJECT_NAME)
     _set_capacity(me, MIN_CAPACITY)
-    me.materials.append(_material())
+    me.materials.append(streak_material())
     ob = bpy.data.objects.new(OBJECT_NAME, me)
     ob[keys.OWNED] = True
     # Streaks are seen by the camera only: no shadows, no light on anything else.
