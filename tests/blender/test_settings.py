@@ -16,6 +16,8 @@ from rain_addon.physics import presets as pr
 from rain_addon.physics import settings_table as table
 from rain_addon.physics.errors import RainError
 
+from tests.setting_values import other  # a valid non-default value of a setting
+
 from .scenes import box, camera
 
 FLT_MAX = float(np.finfo(np.float32).max)
@@ -27,21 +29,6 @@ IMPOSSIBLE = {("drop_min_diameter", "max"), ("drop_max_diameter", "min")}
 
 def f32(x) -> float:
     return float(np.float32(x))
-
-
-def other(s):
-    """A valid value of s other than its default (drop sizes kept in order)."""
-    if s.kind == "bool":
-        return not s.default
-    if s.kind == "enum":
-        return next(c for c in s.choice_ids if c != s.default)
-    if s.kind == "vector":
-        return tuple(x + 1.0 for x in s.default)
-    lo, hi = table.limits(s)
-    if s.kind == "int":
-        return s.default + 1 if s.default < hi else s.default - 1
-    return next(v for v in (s.default * 1.5, s.default + 1.0, (lo + hi) / 2)
-                if v != s.default and table.in_range(s, v))
 
 
 @pytest.fixture

@@ -19,6 +19,8 @@ from rain_addon.physics.errors import RainError
 from rain_addon.physics.illuminance import illuminance
 from rain_addon.physics.params import MAP_FIELDS, RainParams, validate
 
+from tests.setting_values import other  # a valid non-default value of a setting
+
 HEAD = '[preset]\nname = "edge"\nkind = "full"\n\n[settings]\n'
 #: The two corners no partner value can satisfy: drop_min_diameter at its maximum (10 mm) needs
 #: drop_max_diameter > 10 mm, drop_max_diameter at its minimum (0.01 mm) needs
@@ -128,22 +130,6 @@ def test_map_fields_are_the_map_dependencies():
         "lattice_spacing", "direction_count", "seed", "map_mode", "map_exact"}
 
 
-def _other(s):
-    """A valid value of s other than its default."""
-    if s.kind == "bool":
-        return not s.default
-    if s.kind == "enum":
-        return next(c for c in s.choice_ids if c != s.default)
-    if s.kind == "vector":
-        return tuple(x + 1.0 for x in s.default)
-    lo, hi = table.limits(s)
-    if s.kind == "int":
-        return s.default + 1 if s.default < hi else s.default - 1
-    for v in (s.default * 1.5, s.default + 1.0, (lo + hi) / 2):
-        if v != s.default and table.in_range(s, v):
-            return v
-
-
 def test_map_values_depend_on_map_fields_only():
     """E at a point (illuminance.py, what the bake stores) is unchanged by every field outside
     MAP_FIELDS: a change of those need not make the map stale."""
@@ -157,7 +143,7 @@ def test_map_values_depend_on_map_fields_only():
     for s in table.PARAMS:
         if "map" in s.depends:
             continue
-        E, _ = illuminance(z, dirs, blocked, dataclasses.replace(base, **{s.name: _other(s)}))
+        E, _ = illuminance(z, dirs, blocked, dataclasses.replace(base, **{s.name: other(s)}))
         np.testing.assert_array_equal(E, E0, err_msg=s.name)
 
 
