@@ -4,7 +4,14 @@ Same shape as bake.bake_iter: a generator yielding (fraction, message) that retu
 stores nothing. Where the answer is known no ray is cast: points at or above the top of all
 geometry get E_open(z) analytically, cells there are never split, and rays that cannot reach the
 geometry's box are skipped (Occluder). Points inside closed geometry are found with a sixteenth
-of the directions first and get no further rays.
+of the directions first and get no further rays. Only the root cells that meet the camera's
+near region are refined (the others are holes of the map, see adaptive_map).
+
+Every evaluation goes in paced steps (bake_common.Pace: progress at least every few tenths of a
+second, at most STEP_PAIRS point-direction pairs in memory). The time estimate first casts a
+fixed sample (refusing, before any direction set is made, a root lattice over the time limit),
+then refines PILOT_CELLS random root cells, timing them, and extrapolates; the bake reuses their
+points.
 """
 
 from __future__ import annotations
@@ -15,16 +22,17 @@ import time
 
 import numpy as np
 
-from ..physics.adaptive_lattice import check_size
+from ..physics.adaptive_lattice import _C8, _Keys, check_root_points, plan
 from ..physics.adaptive_map import AdaptiveMap
-from ..physics.adaptive_refine import PointReply, SurfaceReply, SurfaceRequest, refine_iter
+from ..physics.ambient_map import lattice_shape
+from ..physics.adaptive_refine import refine_iter
 from ..physics.directions import overcast_directions
 from ..physics.errors import RainError
-from ..physics.illuminance import illuminance
 from ..physics.params import MAP_FIELDS, RainParams
 from ..physics.sky import open_sky_illuminance
-from .bake_common import (CHECK_POINTS, bake_bounds, bake_info, confirm_inside, cores,
-                          rays_per_second, refuse_if_too_long)
+from .bake_common import (CHECK_POINTS, ESTIMATE_POINTS, SIZE_ADVICE, Pace, bake_info,
+                          bake_region, minutes, refuse_if_too_long, sample_casts, sample_cells)
+from .bake_paced import INSIDE_STRIDE, drive, evaluate, evaluate_paced  # noqa: F401
 from .geometry import Occluder, geometry_digest, scene_triangles
 
 #: Defaults relative to the lattice spacing h: root cells h, finest cells h/4. A root of 2h
@@ -42,115 +50,51 @@ BUDGET = 16.0
 UNIFORM_BUDGET = 0.6
 
 
-#: Screen each level's test points with SCREEN_FRACTION of the directions first; a cell that
-#: passes stays one leaf, only refining cells get their test points at full precision. Off by
-#: default: the screened values' noise allowance passes cells that err by several percent of
-#: E_open between their test points (bench/report.md).
+#: Screen each level's test points with SCREEN_FRACTION (bake_paced) of the directions first; a
+#: cell that passes stays one leaf, only refining cells get their test points at full precision.
+#: Off by default: the screened values' noise allowance passes cells that err by several percent
+#: of E_open between their test points (bench/report.md).
 SCREEN = False
-SCREEN_FRACTION = 1.0 / 4.0
 #: Ghost values through the surface value on each cut leaf edge (one more point per edge). Only
 #: without exact answers (map_exact off): a cut leaf is hard, and its queries are cast directly.
 SURFACE = True
-#: Inside-geometry pre-test: every INSIDE_STRIDE-th direction.
-INSIDE_STRIDE = 16
 #: The error check measures the exact answers of hard points at this share of them.
 HARD_CHECK_FRACTION = 0.25
 HARD_CHECK_MIN = 32
+#: The time estimate refines this many random root cells of the region first.
+PILOT_CELLS = 64
 
 
-def evaluate(occ: Occluder, P: np.ndarray, dirs: np.ndarray, p: RainParams, workers=None,
-             per_point=False):
-    """E (lux), valid flag, standard error (lux) and rays cast (total, or per point) at world
-    points P (N, 3)."""
-    P = np.asarray(P, np.float64).reshape(-1, 3)
-    N, M = len(P), len(dirs)
-    E = open_sky_illuminance(P[:, 2], p)
-    err = np.zeros(N)
-    valid = np.ones(N, bool)
-    rays = np.zeros(N)
-    todo = np.nonzero(P[:, 2] < occ.top)[0] if occ.bvh is not None else np.zeros(0, np.int64)
-    if len(todo) == 0:
-        return E, valid, err, (rays if per_point else 0)
-    blocked = np.zeros((len(todo), M), bool)
-    back = np.zeros((len(todo), M), bool)
-    first = np.arange(0, M, INSIDE_STRIDE) if M >= 2 * INSIDE_STRIDE else np.arange(M)
-    rest = np.setdiff1d(np.arange(M), first)
-    Pt = P[todo]
-    # The pre-test is short per point: use every core once it is worth a fork.
-    w1 = workers if workers is not None else (1 if len(Pt) * len(first) < 40_000
-                                              else cores())
-    n0 = occ.rays_cast
-    b, bk = occ.visibility(Pt, dirs[first], w1)
-    blocked[:, first], back[:, first] = b, bk
-    rays[todo] += (occ.rays_cast - n0) / max(len(Pt), 1)
-    pre = b.all(axis=1) & (bk.sum(axis=1) > 0.5 * len(first))
-    go = np.nonzero(~pre)[0]
-    if len(rest) and len(go):
-        n0 = occ.rays_cast
-        b2, bk2 = occ.visibility(Pt[go], dirs[rest], workers)
-        blocked[np.ix_(go, rest)] = b2
-        back[np.ix_(go, rest)] = bk2
-        rays[todo[go]] += (occ.rays_cast - n0) / len(go)
-    inside = confirm_inside(occ, Pt, pre | (blocked.all(axis=1) & (back.sum(axis=1) > 0.5 * M)),
-                            p.ground_level)
-    if np.any(pre & ~inside):  # under a lone roof after all: cast the rest of its rays
-        redo = np.nonzero(pre & ~inside)[0]
-        n0 = occ.rays_cast
-        b2, bk2 = occ.visibility(Pt[redo], dirs[rest], workers)
-        blocked[np.ix_(redo, rest)] = b2
-        back[np.ix_(redo, rest)] = bk2
-        rays[todo[redo]] += (occ.rays_cast - n0) / len(redo)
-    blocked[inside] = True  # inside: the rest of its rays would all be blocked too
-    Et, et = illuminance(Pt[:, 2], dirs, blocked, p, E[todo])
-    E[todo] = Et
-    err[todo] = np.nan_to_num(et)
-    valid[todo] = ~inside
-    return E, valid, err, (rays if per_point else int(rays.sum()))
+def root_cells(region, origin, rvec, dims, max_points: int):
+    """Flat indices (x slowest) of the root cells to refine: those meeting the region (a
+    FrustumUnion), or None for every cell of the box."""
+    if region is None:
+        return None
+    return region.cells(origin, rvec, dims, max_cells=8.0 * max_points,
+                        advice=f": {SIZE_ADVICE}")
 
 
-def surface_points(occ: Occluder, U: np.ndarray, V: np.ndarray):
-    """For segments from an outside point U to an inside point V: the fraction t of the way
-    where the first surface is (1 if none), and a point just on U's side of it."""
-    from mathutils import Vector
-    U = np.asarray(U, np.float64)
-    V = np.asarray(V, np.float64)
-    d = V - U
-    L = np.linalg.norm(d, axis=1)
-    t = np.ones(len(U))
-    if occ.bvh is not None:
-        Ul = U - occ.origin
-        rc = occ.bvh.ray_cast
-        for i in range(len(U)):
-            if L[i] <= 0:
-                continue
-            hit = rc(Vector(Ul[i]), Vector(d[i] / L[i]), float(L[i]))
-            if hit[0] is not None:
-                t[i] = hit[3] / L[i]
-    back = np.minimum(1e-3 * L, 0.5 * t * L)  # stay on the outside of the surface
-    W = U + d * t[:, None] - d / np.maximum(L, 1e-300)[:, None] * back[:, None]
-    return t, W
+def _unravel(flat, dims) -> np.ndarray:
+    d = np.asarray(dims, np.int64)
+    flat = np.asarray(flat, np.int64)
+    return np.stack([flat // (d[1] * d[2]), flat // d[2] % d[1], flat % d[2]], axis=1)
 
 
-def _rays(occ, P, D, chunk=4096):
-    """Rays each point casts (those that can reach the geometry's box), (N,)."""
-    n = np.zeros(len(P))
-    for s in range(0, len(P), chunk):
-        n[s:s + chunk] = occ.candidate_distances(P[s:s + chunk] - occ.origin, D).astype(bool).sum(1)
-    return n
+def _root_points(cells, dims):
+    """Flat indices (in the (dims + 1) lattice) of the cells' corners, sorted; None: all."""
+    if cells is None:
+        return None
+    ijk = _unravel(cells, dims)
+    n = np.asarray(dims, np.int64) + 1
+    return np.unique(np.concatenate([((ijk[:, 0] + a) * n[1] + ijk[:, 1] + b) * n[2]
+                                     + ijk[:, 2] + c for a, b, c in _C8]))
 
 
-def uniform_cost(occ, lo, hi, spacing: float, dirs, sample: int = 512, seed: int = 0) -> float:
-    """Rays a uniform lattice of this spacing over [lo, hi] would cast (estimated from a random
-    subset of its points): the adaptive bake's default budget."""
-    from ..physics.ambient_map import lattice_shape
-    shape = lattice_shape(lo, hi, spacing)
-    n = float(np.prod(np.asarray(shape, np.float64)))
-    if occ.bvh is None:
-        return 0.0
-    rng = np.random.default_rng(seed)
-    ijk = np.stack([rng.integers(0, k, sample) for k in shape], axis=1)
-    P = np.asarray(lo, float) + spacing * ijk
-    return float(_rays(occ, P, dirs).mean() * n)
+def _sample_points(rp, origin, rvec, dims) -> np.ndarray:
+    """World positions of ESTIMATE_POINTS root lattice points spread over rp (None: all)."""
+    n = int(np.prod(np.asarray(dims) + 1)) if rp is None else len(rp)
+    pick = np.unique(np.linspace(0, n - 1, ESTIMATE_POINTS).astype(np.int64))
+    return origin + _unravel(pick if rp is None else rp[pick], np.asarray(dims) + 1) * rvec
 
 
 def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None, root=None,
@@ -160,46 +104,55 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     tolerance: fraction of E_open at ground level (default TOLERANCE); root / min_cell: cell
     sizes in m (default ROOT_FACTOR and MIN_FACTOR times the lattice spacing). budget: rays
     the bake may cast while refining: 'default' is BUDGET times what a uniform lattice at the
-    lattice spacing would cast over the same bounds, 'uniform' UNIFORM_BUDGET times it (with
+    lattice spacing would cast over the same region, 'uniform' UNIFORM_BUDGET times it (with
     root 2h and min_cell h: about the cost of that lattice), a number that many rays, None no
-    limit; the time limit (max_bake_minutes) caps all of them. split_cut: refine cells cut by
-    geometry (default: only when p.map_exact is off; with it on, the map answers queries in
-    its hard leaves by direct casts, see exact_evaluator, so refining them buys nothing).
-    Nothing is stored here (see map_store.store_map).
+    limit; the time limit (max_bake_minutes, at the speed measured) caps all of them. A bake
+    estimated to take longer than max_bake_minutes is refused after the estimate.
+    split_cut: refine cells cut by geometry (default: only when p.map_exact is off; with it
+    on, the map answers queries in its hard leaves by direct casts, see exact_evaluator, so
+    refining them buys nothing). Nothing is stored here (see map_store.store_map).
     """
     t0 = time.perf_counter()
-    M = int(p.direction_count if directions is None else directions)
-    if M < 1:
-        raise RainError("direction count must be at least 1")
-    h = float(p.lattice_spacing)
-    root = float(ROOT_FACTOR * h if root is None else root)
-    min_cell = float(MIN_FACTOR * h if min_cell is None else min_cell)
-    tol = float(TOLERANCE if tolerance is None else tolerance)
-    if not (np.isfinite(tol) and tol > 0):
-        raise RainError(f"adaptive map tolerance must be positive, got {tol}")
-    lo, hi = bake_bounds(scene, p, bounds)
-    check_size(lo, hi, root, min_cell, p.max_lattice_points)
-    if occluder is None:
-        V, T = scene_triangles(scene)
-        occ, gdig = Occluder(V, T), geometry_digest(V, T)
-    else:
-        occ, gdig = occluder, getattr(occluder, "digest", "")
-    dirs = overcast_directions(M, p.seed)
+    M, h, root, min_cell, tol = _options(p, directions, root, min_cell, tolerance)
+    lo, hi, region = bake_region(scene, p, bounds)
+    dims, rvec, D, origin = plan(lo, hi, root, min_cell)
+    cells = root_cells(region, origin, rvec, dims, p.max_lattice_points)
+    rp = _root_points(cells, dims)
+    n_root = float(np.prod(dims + 1)) if rp is None else len(rp)
+    check_root_points(n_root, p.max_lattice_points)
+    occ, gdig = _occluder(scene, occluder)
     # The tolerance is a fraction of E_open at the ground: the largest E the map holds here.
     Es = max(float(open_sky_illuminance(p.ground_level, p)[0]), 1e-12)
-    gen = refine_iter(lo, hi, root, min_cell, tol * Es, exact_above=occ.top,
-                      surface=SURFACE and not p.map_exact, max_points=p.max_lattice_points,
-                      budget=_ray_budget(occ, lo, hi, h, dirs, p, budget),
-                      screen=bool(SCREEN if screen is None else screen),
-                      split_cut=bool(not p.map_exact if split_cut is None else split_cut))
-    levels = max(1, int(np.ceil(np.log2(root / min_cell) - 1e-9)))
+    opts = dict(exact_above=occ.top, surface=SURFACE and not p.map_exact,
+                max_points=p.max_lattice_points,
+                root_cells=None if cells is None else _unravel(cells, dims),
+                screen=bool(SCREEN if screen is None else screen),
+                split_cut=bool(not p.map_exact if split_cut is None else split_cut))
+    args = (lo, hi, root, min_cell, tol * Es)
     rays0 = occ.rays_cast
-    with occ.pool():  # one fork for all the levels and the check
-        amap, verr = yield from _drive(gen, occ, dirs, p, levels)
-        if p.map_exact:
-            amap.attach_exact(exact_evaluator(occ, dirs, p))
-        yield 0.92, "checking the map against direct ray casts"
-        info = error_estimate(amap, occ, dirs, p, lo, hi, verr)
+    with occ.pool():  # one fork for the estimate, all the levels and the check
+        frac, rate = sample_casts(occ, _sample_points(rp, origin, rvec, dims), M, p.seed,
+                                  occ.top)
+        check_rays = frac * CHECK_POINTS * M  # CHECK_POINTS / 2 points, 2 M directions
+        # Refused before the direction set is made when the root lattice alone is too long.
+        refuse_if_too_long(frac * n_root * M + check_rays, p.max_bake_minutes, rate)
+        dirs = overcast_directions(M, p.seed)
+        pace = Pace(rate)
+        pilot = yield from _pilot(args, opts, (_Keys(dims * 2 ** D), D, dims), occ, dirs, p,
+                                  pace)
+        n_uniform = (float(np.prod(lattice_shape(lo, hi, h))) if region is None
+                     else n_root * float(np.prod(rvec)) / h ** 3)
+        bud = _ray_budget(frac * M * n_uniform, budget,
+                          p.max_bake_minutes * 60.0 * pilot["rate"])
+        est_rays = min(pilot["rays"], bud) + check_rays
+        est = refuse_if_too_long(est_rays, p.max_bake_minutes, pilot["rate"],
+                                 time.perf_counter() - t0)
+        yield 0.1, f"adaptive bake: about {minutes(est)}"
+        gen = refine_iter(*args, budget=bud, known=pilot["known"], **opts)
+        amap, errs, _ = yield from drive(gen, occ, dirs, p, pace, D, (0.1, 0.9))
+        _finish_map(amap, occ, dirs, p, region is not None)
+        info = yield from error_estimate(amap, occ, dirs, p, (lo, hi, rvec, dims, cells),
+                                         _reorder_errors(amap, errs, pilot["known"]), pace)
     amap.info.update(info)
     amap.info.update(bake_info(t0, p, M, occ.rays_cast - rays0, occ.n_triangles, gdig, lo, hi))
     amap.info.update({
@@ -209,57 +162,81 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
         # what the exact answers need to match the bake when the map is read back
         "map_params": json.dumps({k: getattr(p, k) for k in MAP_FIELDS}),
         "hard_leaves": int(amap.leaf_hard.sum()),
+        "root_cells": int(np.prod(dims)) if cells is None else len(cells),
+        "estimated_seconds": float(est), "estimated_rays": float(est_rays),
     })
     yield 1.0, "done"
     return amap
 
 
-def _ray_budget(occ, lo, hi, h: float, dirs, p: RainParams, budget) -> float:
-    """The rays refinement may cast (see bake_iter's ``budget``), refusing a bake whose root
-    lattice alone would exceed the time limit."""
-    ucost = uniform_cost(occ, lo, hi, h, dirs)
-    refuse_if_too_long(ucost, p.max_bake_minutes)
+def _options(p: RainParams, directions, root, min_cell, tolerance):
+    """(M, h, root, min_cell, tol) of bake_iter's arguments, with their defaults."""
+    M = int(p.direction_count if directions is None else directions)
+    if M < 1:
+        raise RainError("direction count must be at least 1")
+    h = float(p.lattice_spacing)
+    root = float(ROOT_FACTOR * h if root is None else root)
+    min_cell = float(MIN_FACTOR * h if min_cell is None else min_cell)
+    tol = float(TOLERANCE if tolerance is None else tolerance)
+    if not (np.isfinite(tol) and tol > 0):
+        raise RainError(f"adaptive map tolerance must be positive, got {tol}")
+    return M, h, root, min_cell, tol
+
+
+def _occluder(scene, occluder):
+    if occluder is not None:
+        return occluder, getattr(occluder, "digest", "")
+    V, T = scene_triangles(scene)
+    return Occluder(V, T), geometry_digest(V, T)
+
+
+def _finish_map(amap: AdaptiveMap, occ, dirs, p: RainParams, region: bool) -> None:
+    """The holes' open-sky profile (a region bake) and the exact answers (map_exact)."""
+    if region and amap.has_holes:
+        lo, hi = amap.bounds
+        amap.open_z = np.linspace(lo[2], hi[2], 65)
+        amap.open_E = open_sky_illuminance(amap.open_z, p)
+    if p.map_exact:
+        amap.attach_exact(exact_evaluator(occ, dirs, p))
+
+
+def _pilot(args, opts: dict, geo, occ: Occluder, dirs, p: RainParams, pace: Pace):
+    """Generator: refine PILOT_CELLS random root cells of the region (all of them when it has
+    no more), timing their casts; returns {'rays': the bake's refinement extrapolated (points
+    on a cell's faces, edges and corners counted a half, a quarter and an eighth: their
+    neighbours share them), 'rate': rays/s measured, 'known': the points, for the bake}."""
+    keys, D, dims = geo
+    cells = opts["root_cells"]
+    K = int(np.prod(dims)) if cells is None else len(cells)
+    pick = np.arange(K)
+    if K > PILOT_CELLS:
+        pick = np.sort(np.random.default_rng([p.seed, 13]).choice(K, PILOT_CELLS, replace=False))
+    pick = _unravel(pick, dims) if cells is None else cells[pick]
+    gen = refine_iter(*args, **{**opts, "root_cells": pick, "raw": True, "budget": None})
+    n0, t = occ.rays_cast, time.perf_counter()
+    store, _, surface_rays = yield from drive(gen, occ, dirs, p, pace, D, (0.0, 0.1),
+                                               "estimating the bake time")
+    rays, dt = occ.rays_cast - n0, time.perf_counter() - t
+    known = store.arrays()
+    if len(pick) == K:
+        total = rays
+    else:
+        on_face = (keys.unpack(known[0]) % 2 ** D == 0).sum(axis=1)
+        total = K / len(pick) * (float(np.sum(0.5 ** on_face * (known[4] - 1.0)))
+                                 + surface_rays)
+    rate = rays / dt if rays >= 10_000 else pace.rate
+    return {"rays": float(total), "rate": float(rate), "known": known}
+
+
+def _ray_budget(ucost: float, budget, limit_rays: float) -> float:
+    """The rays refinement may cast (see bake_iter's ``budget``; ``ucost``: what the uniform
+    lattice at the lattice spacing would cast), at most ``limit_rays`` (the time limit at the
+    speed measured): refinement refines the worst cells first until it is spent."""
     if isinstance(budget, str):
         if budget not in ("default", "uniform"):
             raise RainError(f"unknown adaptive budget {budget!r}")
         budget = (BUDGET if budget == "default" else UNIFORM_BUDGET) * ucost
-    # Refinement also stops at the time limit (in rays at the assumed speed): the root lattice
-    # was checked against it above, the rest refines worst cells first until it is spent.
-    limit_rays = p.max_bake_minutes * 60.0 * rays_per_second()
     return limit_rays if budget is None else min(float(budget), limit_rays)
-
-
-def _drive(gen, occ: Occluder, dirs, p: RainParams, levels: int):
-    """Answer refine_iter's requests with ray casts, yielding progress; returns the map and its
-    vertices' standard errors (lux, in map order)."""
-    sdirs = overcast_directions(max(1, int(round(len(dirs) * SCREEN_FRACTION))), p.seed + 7)
-    errs: list[np.ndarray] = []
-    step = 0
-    yield 0.0, "adaptive bake: root lattice"
-    try:
-        req = next(gen)
-        while True:
-            if isinstance(req, SurfaceRequest):  # where the surface is on the cut edges
-                yield 0.85, f"surface values on {len(req.outside):,} cut edges"
-                t, W = surface_points(occ, req.outside, req.inside)
-                Ew, _, _, _ = evaluate(occ, W, dirs, p)
-                req = gen.send(SurfaceReply(t=t, E=Ew))
-                continue
-            pts = req.points
-            if req.screen:  # a level's test points, with a few directions
-                yield min(0.9, (step + 0.5) / (levels + 2)), f"screening {len(pts):,} points"
-                E, valid, err, r = evaluate(occ, pts, sdirs, p, per_point=True)
-            else:
-                E, valid, err, r = evaluate(occ, pts, dirs, p, per_point=True)
-                errs.append(err)
-                step += 1
-                yield min(0.9, step / (levels + 2)), f"level {step - 1}: {len(pts):,} points"
-            req = gen.send(PointReply(E=E, valid=valid, noise=err, cost=r + 1.0))
-    except StopIteration as stop:
-        amap: AdaptiveMap = stop.value
-    # Per-point sampling error, in the order the points were evaluated -> map order.
-    err_all = np.concatenate(errs) if errs else np.zeros(0)
-    return amap, _reorder_errors(amap, err_all, errs)
 
 
 def exact_evaluator(occ: Occluder, dirs: np.ndarray, p: RainParams):
@@ -274,7 +251,7 @@ def attach_scene_exact(amap: AdaptiveMap, scene, p: RainParams) -> None:
     """Attach the direct answer for a stored map's hard leaves, built from the scene's current
     geometry on first use (a map read for the panel never builds it), with the settings the
     map was baked with (a stale map stays consistent until it is baked again)."""
-    if not (amap.info.get("exact") and amap.leaf_hard.any()):
+    if not (amap.info.get("exact") and (amap.leaf_hard.any() or amap.has_holes)):
         return
     p = dataclasses.replace(p, **json.loads(amap.info.get("map_params", "{}")))
     dirs = overcast_directions(int(amap.info.get("directions", p.direction_count)), p.seed)
@@ -288,21 +265,38 @@ def attach_scene_exact(amap: AdaptiveMap, scene, p: RainParams) -> None:
     amap.attach_exact(exact)
 
 
-def _reorder_errors(amap, err_all, errs):
-    """Errors were produced in evaluation order; the map's vertices are key-sorted. The refine
-    generator appends new keys in evaluation order before sorting, so rebuild that order."""
+def _reorder_errors(amap, errs, known):
+    """The vertices' standard errors in map order: the refinement asked for new keys in
+    evaluation order (amap._eval_keys, the known ones included in place), the replies' errors
+    came in that order for the keys that were not known."""
     order = getattr(amap, "_eval_keys", None)
-    if order is None or len(order) != len(err_all):
-        return np.zeros(len(amap.vkeys))
-    j = np.searchsorted(amap.vkeys, order)
     out = np.zeros(len(amap.vkeys))
-    out[j] = err_all
+    if order is None:
+        return out
+    kk, kn = known[0], known[3]
+    j, hit = _find_sorted(kk, order)
+    err_all = np.concatenate(errs) if errs else np.zeros(0)
+    if (~hit).sum() != len(err_all):
+        return out
+    e = np.empty(len(order))
+    e[~hit] = err_all
+    e[hit] = kn[j[hit]]
+    out[np.searchsorted(amap.vkeys, order)] = e
     return out
 
 
-def error_estimate(amap: AdaptiveMap, occ, dirs, p, lo, hi, verr) -> dict:
-    """The bake's error estimate, as fractions of E_soc, at CHECK_POINTS / 2 random points of
-    the region outside geometry.
+def _find_sorted(sorted_keys, keys):
+    if len(sorted_keys) == 0:
+        return np.zeros(len(keys), np.int64), np.zeros(len(keys), bool)
+    j = np.minimum(np.searchsorted(sorted_keys, keys), len(sorted_keys) - 1)
+    return j, sorted_keys[j] == keys
+
+
+def error_estimate(amap: AdaptiveMap, occ, dirs, p, where, verr, pace: Pace):
+    """Generator (progress from 0.92) returning the bake's error estimate, as fractions of
+    E_soc, at CHECK_POINTS / 2 random points of the baked root cells (``where`` = (lo, hi,
+    root cell size, root cells per axis, flat indices of the baked ones or None: all)) outside
+    geometry.
 
     error_rms: at points the interpolant answers, the map against direct casts with twice the
     directions (a different lattice): unbiased for sampling and interpolation together (the
@@ -317,12 +311,11 @@ def error_estimate(amap: AdaptiveMap, occ, dirs, p, lo, hi, verr) -> dict:
     """
     Es = max(p.sky_illuminance, 1e-12)
     rng = np.random.default_rng([p.seed, 11])
-    lo = np.asarray(lo, float)
-    hi = np.asarray(hi, float)
-    Q = lo + rng.random((CHECK_POINTS // 2, 3)) * (hi - lo)
+    Q = sample_cells(rng, CHECK_POINTS // 2, *where)
     ex = amap.hard(Q) if amap.exact is not None else np.zeros(len(Q), bool)
     dirs2 = overcast_directions(2 * len(dirs), p.seed + 1)
-    Eq, vq, _, _ = evaluate(occ, Q[~ex], dirs2, p)
+    msg = "checking the map against direct ray casts"
+    Eq, vq, _, _ = yield from evaluate_paced(occ, Q[~ex], dirs2, p, pace, (0.92, 0.97), msg)
     d = (amap.sample(Q[~ex], exact=False) - Eq)[vq] / Es
     # Hard points: the exact answer against the reference at a subsample, validity at the rest.
     Qh = Q[ex]
@@ -330,7 +323,7 @@ def error_estimate(amap: AdaptiveMap, occ, dirs, p, lo, hi, verr) -> dict:
     if len(Qh):
         k = min(len(Qh), max(HARD_CHECK_MIN, int(np.ceil(HARD_CHECK_FRACTION * len(Qh)))))
         pick[np.unique(np.linspace(0, len(Qh) - 1, k).round().astype(np.int64))] = True
-    Er, vr, _, _ = evaluate(occ, Qh[pick], dirs2, p)
+    Er, vr, _, _ = yield from evaluate_paced(occ, Qh[pick], dirs2, p, pace, (0.97, 0.99), msg)
     dh = ((np.asarray(amap.exact(Qh[pick])) - Er)[vr] / Es) if pick.any() else np.zeros(0)
     _, vo, _, _ = evaluate(occ, Qh[~pick], dirs[::INSIDE_STRIDE], p)  # inside geometry or not
     n_hard = int(vr.sum() + vo.sum())

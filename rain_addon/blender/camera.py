@@ -81,8 +81,15 @@ def frames_sampled(scene):
         SAMPLING_FRAMES = False
 
 
-def camera_models_over_frames(scene, max_samples: int = 48) -> list[CameraModel]:
-    """Camera models over the scene's frame range (at most max_samples frames, ends included)."""
+#: The most frames camera_models_over_frames reads (evenly spaced, ends included, when the
+#: range is longer); reading a frame costs about 0.1 ms on the demo street.
+MAX_FRAME_SAMPLES = 1000
+
+
+def camera_models_over_frames(scene, max_samples: int = MAX_FRAME_SAMPLES
+                              ) -> list[CameraModel]:
+    """Camera models over the scene's frame range: every frame, or max_samples evenly spaced
+    frames (ends included) of a longer range."""
     f0, f1 = scene.frame_start, scene.frame_end
     cam = scene.camera
     if not is_animated(cam) or f1 <= f0:

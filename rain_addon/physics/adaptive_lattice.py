@@ -9,7 +9,23 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import settings_table
 from .errors import RainError
+
+
+def setting_label(name: str) -> str:
+    return settings_table.get(name).label
+
+
+def choice_label(name: str, choice: str) -> str:
+    return next(c.label for c in settings_table.get(name).choices if c.id == choice)
+
+
+#: What to change when a map would be too large, in the panel's own words.
+SIZE_ADVICE = (f"raise {setting_label('lattice_spacing')} or "
+               f"{setting_label('max_lattice_points')}, or bake a smaller region "
+               f"({setting_label('map_bounds_mode')}: "
+               f"{choice_label('map_bounds_mode', 'CUSTOM')}, or a shorter frame range)")
 
 #: Corner offsets of a cell, x slowest (same order as the uniform map's trilinear loop).
 _C8 = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], np.int64)
@@ -25,8 +41,8 @@ class _Keys:
     def __init__(self, nf: np.ndarray):
         self.n = np.asarray(nf, np.int64) + 1  # vertices per axis
         if float(np.prod(self.n.astype(np.float64))) >= 2.0 ** 62:
-            raise RainError("the adaptive map's finest lattice is too large to index: use a "
-                            "larger minimum cell or smaller bounds")
+            raise RainError("the adaptive map's finest lattice is too large to index: "
+                            f"{SIZE_ADVICE}")
 
     def __call__(self, ijk: np.ndarray) -> np.ndarray:
         ijk = np.asarray(ijk, np.int64)
@@ -115,8 +131,8 @@ def plan(lo, hi, root: float, min_cell: float):
         raise RainError("adaptive map minimum cell must not exceed the root cell")
     dimsf = np.maximum(np.ceil((hi - lo) / root - 1e-9), 1.0)
     if float(np.prod(dimsf)) > 1e9:
-        raise RainError(f"the adaptive map would need {np.prod(dimsf):.3g} root cells: use a "
-                        "larger root cell or smaller bounds")
+        raise RainError(f"the adaptive map would need {np.prod(dimsf):.3g} root cells: "
+                        f"{SIZE_ADVICE}")
     dims = dimsf.astype(np.int64)
     rvec = (hi - lo) / dims
     D = max(0, int(np.ceil(np.log2(rvec.max() / min_cell) - 1e-9)))
@@ -128,13 +144,13 @@ def check_size(lo, hi, root: float, min_cell: float, max_points: int) -> None:
     if np.all(np.isfinite(np.r_[lo, hi])) and np.isfinite(root) and root > 0:
         ext = np.asarray(hi, np.float64) - np.asarray(lo, np.float64)
         nf = float(np.prod(np.maximum(np.ceil(ext / root - 1e-9), 1.0) + 1.0))
-        if nf > max_points:
-            raise RainError(f"the adaptive map would start with {nf:,.0f} root points, more "
-                            f"than the limit of {max_points:,}: use a larger root cell or "
-                            "smaller bounds")
+        check_root_points(nf, max_points)
     dims = plan(lo, hi, root, min_cell)[0]
-    n_root = int(np.prod(dims + 1))
-    if n_root > max_points:
-        raise RainError(f"the adaptive map would start with {n_root:,} root points, more than "
-                        f"the limit of {max_points:,}: use a larger root cell or smaller bounds")
+    check_root_points(float(np.prod(dims + 1)), max_points)
 
+
+def check_root_points(n: float, max_points: int) -> None:
+    """Refuse (RainError) a root lattice of n points when that exceeds max_points."""
+    if n > max_points:
+        raise RainError(f"the adaptive map would start with {n:,.0f} root points, more than "
+                        f"{setting_label('max_lattice_points')} ({max_points:,}): {SIZE_ADVICE}")

@@ -21,6 +21,11 @@ is attached (``attach_exact``: direct casts in the add-on) queries in it are ans
 evaluator instead. With ``split_cut=False`` such cut cells are not refined at all, since
 refining them would only buy accuracy the exact answers already have.
 
+Holes. A bake of the camera's near region refines only the root cells that meet it; the other
+root cells of the box hold no leaf. A query in such a hole takes the exact evaluator's answer
+when one is attached, else the open-sky value E_open(z) of the map's ``open_z``/``open_E``
+profile (no drop of the shot falls there). ``covers`` tells the two apart.
+
 The names of the lattice, refinement and finalize modules are re-exported here.
 """
 
@@ -60,6 +65,9 @@ class AdaptiveMap:
     #: tolerance when refinement stopped). With an ``exact`` evaluator attached, queries in
     #: them are answered by it instead of the interpolant (see ``sample``).
     leaf_hard: np.ndarray | None = None
+    #: (Z,) m and (Z,) lux: E_open at heights over the box, the value of the holes.
+    open_z: np.ndarray | None = None
+    open_E: np.ndarray | None = None
 
     def __post_init__(self):
         self.origin = np.asarray(self.origin, np.float64)
@@ -78,6 +86,7 @@ class AdaptiveMap:
         self._by_level = None
         self._dense = None
         self._dense_hard = None
+        self._roots = None
         self.exact = None
 
     def attach_exact(self, fn) -> None:
@@ -86,9 +95,10 @@ class AdaptiveMap:
         self.exact = fn
 
     def hard(self, points) -> np.ndarray:
-        """(N,) bool: which world points lie in a hard leaf (outside the region: none)."""
+        """(N,) bool: which world points lie in a hard leaf or in a hole (outside the box:
+        none)."""
         P = np.asarray(points, np.float64).reshape(-1, 3)
-        if len(P) == 0 or not self.leaf_hard.any():
+        if len(P) == 0 or not (self.leaf_hard.any() or self.has_holes):
             return np.zeros(len(P), bool)
         lo, hi = self.bounds
         inb = np.all((P >= lo) & (P <= hi), axis=1)
@@ -97,17 +107,20 @@ class AdaptiveMap:
             c = np.clip(np.floor((P - self.origin) / self.unit).astype(np.int64), 0, self.nf - 1)
             return grid[c[:, 0], c[:, 1], c[:, 2]] & inb
         leaf, _ = self.locate(P)
-        return self.leaf_hard[leaf] & inb
+        return np.where(leaf >= 0, self.leaf_hard[np.maximum(leaf, 0)], True) & inb
 
     def _hard_grid(self):
-        """Hard flags per finest cell (built once), or None when that grid is too large."""
+        """Hard (or hole) flags per finest cell (built once), or None when that grid is too
+        large."""
         if self._dense_hard is None:
             nf = self.nf
             if float(np.prod(nf.astype(np.float64))) > DENSE_MAX_POINTS:
                 self._dense_hard = False
             else:
-                g = np.zeros(tuple(int(v) for v in nf), bool)
                 D = int(self.max_level)
+                g = ~self._root_mask()
+                for a in range(3):
+                    g = np.repeat(g, 2 ** D, axis=a)
                 for L in np.unique(self.leaf_level[self.leaf_hard]):
                     s = 2 ** (D - int(L))
                     c = self.leaf_ijk[self.leaf_hard & (self.leaf_level == L)]
@@ -116,6 +129,36 @@ class AdaptiveMap:
                     g[idx[:, 0], idx[:, 1], idx[:, 2]] = True
                 self._dense_hard = g
         return self._dense_hard if self._dense_hard is not False else None
+
+    def _root_keys(self) -> np.ndarray:
+        """Sorted flat indices (x slowest) of the root cells that hold leaves."""
+        if self._roots is None:
+            r = self.leaf_ijk // 2 ** int(self.max_level)
+            d = self.dims
+            self._roots = np.unique((r[:, 0] * d[1] + r[:, 1]) * d[2] + r[:, 2])
+        return self._roots
+
+    def _root_mask(self) -> np.ndarray:
+        m = np.zeros(int(np.prod(self.dims)), bool)
+        m[self._root_keys()] = True
+        return m.reshape(tuple(int(v) for v in self.dims))
+
+    @property
+    def has_holes(self) -> bool:
+        return len(self._root_keys()) < int(np.prod(self.dims))
+
+    def covers(self, points) -> np.ndarray:
+        """(N,) bool: which world points (clamped into the box) lie in a refined root cell,
+        not in a hole."""
+        P = np.asarray(points, np.float64).reshape(-1, 3)
+        r = np.clip(np.floor((P - self.origin) / self.root).astype(np.int64), 0, self.dims - 1)
+        d = self.dims
+        return _find(self._root_keys(), (r[:, 0] * d[1] + r[:, 1]) * d[2] + r[:, 2])[1]
+
+    def _hole_values(self, P: np.ndarray) -> np.ndarray:
+        if self.open_z is None or len(self.open_z) == 0:
+            return np.zeros(len(P))
+        return np.interp(P[:, 2], self.open_z, self.open_E)
 
     @property
     def unit(self) -> np.ndarray:
@@ -158,7 +201,8 @@ class AdaptiveMap:
         return self._by_level
 
     def locate(self, points) -> tuple[np.ndarray, np.ndarray]:
-        """Leaf index of each world point (clamped into the region), and the point in fine units."""
+        """Leaf index of each world point (clamped into the region; -1 in a hole), and the point
+        in fine units."""
         P = np.asarray(points, np.float64).reshape(-1, 3)
         nf = self.nf
         f = np.clip((P - self.origin) / self.unit, 0.0, nf)
@@ -175,7 +219,7 @@ class AdaptiveMap:
             c = np.minimum(np.floor(f[todo] / s).astype(np.int64) * s, nf - s)
             j, hit = _find(keys, self._keys(c))
             leaf[todo[hit]] = idx[j[hit]]
-        if np.any(leaf < 0):
+        if np.any(leaf < 0) and self.covers(P[leaf < 0]).any():
             raise RainError("adaptive map is corrupt: its leaves do not tile the region")
         return leaf, f
 
@@ -220,14 +264,20 @@ class AdaptiveMap:
 
     def _sample_octree(self, P: np.ndarray) -> np.ndarray:
         leaf, f = self.locate(P)
+        out = np.empty(len(P))
+        hole = leaf < 0
+        if hole.any():
+            out[hole] = self._hole_values(P[hole])
+            leaf, f = leaf[~hole], f[~hole]
         j = self._corner_index(leaf)
         s = (2 ** (int(self.max_level) - self.leaf_level[leaf])).astype(np.float64)
         t = (f - self.leaf_ijk[leaf]) / s[:, None]
-        w = np.ones((len(P), 8))
+        w = np.ones((len(leaf), 8))
         for a in range(3):
             ta = t[:, a][:, None]
             w *= np.where(_C8[None, :, a] == 1, ta, 1.0 - ta)
-        return (w * self.vE[j]).sum(axis=1)
+        out[~hole] = (w * self.vE[j]).sum(axis=1)
+        return out
 
     def _dense_map(self):
         """The interpolant resampled on the finest lattice, as a uniform AmbientMap with every
@@ -261,7 +311,8 @@ class AdaptiveMap:
             "vvalid": np.asarray(self.vvalid, np.int32),
             "leaf_hard": np.asarray(self.leaf_hard, np.int32),
             "info": dict(self.info),
-        }
+        } | ({} if self.open_z is None else {"open_z": np.asarray(self.open_z, np.float64),
+                                             "open_E": np.asarray(self.open_E, np.float64)})
 
     @classmethod
     def from_dict(cls, d) -> "AdaptiveMap":
@@ -276,5 +327,7 @@ class AdaptiveMap:
             vkeys=(hi << 31) | lo, vE=np.array(d["vE"], np.float64),
             vvalid=np.array(d["vvalid"]).astype(bool),
             leaf_hard=(np.array(d["leaf_hard"]).astype(bool) if "leaf_hard" in d else None),
+            open_z=np.array(d["open_z"], np.float64) if "open_z" in d else None,
+            open_E=np.array(d["open_E"], np.float64) if "open_E" in d else None,
             info={k: _plain(v) for k, v in dict(d.get("info", {})).items()},
         )

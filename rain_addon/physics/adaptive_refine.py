@@ -21,7 +21,8 @@ import dataclasses
 import numpy as np
 
 from .adaptive_finalize import cut_edges, finalize
-from .adaptive_lattice import _C8, _P27, _find, _Keys, cell_indicator, check_size, plan
+from .adaptive_lattice import (_C8, _P27, SIZE_ADVICE, _find, _Keys, cell_indicator,
+                               check_root_points, plan)
 from .errors import RainError
 
 
@@ -97,6 +98,14 @@ class RefineOptions:
     #: Refine cells whose test points straddle geometry like any other (True), or leave them
     #: as hard leaves (False, for maps whose hard leaves are answered exactly).
     split_cut: bool = True
+    #: (K, 3) int: the root cells (indices per axis) to refine, e.g. those meeting the camera's
+    #: near region; None: every root cell of the box. The others are holes of the map.
+    root_cells: np.ndarray | None = None
+    #: Points evaluated before, on the same lattice (``PointStore.arrays()`` of an earlier
+    #: refinement): they are not asked for again.
+    known: tuple | None = None
+    #: Return the evaluated points (PointStore) instead of building the map.
+    raw: bool = False
 
 
 class PointStore:
@@ -107,6 +116,7 @@ class PointStore:
         self.E = np.zeros(0)        # lux
         self.valid = np.zeros(0, bool)
         self.noise = np.zeros(0)    # lux
+        self.cost = np.zeros(0)
         self.order: list[np.ndarray] = []
 
     def __len__(self) -> int:
@@ -116,7 +126,7 @@ class PointStore:
         """Add the points of keys (none of them stored yet) with their reply."""
         o = np.argsort(np.concatenate([self.keys, keys]), kind="stable")
         for name, new in (("keys", keys), ("E", reply.E), ("valid", reply.valid),
-                          ("noise", reply.noise)):
+                          ("noise", reply.noise), ("cost", reply.cost)):
             setattr(self, name, np.concatenate([getattr(self, name), new])[o])
         self.order.append(keys)
 
@@ -127,6 +137,10 @@ class PointStore:
     def values(self, j: np.ndarray) -> tuple[np.ndarray, ...]:
         """E, valid and noise at store indices j."""
         return self.E[j], self.valid[j], self.noise[j]
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """(keys, E, valid, noise, cost), sorted by key: RefineOptions.known of a later run."""
+        return self.keys, self.E, self.valid, self.noise, self.cost
 
 
 class _Leaves:
@@ -173,7 +187,6 @@ class _Refinement:
         self.dims, self.rvec, self.D, self.origin = plan(lo, hi, root, min_cell)
         self.keys = _Keys(self.dims * 2 ** self.D)
         self.unit = self.rvec / 2 ** self.D
-        check_size(lo, hi, root, min_cell, self.opts.max_points)
         self.budget = np.inf if self.opts.budget is None else float(self.opts.budget)
         self.spent = 0.0
         self.last_cost = 1.0  # mean cost of a point at the latest level
@@ -189,15 +202,30 @@ class _Refinement:
             self.leaves.add(0, active)
         leaves = self.leaves.arrays()
         cut = (yield from self._surface(leaves)) if self.opts.surface else None
-        return self._build(leaves, cut)
+        return self.store if self.opts.raw else self._build(leaves, cut)
 
     def _world(self, ijk: np.ndarray) -> np.ndarray:
         return self.origin + ijk * self.unit
 
     def _ask(self, ks: np.ndarray, screen: bool = False):
-        reply = yield PointRequest(self._world(self.keys.unpack(ks)), screen)
-        if not isinstance(reply, PointReply):
-            raise TypeError(f"refine_iter expects a PointReply, got {type(reply).__name__}")
+        """The reply for the points of keys ks: the known ones from RefineOptions.known, the
+        others asked for (one PointRequest, or none when all are known)."""
+        kn = self.opts.known
+        hit = np.zeros(len(ks), bool)
+        if kn is not None and len(kn[0]):
+            j, hit = _find(kn[0], ks)
+        if hit.all() and len(ks):
+            reply = PointReply(*(a[j] for a in kn[1:]))
+        else:
+            reply = yield PointRequest(self._world(self.keys.unpack(ks[~hit])), screen)
+            if not isinstance(reply, PointReply):
+                raise TypeError(f"refine_iter expects a PointReply, got {type(reply).__name__}")
+            if hit.any():
+                parts = (reply.E, reply.valid, reply.noise, reply.cost)
+                full = [np.empty(len(ks), a.dtype) for a in parts]
+                for f, a, k in zip(full, parts, kn[1:]):
+                    f[~hit], f[hit] = a, k[j[hit]]
+                reply = PointReply(*full)
         self.spent += reply.cost.sum()
         return reply
 
@@ -210,12 +238,18 @@ class _Refinement:
         self.store.add(ks, reply)
 
     def _root_level(self):
-        """Evaluate the root lattice; returns the root cells (min corners)."""
+        """Evaluate the root lattice of the root cells; returns them (min corners)."""
         s0 = 2 ** self.D
-        g = np.stack(np.meshgrid(*[np.arange(n + 1) * s0 for n in self.dims], indexing="ij"), -1)
-        yield from self._evaluate(self.keys(g.reshape(-1, 3)), level=False)
-        g = np.stack(np.meshgrid(*[np.arange(n) * s0 for n in self.dims], indexing="ij"), -1)
-        return g.reshape(-1, 3)
+        cells = self.opts.root_cells
+        if cells is None:
+            check_root_points(float(np.prod(self.dims + 1)), self.opts.max_points)
+            g = np.stack(np.meshgrid(*[np.arange(n) for n in self.dims], indexing="ij"), -1)
+            cells = g.reshape(-1, 3)
+        cells = np.asarray(cells, np.int64).reshape(-1, 3) * s0
+        ks = np.unique(self.keys((cells[:, None, :] + s0 * _C8[None]).reshape(-1, 3)))
+        check_root_points(len(ks), self.opts.max_points)
+        yield from self._evaluate(ks, level=False)
+        return cells
 
     def _level(self, L: int, active: np.ndarray):
         """Test the cells of level L (min corners ``active``), record the leaves they make and
@@ -252,8 +286,7 @@ class _Refinement:
         new = uk[~known]
         if len(self.store) + len(new) > self.opts.max_points:
             raise RainError(f"the adaptive map would need more than {self.opts.max_points:,} "
-                            "points: raise the tolerance or the minimum cell, or use smaller "
-                            "bounds")
+                            f"points: {SIZE_ADVICE}")
         scr = None
         if len(new) and self.opts.screen:
             # Screen the new test points cheaply first: only the cells that refine need them

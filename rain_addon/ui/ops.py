@@ -10,6 +10,12 @@ from .. import api
 from . import reports_errors
 
 
+#: The modal bake works this long per timer tick (the bake yields every ~0.1-0.3 s), then lets
+#: Blender redraw and read Esc; ticks come every TICK_SECONDS.
+TICK_WORK_SECONDS = 0.2
+TICK_SECONDS = 0.02
+
+
 class RAIN_OT_bake_map(bpy.types.Operator):
     """Bake the ambient-light map: sky illuminance with occlusion on a lattice (Esc cancels)"""
 
@@ -46,7 +52,7 @@ class RAIN_OT_bake_map(bpy.types.Operator):
         self._t0 = time.perf_counter()
         wm = context.window_manager
         wm.progress_begin(0, 100)
-        self._timer = wm.event_timer_add(0.05, window=context.window)
+        self._timer = wm.event_timer_add(TICK_SECONDS, window=context.window)
         wm.modal_handler_add(self)
         return {"RUNNING_MODAL"}
 
@@ -60,7 +66,10 @@ class RAIN_OT_bake_map(bpy.types.Operator):
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
         try:
+            end = time.perf_counter() + TICK_WORK_SECONDS
             frac, msg = next(self._it)
+            while time.perf_counter() < end:
+                frac, msg = next(self._it)
             wm.progress_update(int(frac * 100))
             context.workspace.status_text_set(f"Baking ambient map: {frac * 100:.0f}% ({msg}), "
                                               "Esc to cancel")

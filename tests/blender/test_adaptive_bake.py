@@ -220,7 +220,7 @@ def test_bad_tolerance_and_time_limit_refused(scene):
                                      tolerance=float("nan")))
     scene.rain.max_bake_minutes = 0.0001
     p = api.params_from_scene(scene)
-    with pytest.raises(RainError, match="min on this machine"):
+    with pytest.raises(RainError, match="on this machine, more than Max Bake Time"):
         _run(bake_adaptive.bake_iter(scene, p, bounds=((-50, -50, 0), (50, 50, 5))))
 
 

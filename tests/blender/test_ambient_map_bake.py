@@ -119,7 +119,7 @@ def test_bad_input_is_refused_and_changes_nothing(scene):
     with pytest.raises(RainError, match="spacing"):
         api.bake_ambient_map(scene, bounds=((0, 0, 0), (5, 5, 5)), spacing=0.0)
     scene.rain.max_lattice_points = 1000
-    with pytest.raises(RainError, match="limit"):
+    with pytest.raises(RainError, match="more than Max Map Points"):
         api.bake_ambient_map(scene, bounds=((0, 0, 0), (100, 100, 10)), spacing=1.0)
     scene.rain.max_lattice_points = 2_000_000
     with pytest.raises(RainError, match="direction"):
@@ -148,7 +148,7 @@ def test_operator_in_background_and_its_errors(scene):
     assert bpy.ops.rain.bake_map() == {"FINISHED"}
     assert api.ambient_map(scene).shape == (5, 5, 3)
     s.lattice_spacing = 0.0
-    with pytest.raises(RuntimeError, match="spacing"):  # reported as an error, CANCELLED
+    with pytest.raises(RuntimeError, match="(?i)lattice spacing"):  # reported as an error, CANCELLED
         bpy.ops.rain.bake_map()
     assert api.ambient_map(scene).shape == (5, 5, 3)
     s.map_bounds_mode = "AUTO"

@@ -149,7 +149,8 @@ def test_budget_caps_the_cost_and_worst_cells_are_refined_first():
 
 def test_too_many_points_is_refused_before_any_evaluation():
     gen = refine_iter((0, 0, 0), (1e3, 1e3, 10), 1.0, 0.5, tol=0.01, max_points=10_000)
-    with pytest.raises(RainError, match="11,022,011 root points, more than the limit of 10,000"):
+    with pytest.raises(RainError,
+                       match=r"11,022,011 root points, more than Max Map Points \(10,000\)"):
         next(gen)
     with pytest.raises(RainError, match="root cells"):
         next(refine_iter((0, 0, 0), (1e5, 1e5, 100), 1.0, 0.5, tol=0.01))
