@@ -10,8 +10,9 @@ estimate, the longest wait between two progress updates, the peak memory of the 
 above what it held when the bake started (VmHWM - VmRSS, /proc/self/status; the fork workers
 only cast and hold a chunk each), and the error of the map against a dense reference
 (--reference directions) at --points random points of random frames' near regions (outside
-geometry), as fractions of E = E_open at the ground. --quick: a 30 m flight over 20 frames at
-960x540 (seconds, not minutes). Nothing is asserted.
+geometry), as fractions of E = E_open at the ground. --quick: a 20 m flight over 10 frames at
+640x360 (a minute, not an hour). --root-factor: the adaptive map's root cells in lattice
+spacings (bake_adaptive.ROOT_FACTOR, default 1). Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -169,14 +170,21 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=400)
     ap.add_argument("--reference", type=int, default=4096)
     ap.add_argument("--turns", default="0,45")
+    ap.add_argument("--root-factor", type=float, default=None)
+    ap.add_argument("--max-minutes", type=float, default=600.0)
     args = ap.parse_args()
-    length, frames, res = (30.0, 20, (960, 540)) if args.quick else (150.0, 100, (1920, 1080))
+    length, frames, res = (20.0, 10, (640, 360)) if args.quick else (150.0, 100, (1920, 1080))
     rain_addon.register()
+    if args.root_factor is not None:
+        from rain_addon.blender import bake_adaptive
+        bake_adaptive.ROOT_FACTOR = args.root_factor
     print(f"{os.cpu_count()} cores; camera flying {length:g} m over {frames} frames at "
-          f"{res[0]}x{res[1]}, map type {args.mode}")
+          f"{res[0]}x{res[1]}, map type {args.mode}"
+          + (f", root cells {args.root_factor:g} lattice spacings" if args.root_factor else ""))
     for turn in (float(t) for t in args.turns.split(",")):
         scene = flight_scene(turn, length, frames, res)
         scene.rain.map_mode = args.mode
+        scene.rain.max_bake_minutes = args.max_minutes  # bake it whatever the machine's load
         p = api.params_from_scene(scene)
         o = bake_in_child(scene, p, args)
         if "error" in o:

@@ -160,6 +160,26 @@ MUTANTS: tuple[Mutant, ...] = (
            'bake = status["state"] != "fresh"',
            "bake = True",
            _in("tests/blender/test_batch.py", "test_default_keeps_a_fresh_map")),
+    # Issue 13 item 3 (a long camera move): the region, the pace, the pilot estimate.
+    Mutant("region-box", "the near-region bake covers the frames' bounding box again",
+           "rain_addon/blender/bake_common.py",
+           "    return lo, hi, region\n",
+           "    return lo, hi, None\n",
+           _in("tests/blender/test_flight.py",
+               "test_map_covers_the_frames_near_regions_not_their_box",
+               "test_a_diagonal_flight_costs_what_the_axis_aligned_one_does")),
+    Mutant("pace-x50", "casting steps 50x longer than STEP_SECONDS",
+           "rain_addon/blender/bake_common.py",
+           "self.rate * STEP_SECONDS / m",
+           "50.0 * self.rate * STEP_SECONDS / m",
+           _in("tests/blender/test_flight.py",
+               "test_estimate_progress_and_chunks_of_a_bake_of_a_few_seconds")),
+    Mutant("pilot-no-share", "the pilot counts shared points whole (the estimate runs high)",
+           "rain_addon/blender/bake_adaptive.py",
+           "np.sum(0.5 ** on_face * (known[4] - 1.0))",
+           "np.sum(known[4] - 1.0)",
+           _in("tests/blender/test_flight.py",
+               "test_estimate_progress_and_chunks_of_a_bake_of_a_few_seconds")),
 )
 
 #: Seconds one mutant's tests may run before the mutant counts as an error.

@@ -21,8 +21,8 @@ from ..physics.illuminance import illuminance
 from ..physics.params import RainParams
 from ..physics.sky import open_sky_illuminance
 from .bake_common import (CHECK_POINTS, SIZE_ADVICE, Pace, bake_info, bake_region,
-                          confirm_inside, minutes, refuse_if_too_long, sample_cells,
-                          sample_casts)
+                          confirm_inside, finish_threads, minutes, refuse_if_too_long,
+                          sample_cells, sample_casts, threaded)
 from .geometry import Occluder, geometry_digest, scene_triangles
 
 #: The bake casts a random sample of its points taking about this long first (at the speed
@@ -51,18 +51,19 @@ def bake_iter(scene, p: RainParams, bounds=None):
     occ = Occluder(V, T)
     origin = np.asarray(lo, np.float64)
     sp = np.full(3, spacing)
-    cells = None if region is None else region.cells(origin, sp, np.array(shape) - 1)
-    idx = _baked_points(shape, cells)
-    P = lattice_points(origin, sp, shape)
+    finish_threads()
+    yield 0.0, "the region's lattice points"
+    cells, idx, P = yield from threaded(lambda: _points(region, origin, sp, shape), 0.0,
+                                        "the region's lattice points")
     # E_open on the lattice's heights (z fastest): each point's quadrature would take ~10 kB.
     E = np.tile(open_sky_illuminance(origin[2] + spacing * np.arange(shape[2]), p),
                 shape[0] * shape[1])
     out = (E, np.zeros(n), np.ones(n, bool), np.zeros((n, 3), bool))  # E, err, valid, cut
+    frac, rate = sample_casts(occ, P[idx], M, p.seed)
+    # Refused before the direction set is made when the casts alone are too long.
+    refuse_if_too_long(frac * (len(idx) + CHECK_POINTS) * M + 3 * len(idx),
+                       p.max_bake_minutes, rate)
     with occ.pool():  # one fork for every step
-        frac, rate = sample_casts(occ, P[idx], M, p.seed)
-        # Refused before the direction set is made when the casts alone are too long.
-        refuse_if_too_long(frac * (len(idx) + CHECK_POINTS) * M + 3 * len(idx),
-                           p.max_bake_minutes, rate)
         dirs = overcast_directions(M, p.seed)
         pace = Pace(rate)
         # A random PILOT_SECONDS' worth of the points first: their time is the estimate's.
@@ -111,6 +112,13 @@ def _cast(occ: Occluder, P, idx, dirs, p: RainParams, out, pace: Pace, span, spa
         pace.record(occ.rays_cast - r0, time.perf_counter() - t)
         if pace.due():
             yield span[0] + (span[1] - span[0]) * e / len(idx), f"{e:,}/{len(idx):,} points"
+
+
+def _points(region, origin, sp, shape):
+    """The cells meeting the region (None: all), the flat indices of the points to cast and
+    every lattice point (n, 3)."""
+    cells = None if region is None else region.cells(origin, sp, np.array(shape) - 1)
+    return cells, _baked_points(shape, cells), lattice_points(origin, sp, shape)
 
 
 def _baked_points(shape, cells) -> np.ndarray:

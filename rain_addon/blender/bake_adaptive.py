@@ -10,8 +10,8 @@ near region are refined (the others are holes of the map, see adaptive_map).
 Every evaluation goes in paced steps (bake_common.Pace: progress at least every few tenths of a
 second, at most STEP_PAIRS point-direction pairs in memory). The time estimate first casts a
 fixed sample (refusing, before any direction set is made, a root lattice over the time limit),
-then refines PILOT_CELLS random root cells, timing them, and extrapolates; the bake reuses their
-points.
+then refines a random sample of the root cells (PILOT_SHARE), timing them, and extrapolates;
+the bake reuses their points.
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ from ..physics.errors import RainError
 from ..physics.params import MAP_FIELDS, RainParams
 from ..physics.sky import open_sky_illuminance
 from .bake_common import (CHECK_POINTS, ESTIMATE_POINTS, SIZE_ADVICE, Pace, bake_info,
-                          bake_region, minutes, refuse_if_too_long, sample_casts, sample_cells)
+                          bake_region, finish_threads, minutes, refuse_if_too_long,
+                          sample_casts, sample_cells, threaded)
 from .bake_paced import INSIDE_STRIDE, drive, evaluate, evaluate_paced  # noqa: F401
 from .geometry import Occluder, geometry_digest, scene_triangles
 
@@ -61,8 +62,11 @@ SURFACE = True
 #: The error check measures the exact answers of hard points at this share of them.
 HARD_CHECK_FRACTION = 0.25
 HARD_CHECK_MIN = 32
-#: The time estimate refines this many random root cells of the region first.
+#: The time estimate refines PILOT_SHARE of the region's root cells first, chosen at random,
+#: at least PILOT_CELLS and at most PILOT_MAX_CELLS (a large bake's pilot is ~1% of its rays).
 PILOT_CELLS = 64
+PILOT_SHARE = 1.0 / 500.0
+PILOT_MAX_CELLS = 1024
 
 
 def root_cells(region, origin, rvec, dims, max_points: int):
@@ -72,6 +76,12 @@ def root_cells(region, origin, rvec, dims, max_points: int):
         return None
     return region.cells(origin, rvec, dims, max_cells=8.0 * max_points,
                         advice=f": {SIZE_ADVICE}")
+
+
+def _region_cells(region, origin, rvec, dims, p: RainParams):
+    """The root cells to refine (root_cells) and their root points (_root_points)."""
+    cells = root_cells(region, origin, rvec, dims, p.max_lattice_points)
+    return cells, _root_points(cells, dims)
 
 
 def _unravel(flat, dims) -> np.ndarray:
@@ -116,8 +126,10 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     M, h, root, min_cell, tol = _options(p, directions, root, min_cell, tolerance)
     lo, hi, region = bake_region(scene, p, bounds)
     dims, rvec, D, origin = plan(lo, hi, root, min_cell)
-    cells = root_cells(region, origin, rvec, dims, p.max_lattice_points)
-    rp = _root_points(cells, dims)
+    finish_threads()
+    yield 0.0, "adaptive bake: the region's root cells"
+    cells, rp = yield from threaded(lambda: _region_cells(region, origin, rvec, dims, p), 0.0,
+                                    "adaptive bake: the region's root cells")
     n_root = float(np.prod(dims + 1)) if rp is None else len(rp)
     check_root_points(n_root, p.max_lattice_points)
     occ, gdig = _occluder(scene, occluder)
@@ -130,12 +142,11 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
                 split_cut=bool(not p.map_exact if split_cut is None else split_cut))
     args = (lo, hi, root, min_cell, tol * Es)
     rays0 = occ.rays_cast
-    with occ.pool():  # one fork for the estimate, all the levels and the check
-        frac, rate = sample_casts(occ, _sample_points(rp, origin, rvec, dims), M, p.seed,
-                                  occ.top)
-        check_rays = frac * CHECK_POINTS * M  # CHECK_POINTS / 2 points, 2 M directions
-        # Refused before the direction set is made when the root lattice alone is too long.
-        refuse_if_too_long(frac * n_root * M + check_rays, p.max_bake_minutes, rate)
+    frac, rate = sample_casts(occ, _sample_points(rp, origin, rvec, dims), M, p.seed, occ.top)
+    check_rays = frac * CHECK_POINTS * M  # CHECK_POINTS / 2 points, 2 M directions
+    # Refused before the direction set is made when the root lattice alone is too long.
+    refuse_if_too_long(frac * n_root * M + check_rays, p.max_bake_minutes, rate)
+    with occ.pool():  # one fork for the pilot, all the levels and the check
         dirs = overcast_directions(M, p.seed)
         pace = Pace(rate)
         pilot = yield from _pilot(args, opts, (_Keys(dims * 2 ** D), D, dims), occ, dirs, p,
@@ -150,9 +161,11 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
         yield 0.1, f"adaptive bake: about {minutes(est)}"
         gen = refine_iter(*args, budget=bud, known=pilot["known"], **opts)
         amap, errs, _ = yield from drive(gen, occ, dirs, p, pace, D, (0.1, 0.9))
-        _finish_map(amap, occ, dirs, p, region is not None)
-        info = yield from error_estimate(amap, occ, dirs, p, (lo, hi, rvec, dims, cells),
-                                         _reorder_errors(amap, errs, pilot["known"]), pace)
+        verr = yield from threaded(lambda: _finish_map(amap, occ, dirs, p, region, errs,
+                                                       pilot["known"]),
+                                   0.9, "adaptive bake: finishing the map")
+        info = yield from error_estimate(amap, occ, dirs, p, (lo, hi, rvec, dims, cells), verr,
+                                         pace)
     amap.info.update(info)
     amap.info.update(bake_info(t0, p, M, occ.rays_cast - rays0, occ.n_triangles, gdig, lo, hi))
     amap.info.update({
@@ -190,27 +203,31 @@ def _occluder(scene, occluder):
     return Occluder(V, T), geometry_digest(V, T)
 
 
-def _finish_map(amap: AdaptiveMap, occ, dirs, p: RainParams, region: bool) -> None:
-    """The holes' open-sky profile (a region bake) and the exact answers (map_exact)."""
-    if region and amap.has_holes:
+def _finish_map(amap: AdaptiveMap, occ, dirs, p: RainParams, region, errs, known):
+    """The holes' open-sky profile (a region bake) and the exact answers (map_exact); returns
+    the vertices' standard errors in map order (_reorder_errors)."""
+    if region is not None and amap.has_holes:
         lo, hi = amap.bounds
         amap.open_z = np.linspace(lo[2], hi[2], 65)
         amap.open_E = open_sky_illuminance(amap.open_z, p)
     if p.map_exact:
         amap.attach_exact(exact_evaluator(occ, dirs, p))
+    return _reorder_errors(amap, errs, known)
 
 
 def _pilot(args, opts: dict, geo, occ: Occluder, dirs, p: RainParams, pace: Pace):
-    """Generator: refine PILOT_CELLS random root cells of the region (all of them when it has
-    no more), timing their casts; returns {'rays': the bake's refinement extrapolated (points
-    on a cell's faces, edges and corners counted a half, a quarter and an eighth: their
-    neighbours share them), 'rate': rays/s measured, 'known': the points, for the bake}."""
+    """Generator: refine a random sample of the region's root cells (see PILOT_SHARE; all of
+    them in a small region), timing their casts; returns {'rays': the bake's refinement
+    extrapolated (points on a cell's faces, edges and corners counted a half, a quarter and an
+    eighth: their neighbours share them), 'rate': rays/s measured, 'known': the points, for
+    the bake}."""
     keys, D, dims = geo
     cells = opts["root_cells"]
     K = int(np.prod(dims)) if cells is None else len(cells)
     pick = np.arange(K)
-    if K > PILOT_CELLS:
-        pick = np.sort(np.random.default_rng([p.seed, 13]).choice(K, PILOT_CELLS, replace=False))
+    k = int(np.clip(K * PILOT_SHARE, PILOT_CELLS, PILOT_MAX_CELLS))
+    if K > k:
+        pick = np.sort(np.random.default_rng([p.seed, 13]).choice(K, k, replace=False))
     pick = _unravel(pick, dims) if cells is None else cells[pick]
     gen = refine_iter(*args, **{**opts, "root_cells": pick, "raw": True, "budget": None})
     n0, t = occ.rays_cast, time.perf_counter()
@@ -332,12 +349,17 @@ def error_estimate(amap: AdaptiveMap, occ, dirs, p, where, verr, pace: Pace):
     mh2 = float(np.mean(dh ** 2)) if len(dh) else 0.0
     rms = float(np.sqrt((np.sum(d ** 2) + n_hard * mh2) / n)) if n else 0.0
     worst = float(max(np.abs(d).max(initial=0.0), np.abs(dh).max(initial=0.0)))
-    # Volume-weighted sampling error over leaves that have a valid corner.
+    samp = yield from threaded(lambda: _sampling_error(amap, verr) / Es, 0.99, msg)
+    return {"error_rms": rms, "error_max_check": worst, "error_sampling_rms": samp,
+            "error_interp_rms": float(np.sqrt(max(rms ** 2 - samp ** 2, 0.0))),
+            "check_points": int(n), "hard_fraction": hard_frac}
+
+
+def _sampling_error(amap: AdaptiveMap, verr) -> float:
+    """The vertices' standard error (lux), averaged by volume over the leaves with a valid
+    corner."""
     j = amap._corner_index(np.arange(len(amap.leaf_level)))
     vol = amap.leaf_sizes().prod(axis=1)
     ok = amap.vvalid[j].any(axis=1)
     e2 = (verr[j] ** 2).mean(axis=1)
-    samp = float(np.sqrt((vol * e2)[ok].sum() / vol[ok].sum()) / Es) if ok.any() else 0.0
-    return {"error_rms": rms, "error_max_check": worst, "error_sampling_rms": samp,
-            "error_interp_rms": float(np.sqrt(max(rms ** 2 - samp ** 2, 0.0))),
-            "check_points": int(n), "hard_fraction": hard_frac}
+    return float(np.sqrt((vol * e2)[ok].sum() / vol[ok].sum())) if ok.any() else 0.0

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import math
 import os
+import threading
 import time
 
 import numpy as np
@@ -108,7 +110,7 @@ YIELD_SECONDS = 0.1
 STEP_PAIRS = 1 << 20
 #: The time estimate casts at most this many sample points along this many directions.
 ESTIMATE_POINTS = 256
-ESTIMATE_DIRECTIONS = 128
+ESTIMATE_DIRECTIONS = 64
 #: What to change when a bake is refused as too long (the panel's own names; SIZE_ADVICE: too
 #: large).
 TIME_ADVICE = (f"raise {setting_label('lattice_spacing')}, lower "
@@ -128,7 +130,8 @@ def rays_per_second() -> float:
 
 
 def minutes(seconds: float) -> str:
-    return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.0f} min"
+    """A duration for messages: seconds under 90 s, else minutes rounded up."""
+    return f"{seconds:.0f} s" if seconds < 90 else f"{math.ceil(seconds / 60):.0f} min"
 
 
 def refuse_if_too_long(rays: float, max_minutes: float, rate: float | None = None,
@@ -150,16 +153,18 @@ def sample_casts(occ: Occluder, P: np.ndarray, M: int, seed: int, above: float =
     knows the answer), and the casting speed (rays/s) measured doing so: a fixed sample of
     ESTIMATE_POINTS of the points along ESTIMATE_DIRECTIONS directions of the same
     distribution, whatever len(P) and M. The speed is the assumed one when too few rays were
-    cast to time."""
+    cast to time (a first guess: each bake times its pilot before it commits)."""
     if occ.bvh is None or len(P) == 0:
         return 0.0, rays_per_second()
     S = np.asarray(P, np.float64)[np.unique(np.linspace(0, len(P) - 1, ESTIMATE_POINTS)
                                             .astype(np.int64))]
     D = overcast_directions(int(min(M, ESTIMATE_DIRECTIONS)), seed + 3)
     n0, t = occ.rays_cast, time.perf_counter()
-    occ.visibility(S[S[:, 2] < above], D)
+    occ.visibility(S[S[:, 2] < above], D, workers=1 if occ._pool is None else None)
     cast, dt = occ.rays_cast - n0, time.perf_counter() - t
-    return cast / (len(S) * len(D)), (cast / dt if cast >= 2000 else rays_per_second())
+    # Cast in-process (no pool yet): the speed on all cores is taken as cores() times it.
+    n = cores() if occ._pool is None else 1
+    return cast / (len(S) * len(D)), (n * cast / dt if cast >= 2000 else rays_per_second())
 
 
 def sample_cells(rng, n: int, lo, hi, size, dims, cells=None) -> np.ndarray:
@@ -173,6 +178,44 @@ def sample_cells(rng, n: int, lo, hi, size, dims, cells=None) -> np.ndarray:
     c = np.asarray(cells)[rng.integers(0, len(cells), n)]
     ijk = np.stack([c // (dims[1] * dims[2]), c // dims[2] % dims[1], c % dims[2]], axis=1)
     return lo + (ijk + rng.random((n, 3))) * np.asarray(size, np.float64)
+
+
+_THREADS: list = []
+
+
+def threaded(fn, frac: float, msg: str):
+    """Generator: run fn() (numpy work, no bpy) in a daemon thread, yielding (frac, msg) every
+    YIELD_SECONDS while it runs, so a long array step (an adaptive map's finalize) does not
+    freeze the panel's Bake; returns fn's result or raises its exception. Closed meanwhile,
+    the thread is left to finish alone (finish_threads waits for it before the next bake)."""
+    box: dict = {}
+
+    def run():
+        try:
+            box["value"] = fn()
+        except BaseException as e:  # noqa: BLE001 - re-raised in the generator
+            box["error"] = e
+    th = threading.Thread(target=run, daemon=True)
+    _THREADS.append(th)
+    th.start()
+    while True:
+        th.join(YIELD_SECONDS)
+        if not th.is_alive():
+            break
+        yield frac, msg
+    _THREADS.remove(th)
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+def finish_threads() -> None:
+    """Wait for the array work of a closed bake still running (a bake forks its workers: not
+    while another thread may hold a lock)."""
+    for th in list(_THREADS):
+        th.join()
+        if th in _THREADS:
+            _THREADS.remove(th)
 
 
 class Pace:

@@ -14,7 +14,7 @@ from ..physics.directions import overcast_directions
 from ..physics.illuminance import illuminance
 from ..physics.params import RainParams
 from ..physics.sky import open_sky_illuminance
-from .bake_common import Pace, confirm_inside, cores
+from .bake_common import Pace, confirm_inside, cores, threaded
 from .geometry import Occluder
 
 #: Inside-geometry pre-test: every INSIDE_STRIDE-th direction.
@@ -135,22 +135,32 @@ def drive(gen, occ: Occluder, dirs, p: RainParams, pace: Pace, levels: int, span
 
     def at(x):
         return span[0] + (span[1] - span[0]) * min(1.0, x / (max(levels, 1) + 1))
+    arrange = f"adaptive bake: {label}, arranging the cells"
     yield span[0], f"adaptive bake: {label}"
-    try:
-        req = next(gen)
-        while True:
-            if isinstance(req, SurfaceRequest):  # where the surface is on the cut edges
-                n0 = occ.rays_cast
-                t, Ew = yield from surface_paced(occ, req, dirs, p, pace, at(levels + 0.5))
-                surface_rays += occ.rays_cast - n0
-                req = gen.send(SurfaceReply(t=t, E=Ew))
-                continue
+    kind, req = yield from threaded(lambda: _step(gen, None), span[0], arrange)
+    while kind == "request":
+        if isinstance(req, SurfaceRequest):  # where the surface is on the cut edges
+            n0 = occ.rays_cast
+            t, Ew = yield from surface_paced(occ, req, dirs, p, pace, at(levels + 0.5))
+            surface_rays += occ.rays_cast - n0
+            reply = SurfaceReply(t=t, E=Ew)
+        else:
             d, msg = (sdirs, "screening") if req.screen else (dirs, f"{label}, level {step}")
             E, valid, err, r = yield from evaluate_paced(occ, req.points, d, p, pace,
                                                          (at(step), at(step + 1)), msg)
             if not req.screen:
                 errs.append(err)
                 step += 1
-            req = gen.send(PointReply(E=E, valid=valid, noise=err, cost=r + 1.0))
+            reply = PointReply(E=E, valid=valid, noise=err, cost=r + 1.0)
+        # The refinement's own array work (sorting, testing, finalizing) runs in a thread:
+        # for a million points it takes seconds.
+        kind, req = yield from threaded(lambda r=reply: _step(gen, r), at(step), arrange)
+    return req, errs, surface_rays
+
+
+def _step(gen, value):
+    """("request", the next request) or ("done", the return value) of gen.send(value)."""
+    try:
+        return "request", gen.send(value)
     except StopIteration as stop:
-        return stop.value, errs, surface_rays
+        return "done", stop.value

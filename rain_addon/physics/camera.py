@@ -74,10 +74,11 @@ class CameraModel:
                 & (px[:, 1] >= -m) & (px[:, 1] <= h + m))
 
 
-def frustum_planes(cam: CameraModel, far: float, pad: float = 0.0) -> np.ndarray:
+def frustum_planes(cam: CameraModel, far: float, pad: float = 0.0, inv=None) -> np.ndarray:
     """(6, 4) planes (unit normal n, offset d: inside where n . x <= d, world m) of the camera's
     pyramid from its centre (depth 0) to depth ``far``, each pushed out by ``pad`` (m): a
-    convex region holding every point within ``pad`` of the pyramid."""
+    convex region holding every point within ``pad`` of the pyramid. ``inv``: the inverse of
+    the matrix's 3x3 part, when known."""
     x0, x1, y0, y1 = cam.frame
     # Camera-space normals (the camera looks down -z): left, right, bottom, top, back, front.
     n = np.array([[-1.0, 0.0, -x0], [1.0, 0.0, x1], [0.0, -1.0, -y0], [0.0, 1.0, y1],
@@ -86,7 +87,7 @@ def frustum_planes(cam: CameraModel, far: float, pad: float = 0.0) -> np.ndarray
     M = np.asarray(cam.matrix, np.float64)
     A, t = M[:3, :3], M[:3, 3]
     # x_cam = A^-1 (x - t): n . x_cam <= d  <=>  (A^-T n) . x <= d + (A^-T n) . t
-    nw = n @ np.linalg.inv(A)
+    nw = n @ (np.linalg.inv(A) if inv is None else inv)
     dw = d + nw @ t
     s = np.linalg.norm(nw, axis=1)
     return np.concatenate([nw / s[:, None], (dw / s + pad)[:, None]], axis=1)
@@ -153,7 +154,9 @@ def frustum_union(cams, far, pad: float = 0.0) -> FrustumUnion:
     cams = list(cams)
     far = np.broadcast_to(np.asarray(far, np.float64), (len(cams),))
     pad = np.broadcast_to(np.asarray(pad, np.float64), (len(cams),))
-    planes = np.stack([frustum_planes(c, f, q) for c, f, q in zip(cams, far, pad)])
+    # One batched inverse (a LAPACK call per camera costs milliseconds on a busy machine).
+    inv = np.linalg.inv(np.stack([np.asarray(c.matrix, np.float64)[:3, :3] for c in cams]))
+    planes = np.stack([frustum_planes(c, f, q, i) for c, f, q, i in zip(cams, far, pad, inv)])
     lo, hi = [], []
     for c, f, q in zip(cams, far, pad):
         k = c.corners(0.0, float(f))

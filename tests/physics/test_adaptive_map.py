@@ -298,3 +298,50 @@ def test_hard_lookup_grid_agrees_with_the_octree_and_round_trips():
     d["leaf_hard"] = np.zeros(3, np.int32)
     with pytest.raises(RainError, match="hard-leaf flag"):
         AdaptiveMap.from_dict(d)
+
+
+def test_root_cells_leave_holes_that_read_the_open_profile_and_store():
+    """Refining a subset of the root cells: the others are holes (no leaf, no vertex); the map
+    interpolates as the full refinement does inside its cells (same vertices, same values), and
+    a hole reads the open-sky profile (or the exact answer when one is attached)."""
+    from rain_addon.physics.adaptive_lattice import plan
+    full = drive(refine_iter(LO, HI, 4.0, 0.25, tol=0.01), wall_field, inside_wall)
+    dims = plan(LO, HI, 4.0, 0.25)[0]
+    keep = np.array([[i, j, k] for i in range(dims[0]) for j in range(dims[1])
+                     for k in range(dims[2]) if i >= 2])  # the root cells from x = 3 m on
+    m = drive(refine_iter(LO, HI, 4.0, 0.25, tol=0.01, root_cells=keep), wall_field, inside_wall)
+    assert m.has_holes and not full.has_holes
+    rng = np.random.default_rng(4)
+    Q = np.array(LO) + rng.random((4000, 3)) * (np.array(HI) - LO)
+    inside = Q[:, 0] >= LO[0] + 2 * full.root[0]
+    np.testing.assert_array_equal(m.covers(Q), inside)
+    # Inside the kept cells the map is the full one's, away from the cut (finalize's ghost
+    # values near x = 3 m take neighbours from the dropped side in the full map).
+    far = Q[:, 0] > LO[0] + 3 * full.root[0]
+    np.testing.assert_allclose(m.sample(Q[far]), full.sample(Q[far]), atol=1e-12)
+    assert (m.points()[:, 0] >= LO[0] + 2 * full.root[0] - 1e-9).all()
+    np.testing.assert_array_equal(m.sample(Q[~inside]), 0.0)  # no profile: 0
+    m.open_z, m.open_E = np.array([0.0, 10.0]), np.array([100.0, 200.0])
+    m2 = AdaptiveMap.from_dict(m.to_dict())
+    np.testing.assert_allclose(m2.sample(Q[~inside]), 100.0 + 10.0 * Q[~inside, 2])
+    assert m2.hard(Q[~inside]).all()  # an exact evaluator answers holes
+    m2.attach_exact(lambda P: np.full(len(P), -1.0))
+    np.testing.assert_array_equal(m2.sample(Q[~inside]), -1.0)
+
+
+def test_known_points_are_not_asked_for_again():
+    """A refinement given the points of an earlier one (raw=True: its PointStore) asks only
+    for the others, and builds the same map."""
+    from rain_addon.physics.adaptive_lattice import plan
+    dims = plan(LO, HI, 4.0, 0.25)[0]
+    some = np.array([[0, 0, 0], [1, 1, 1], [3, 0, 2]])
+    store = drive(refine_iter(LO, HI, 4.0, 0.25, tol=0.01, root_cells=some, raw=True),
+                  wall_field, inside_wall)
+    n_full, n_rest = [], []
+    full = drive(refine_iter(LO, HI, 4.0, 0.25, tol=0.01), wall_field, inside_wall, n_full)
+    m = drive(refine_iter(LO, HI, 4.0, 0.25, tol=0.01, known=store.arrays()), wall_field,
+              inside_wall, n_rest)
+    assert n_rest[0] == n_full[0] - len(store) and len(store) > 100
+    np.testing.assert_array_equal(m.vkeys, full.vkeys)
+    np.testing.assert_array_equal(m.vE, full.vE)
+    assert dims.prod() > len(some)
