@@ -82,6 +82,11 @@ def frames_sampled(scene):
         SAMPLING_FRAMES = False
 
 
+#: The most frames camera_models_over_frames reads (evenly spaced, ends included, when the
+#: range is longer); reading a frame costs about 0.1 ms on the demo street.
+MAX_FRAME_SAMPLES = 1000
+
+
 def _sampled_frames(scene, max_samples: int):
     """At most max_samples frames of the scene's range, ends included; None for a still camera
     (or a one-frame range)."""
@@ -91,8 +96,10 @@ def _sampled_frames(scene, max_samples: int):
     return np.unique(np.round(np.linspace(f0, f1, min(max_samples, f1 - f0 + 1))).astype(int))
 
 
-def camera_models_over_frames(scene, max_samples: int = 48) -> list[CameraModel]:
-    """Camera models over the scene's frame range (at most max_samples frames, ends included)."""
+def camera_models_over_frames(scene, max_samples: int = MAX_FRAME_SAMPLES
+                              ) -> list[CameraModel]:
+    """Camera models over the scene's frame range: every frame, or max_samples evenly spaced
+    frames (ends included) of a longer range."""
     frames = _sampled_frames(scene, max_samples)
     if frames is None:
         return [camera_model(scene)]

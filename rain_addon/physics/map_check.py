@@ -207,18 +207,32 @@ def _check_adaptive(d) -> None:
     _flags(d, "vvalid", V)
     if "leaf_hard" in d:
         _flags(d, "leaf_hard", K)
-    _check_tiling(level, ijk, dims, D, keys)
+    holes = "open_z" in d or "open_E" in d
+    if holes:
+        nz = _length(d, "open_z")
+        _finite(d, "open_z", nz)
+        _finite(d, "open_E", nz)
+    _check_tiling(level, ijk, dims, D, keys, holes)
     for s in range(0, K, 1 << 20):   # every leaf corner has a value (in bounded chunks)
         c = ijk[s:s + (1 << 20), None, :] + size[s:s + (1 << 20), None, None] * _C8[None]
         if not _find(vkeys, keys(c))[1].all():
             raise CorruptMap("a leaf corner has no value")
 
 
-def _check_tiling(level, ijk, dims, D: int, keys) -> None:
-    """The leaves tile the region: their volumes add up to it, and no leaf lies in another
-    (aligned octree cells either nest or are disjoint)."""
-    vol = sum(int(c) * 8 ** (D - L) for L, c in zip(*np.unique(level, return_counts=True)))
-    if vol != math.prod(int(v) for v in dims) * 8 ** D:
+def _check_tiling(level, ijk, dims, D: int, keys, holes: bool = False) -> None:
+    """The leaves tile the root cells they lie in: their volumes add up to each such cell, no
+    leaf lies in another (aligned octree cells either nest or are disjoint), and a root cell
+    without leaves (a hole, outside a camera's near region) only where the map says what holes
+    hold (``holes``)."""
+    d = np.asarray(dims, np.int64)
+    r = ijk // 2 ** D
+    rk = (r[:, 0] * d[1] + r[:, 1]) * d[2] + r[:, 2]
+    order = np.argsort(rk, kind="stable")
+    rk = rk[order]
+    start = np.flatnonzero(np.r_[True, np.diff(rk) != 0]) if len(rk) else np.zeros(0, np.int64)
+    vol = np.add.reduceat((8 ** (D - level[order])).astype(np.int64), start) if len(rk) else []
+    if np.any(np.asarray(vol) != 8 ** D) or (len(start) < math.prod(int(v) for v in dims)
+                                               and not holes):
         raise CorruptMap("its leaves do not tile the region")
     by_level = {}
     for L in range(D + 1):

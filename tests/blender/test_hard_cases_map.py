@@ -203,7 +203,7 @@ def test_lattice_too_large_is_refused_and_nothing_stored(scene, mode):
     first = _bake(scene, mode, ((-5, -5, 0), (5, 5, 5)))
     stored = dict(scene[keys.MAP])["info"].to_dict()["baked_at"]
     scene.rain.lattice_spacing = 0.001  # 1e4 x 1e4 x 5e3 points at 1 mm
-    with pytest.raises(RainError, match="limit of 2,000,000"):
+    with pytest.raises(RainError, match=r"Max Map Points \(2,000,000\)"):
         _bake(scene, mode, ((-5000, -5000, 0), (5000, 5000, 10)))
     assert dict(scene[keys.MAP])["info"].to_dict()["baked_at"] == stored
     assert type(api.ambient_map(scene)) is type(first)
@@ -242,7 +242,7 @@ def test_nan_and_negative_settings(scene, mode):
         scene.rain.property_unset(name)
     scene.rain.lattice_spacing = -2.0
     assert scene.rain.lattice_spacing == np.float32(1e-4)   # clamped to the minimum, as float32
-    with pytest.raises(RainError, match="more than the limit of"):   # 10,000 points a metre
+    with pytest.raises(RainError, match="more than Max Map Points"):   # 10,000 points a metre
         api.bake_ambient_map(scene, bounds=bounds)
     scene.rain.property_unset("lattice_spacing")
     scene.rain.rain_rate = -3.0

@@ -101,7 +101,7 @@ def test_a_huge_box_is_refused_by_its_true_point_count(scene, monkeypatch, mode,
     int64 into a small count (and an array of 44.7 GiB), nor 4e30 per axis into 2."""
     sc = _small_scene(scene, mode)
     _forbid_work(monkeypatch)
-    with pytest.raises(RainError, match="more than the limit of 2,000,000"):
+    with pytest.raises(RainError, match=r"more than Max Map Points \(2,000,000\)"):
         api.bake_ambient_map(sc, bounds=((-half,) * 3, (half,) * 3), spacing=spacing)
     assert keys.MAP not in sc
 
