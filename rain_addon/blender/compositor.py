@@ -44,7 +44,7 @@ import numpy as np
 from ..physics import haze as hz
 from ..log import LOG
 from ..physics.errors import RainError
-from . import camera, handlers, keys, map_store, settings, streak_slot
+from . import camera, handlers, keys, map_store, settings, streak_slot, world
 from .nodes import math_node, role_node
 from .settings import params_from_scene
 from .sky_light import sky_illuminance
@@ -279,6 +279,7 @@ def build_haze(scene):
         node = None
     if node is not None:
         _set_values(node, values)
+        world.link_camera_sky(scene, node)
         return node
     tree = scene.compositing_node_group
     if tree is not None and _main_rlayers(tree, scene) is None:
@@ -322,6 +323,7 @@ def build_haze(scene):
     _set_values(node, values)
     if own:
         scene.compositing_node_group = tree
+    world.link_camera_sky(scene, node)
     return node
 
 
@@ -332,6 +334,7 @@ def remove_haze(scene) -> None:
     if node is None:
         return
     streak_slot.remove_slot(scene, tree)
+    world.unlink_camera_sky(scene)
     _clear_track(tree, node)
     rl = tree.nodes.get(node.get("rlayers", ""))
     vl = scene.view_layers.get(node.get("view_layer", ""))

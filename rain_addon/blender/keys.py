@@ -21,3 +21,8 @@ MAP = "ambient_rain_map"
 STREAKS_OBJECT = "ambient_rain_streaks_object"
 RAINSHADOW = "ambient_rain_rainshadow"
 STREAKS_STATE = "ambient_rain_streaks_state"
+#: On the add-on's streak objects, mesh, materials and collection: the scene they were made for
+#: (a Linked Copy of the scene shares them and must not delete them).
+OWNER = "ambient_rain_owner"
+#: On the view layer the streaks render in: the passes the add-on added and what they were.
+LAYER_STATE = "ambient_rain_layer_state"

@@ -4,12 +4,9 @@ The physics is in physics/drops.py (the rain field and the streaks) and physics/
 (no rain under roofs); this module only reads the scene and writes Blender data:
 
 - One mesh object in the scene's own add-on collection (named geometry.RAIN_COLLECTION, with
-  a number in a second scene; flagged keys.OWNED and found by its role property), rendered
-  only in the view layer "Ambient Rain Streaks". In that layer every other top-level
-  collection is a holdout, and the objects linked directly to the scene collection (whose
-  layer collection cannot be a holdout) are also linked into an add-on collection that is,
-  so the scene occludes the streaks exactly. The user's view layers exclude both collections.
-  The compositor (blender/compositor.py) alpha-overs the layer onto the hazed picture.
+  a number in a second scene; flagged keys.OWNED and found by its role property), rendered in
+  the picture layer as passes the compositor puts over the hazed picture, with a viewport
+  twin (blender/streak_layer.py says how).
 - The mesh has a fixed capacity of quads (doubling when it must grow, halved back when a
   frame needs less than a quarter of it); a frame writes only the
   ``position`` attribute and two FACE attributes (rain_alpha, rain_emission), unused quads
@@ -43,9 +40,9 @@ from .bake_common import near_box, near_region_bounds
 from . import rain_shadow_bake
 from .rain_shadow_bake import bake_shadow, load_shadow, shadow_for, shadow_status  # noqa: F401
 from .settings import params_from_scene
-from .streak_layer import (HOLDOUT_COLLECTION, TRANSPARENT_BOUNCES, VIEW_LAYER,  # noqa: F401
-                           collection, find_collection, restore_render_flags, set_render_flags,
-                           set_streak_layer, setup_view_layers)
+from . import compositor, streak_layer, streak_slot
+from .streak_layer import (TRANSPARENT_BOUNCES, collection, find_collection,  # noqa: F401
+                           restore_render_flags, set_render_flags, set_streak_layer)
 
 
 OBJECT_NAME = "Ambient Rain Streaks"
@@ -254,7 +251,7 @@ def update(scene, depsgraph=None, force: bool = True) -> bool:
     With force=False nothing is done when the mesh already holds this frame for this camera
     (the frame handler runs once per view layer's depsgraph)."""
     ob = _object(scene)
-    if ob is None:
+    if ob is None or not streak_layer.owns(scene, ob):  # a Linked Copy's: the other scene's
         return False
     cam = cam_mod.camera_model(scene, depsgraph=depsgraph)
     key = _key(scene, ob, cam)
@@ -273,59 +270,41 @@ def update(scene, depsgraph=None, force: bool = True) -> bool:
 # --- Build and remove ------------------------------------------------------------------------
 
 def build_streaks(scene):
-    """Create (or refresh) the streak layer: collection, object, material, view layer with the
-    scene as holdout, compositor slot, rain-shadow map; then draw the current frame.
-    Returns the streak object. Raises RainError (before changing anything) on bad settings or
-    a missing or non-perspective camera."""
+    """Create (or refresh) the streak layer: collection, objects, material, the picture
+    layer's passes, compositor slot, rain-shadow map; then draw the current frame.
+    Returns the streak object. Raises RainError (before changing anything) on bad settings,
+    a missing or non-perspective camera, or a compositor tree the haze cannot go into."""
     p = params_from_scene(scene)
     cam = cam_mod.camera_model(scene)
+    node = compositor.build_haze(scene)
     lo, hi = near_region_bounds(scene, p)
     lo = np.minimum(lo, near_box(cam, p)[0])
     hi = np.maximum(hi, near_box(cam, p)[1])
     bake_shadow(scene, p, (lo, hi), parallel=True)
+    streak_layer.forget_shared(scene, _object(scene))
     state = dict(scene.get(keys.STREAKS_STATE, {}))
     ob = _object(scene, create=True)
-    setup_view_layers(scene)
     set_render_flags(scene, state)
     scene[keys.STREAKS_STATE] = state
-    set_streak_layer(scene, VIEW_LAYER)
+    streak_layer.attach(scene, ob, node, (ALPHA_ATTR, EMISSION_ATTR))
     update(scene)
     return ob
 
 
 def remove_streaks(scene) -> None:
-    """Remove everything build_streaks made and restore what it changed."""
-    set_streak_layer(scene, None)
-    ob = _object(scene)
-    if ob is not None:
-        me = ob.data
-        bpy.data.objects.remove(ob)
-        if me is not None and me.users == 0:
-            bpy.data.meshes.remove(me)
+    """Remove everything build_streaks made and restore what it changed, found through the
+    add-on's own records (never by name). A Linked Copy's removal leaves the other scene's
+    objects alone. Raises RainError naming what it had to leave, after doing the rest."""
+    left = streak_layer.detach(scene, _object(scene))
     for key in (keys.STREAKS_OBJECT, keys.RAINSHADOW):
         if key in scene:
             del scene[key]
-    vl = scene.view_layers.get(VIEW_LAYER)
-    if vl is not None and len(scene.view_layers) > 1:
-        scene.view_layers.remove(vl)
-    for role in ("holdout", "rain"):
-        coll = find_collection(scene, role)
-        if coll is None:
-            continue
-        if role == "holdout":
-            for o in list(coll.objects):
-                coll.objects.unlink(o)
-        if len(coll.objects) == 0 and len(coll.children) == 0:
-            bpy.data.collections.remove(coll)
-        else:
-            scene.collection.children.unlink(coll)
-    mat = bpy.data.materials.get(MATERIAL_NAME)
-    if mat is not None and mat.get(keys.OWNED) and mat.users == 0:
-        bpy.data.materials.remove(mat)
     state = scene.get(keys.STREAKS_STATE)
     if state is not None:
         restore_render_flags(scene, state)
         del scene[keys.STREAKS_STATE]
+    if left:
+        raise RainError("streaks removed, but " + "; ".join(left))
 
 
 # --- Handlers --------------------------------------------------------------------------------
@@ -370,11 +349,27 @@ def _on_load_or_render(*_args) -> None:
 
 @bpy.app.handlers.persistent
 def _on_render_init(scene, depsgraph=None) -> None:
-    """Before a render: objects and collections added since build_streaks become holdouts of
-    the streak layer too (and stay out of the user's layers)."""
+    """Before a render: the compositor reads EEVEE's Transparent pass when the engine is EEVEE
+    (an engine set since, e.g. on a farm worker's command line)."""
     _on_load_or_render()
-    if _object(scene) is not None and scene.view_layers.get(VIEW_LAYER) is not None:
-        setup_view_layers(scene)
+    streak_slot.ensure_transparent_link(scene)
+
+
+#: Owner of the add-on's message-bus subscription (the render engine setting).
+_MSGBUS_OWNER = object()
+
+
+def _on_engine_change(*_args) -> None:
+    for scene in bpy.data.scenes:
+        streak_slot.ensure_transparent_link(scene)
+
+
+@bpy.app.handlers.persistent
+def _subscribe(*_args) -> None:
+    """Follow engine changes in the UI (a loaded file drops subscriptions: load_post renews)."""
+    bpy.msgbus.clear_by_owner(_MSGBUS_OWNER)
+    bpy.msgbus.subscribe_rna(key=(bpy.types.RenderSettings, "engine"), owner=_MSGBUS_OWNER,
+                             args=(), notify=_on_engine_change)
 
 
 def _hook(scene) -> None:
@@ -408,15 +403,18 @@ def _hooks():
             (bpy.app.handlers.frame_change_post, _on_frame_change),
             (bpy.app.handlers.load_post, _on_load_or_render),
             (bpy.app.handlers.render_init, _on_render_init),
+            (bpy.app.handlers.load_post, _subscribe),
             (bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update))
 
 
 def register() -> None:
     handlers.connect(_hooks())
+    _subscribe()
 
 
 def unregister() -> None:
     handlers.disconnect(_hooks())
+    bpy.msgbus.clear_by_owner(_MSGBUS_OWNER)
     _WRITTEN.clear()
     _BUFFERS.clear()
     rain_shadow_bake.clear_cache()

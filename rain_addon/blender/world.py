@@ -26,6 +26,15 @@ The direction is the Texture Coordinate node's Generated output, which in a worl
 view ray's direction pointing away from the camera into the sky (Geometry > Incoming points the
 other way; the sign is checked by tests/blender/test_world.py).
 
+Camera rays see the sky as the hazed render shows it: the compositor's haze counts the world
+as infinitely far, so every background pixel comes out as the airlight A (compositor.py; f = 1
+there), and the world gives camera rays (Light Path: Is Camera Ray) A instead of the attenuated
+sky while the haze is on. Other rays (the light on the scene, the map) see the sky above, and the
+final picture is unchanged; the viewport, which has no compositor's haze, then shows the sky the
+render shows instead of a near-black horizon. Two Value nodes hold A and the switch (haze on:
+sigma > 0), driven by the haze node's inputs (link_camera_sky, with the haze; simple-expression
+drivers, no Python needed), so an animated camera's per-frame airlight follows too.
+
 The three values (horizon radiance L_h/110, optical depth sigma H, ground radiance) are Value
 nodes updated by settings.HOOKS['world'] (sky illuminance, albedo, rain rate, aerosol, extinction
 model, cloud base, ground level, method) without a rebuild. The scene's view exposure is set to
@@ -42,15 +51,17 @@ from ..physics import photometry, sky
 from ..log import LOG
 from ..physics.errors import RainError
 from . import keys, settings
-from .nodes import math_node
+from .nodes import math_node, role_node
 from .settings import params_from_scene
 
 WORLD_NAME = "Ambient Rain Sky"
 HORIZON_NODE = "Sky Horizon Radiance"
 GROUND_NODE = "Ground Radiance"
 DEPTH_NODE = "Sky Optical Depth"
+CAMERA_SKY_NODE = "Camera Sky Airlight"
+CAMERA_HAZE_NODE = "Camera Sky Hazed"
 #: Bumped when the world's nodes change, so a world from an older file is rebuilt.
-WORLD_VERSION = 2
+WORLD_VERSION = 3
 
 
 def sky_radiances(E: float, albedo: float) -> tuple[float, float]:
@@ -111,14 +122,64 @@ def _build(world) -> None:
     above = math("GREATER_THAN", z, 0.0)
     # ground + above * (sky - ground): exact sky above, exact ground below
     L_out = math("MULTIPLY_ADD", above, math("SUBTRACT", sky_L, gv.outputs[0]), gv.outputs[0])
+    # camera rays with the haze on: the airlight (what the compositor makes of the background)
+    cv = N.new("ShaderNodeValue")
+    cv.name = cv.label = CAMERA_SKY_NODE
+    ch = N.new("ShaderNodeValue")
+    ch.name = ch.label = CAMERA_HAZE_NODE
+    ch.outputs[0].default_value = 0.0
+    lp = N.new("ShaderNodeLightPath")
+    L_out = math("MULTIPLY_ADD", math("MULTIPLY", lp.outputs["Is Camera Ray"], ch.outputs[0]),
+                 math("SUBTRACT", cv.outputs[0], L_out), L_out)
     bg = N.new("ShaderNodeBackground")
     bg.inputs["Strength"].default_value = 1.0
     L.new(L_out, bg.inputs["Color"])
     out = N.new("ShaderNodeOutputWorld")
     L.new(bg.outputs["Background"], out.inputs["Surface"])
-    for i, n in enumerate((tc, sep, hv, gv, dv, bg, out)):
+    for i, n in enumerate((tc, sep, hv, gv, dv, cv, ch, lp, bg, out)):
         n.location = (-800 + 200 * i, 0)
     world[keys.SKY_VERSION] = WORLD_VERSION
+
+
+def _camera_sky_sockets(world):
+    nodes = world.node_tree.nodes
+    return nodes[CAMERA_SKY_NODE].outputs[0], nodes[CAMERA_HAZE_NODE].outputs[0]
+
+
+def link_camera_sky(scene, node) -> bool:
+    """Drive the sky camera rays see from the haze node ``node`` (of the scene's compositor):
+    A = its Airlight, on while its Sigma > 0. False when the world is not ours."""
+    world = scene.world
+    if not _is_own(world) or CAMERA_SKY_NODE not in world.node_tree.nodes:
+        return False
+    tree = node.id_data
+    for sock, (inp, expr) in zip(_camera_sky_sockets(world), (("Airlight", "a"),
+                                                               ("Sigma", "1.0 if a > 0 else 0.0"))):
+        sock.driver_remove("default_value")
+        drv = sock.driver_add("default_value").driver
+        drv.type = "SCRIPTED"
+        var = drv.variables.new()
+        var.name, var.type = "a", "SINGLE_PROP"
+        var.targets[0].id_type = "NODETREE"
+        var.targets[0].id = tree
+        var.targets[0].data_path = node.inputs[inp].path_from_id("default_value")
+        drv.expression = expr
+    return True
+
+
+def unlink_camera_sky(scene) -> None:
+    """Camera rays see the attenuated sky again (this scene's haze is gone; a world shared
+    with another scene keeps following that scene's haze)."""
+    world = scene.world
+    if not _is_own(world) or CAMERA_SKY_NODE not in world.node_tree.nodes:
+        return
+    ad = world.node_tree.animation_data
+    targets = {v.targets[0].id for d in (ad.drivers if ad else ()) for v in d.driver.variables}
+    if targets and scene.compositing_node_group not in targets:
+        return
+    for sock in _camera_sky_sockets(world):
+        sock.driver_remove("default_value")
+    _camera_sky_sockets(world)[1].default_value = 0.0
 
 
 def update_world(scene) -> bool:
@@ -156,6 +217,9 @@ def setup_sky_world(scene):
         scene.world = world
     scene.view_settings.exposure = photometry.EXPOSURE_EV
     update_world(scene)
+    haze = role_node(scene.compositing_node_group, "haze")
+    if haze is not None:
+        link_camera_sky(scene, haze)
     return scene.world
 
 

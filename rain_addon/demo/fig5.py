@@ -66,7 +66,7 @@ from .measure import (  # noqa: F401 - fig5's names from before the split into m
     streak_visibility,
 )
 from .render import (  # noqa: F401
-    _animation, _FrameTimer, _render, _render_without_streaks, _streak_layer_quality,
+    _animation, _FrameTimer, _render, _render_without_streaks,
 )
 from .summary import _write_summary, checks, format_summary  # noqa: F401
 
@@ -266,7 +266,6 @@ def _render_cases(demo: _Demo, summary: dict) -> None:
         t_haze = _render(scene, hp)
         os.remove(hp)
     api.build_streaks(scene)
-    _streak_layer_quality(scene)
     # (c)'s reference for what the streaks change is rendered after build_streaks, like (b)'s
     # and (d)'s (build_streaks raises the transparent bounces, which moves the 1/255 noise).
     demo.render_case("c")

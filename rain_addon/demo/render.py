@@ -41,15 +41,6 @@ def _render_without_streaks(scene, path: str) -> np.ndarray:
     return img
 
 
-def _streak_layer_quality(scene) -> None:
-    """No denoiser on the streak layer: OIDN would smooth away one-pixel streaks (the layer
-    is emission over holdout and has no path-tracing noise to remove)."""
-    from ..blender import streaks as streaks_mod
-    vl = scene.view_layers.get(streaks_mod.VIEW_LAYER)
-    if vl is not None and hasattr(vl, "cycles"):
-        vl.cycles.use_denoising = False
-
-
 class _FrameTimer:
     """render_pre/render_post wall times per frame of an animation render."""
 

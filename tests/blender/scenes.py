@@ -88,10 +88,15 @@ def _tree(nt):
 
 def scene_snapshot(scene) -> dict:
     """What a set-up may change and a removal must put back: objects, collections, view layers
-    and their passes, world (and its nodes), compositor group (nodes, values, links), view
+    and their passes (AOVs included), world (and its nodes), compositor group (nodes, values, links), view
     exposure, transparent film, Cycles transparent bounces, custom keys (but 'rain')."""
     passes = {vl.name: {p.identifier: getattr(vl, p.identifier) for p in vl.bl_rna.properties
                         if p.identifier.startswith("use_pass_")} for vl in scene.view_layers}
+    for vl in scene.view_layers:   # EEVEE's passes and the shader AOVs too
+        passes[vl.name].update({"eevee." + p.identifier: getattr(vl.eevee, p.identifier)
+                                for p in vl.eevee.bl_rna.properties
+                                if p.identifier.startswith("use_pass_")},
+                               aovs=[(a.name, a.type) for a in vl.aovs])
     w = scene.world
     return {
         "objects": sorted(o.name for o in scene.objects),

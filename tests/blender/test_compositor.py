@@ -9,7 +9,7 @@ import pytest
 
 from rain_addon import api
 from rain_addon.blender import compositor as comp
-from rain_addon.blender import keys, streak_layer
+from rain_addon.blender import keys, streak_layer, streak_slot
 from rain_addon.physics import haze as hz
 from rain_addon.physics.errors import RainError
 from rain_addon.physics.sky import extinction_per_m, open_sky_illuminance
@@ -390,108 +390,93 @@ def test_baked_map_sets_the_airlight(scene):
         api.sky_illuminance(np.array(cam.location), scene)[0], rel=1e-9)
 
 
-# --- the streak layer slot ------------------------------------------------------------------------
+# --- the streak slot -----------------------------------------------------------------------------
 
-def _streak_layer(scene):
-    """A second view layer that shows only an emissive quad in front of the camera."""
-    main = bpy.data.collections.new("Scene Stuff")
-    scene.collection.children.link(main)
-    for ob in list(scene.collection.objects):
-        if ob.type == "MESH":
-            main.objects.link(ob)
-            scene.collection.objects.unlink(ob)
-    rain = bpy.data.collections.new("Rain Test")
-    scene.collection.children.link(rain)
+ALPHA, EMISSION = 0.4, 3.0   # the test quad's streak passes: alpha, Blender radiance
+
+
+def _streak_quad(scene):
+    """A quad in front of the camera writing the streak AOVs (alpha ALPHA, light ALPHA x
+    EMISSION) and transparent to Cycles, as the streak render object's material does."""
     bpy.ops.mesh.primitive_plane_add(size=0.3, location=(0.0, -8.0, 2.0),
                                      rotation=(np.radians(90), 0, 0))
     q = bpy.context.object
-    for c in q.users_collection:
-        c.objects.unlink(q)
-    rain.objects.link(q)
-    m = bpy.data.materials.new("Glow")
+    m = bpy.data.materials.new("Streak Passes")
     nt = m.node_tree
     nt.nodes.clear()
-    e = nt.nodes.new("ShaderNodeEmission")
-    e.inputs["Strength"].default_value = 3.0
-    o = nt.nodes.new("ShaderNodeOutputMaterial")
-    nt.links.new(e.outputs[0], o.inputs[0])
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    tr = nt.nodes.new("ShaderNodeBsdfTransparent")
+    nt.links.new(tr.outputs[0], out.inputs[0])
+    for name, sock, v in ((streak_slot.AOV_LIGHT, "Color", (ALPHA * EMISSION,) * 3 + (1,)),
+                          (streak_slot.AOV_ALPHA, "Value", ALPHA)):
+        aov = nt.nodes.new("ShaderNodeOutputAOV")
+        aov.aov_name = name
+        aov.inputs[sock].default_value = v
     q.data.materials.append(m)
-    vl0 = scene.view_layers[0]
-    vl0.layer_collection.children["Rain Test"].exclude = True
-    vl = scene.view_layers.new("Streaks")
-    vl.layer_collection.children["Scene Stuff"].exclude = True
-    return vl
+    return q
 
 
-def test_streak_layer_over_haze_with_environment_background(scene, tmp_path):
+def test_streak_slot_over_haze_matches_the_numpy_reference(scene, tmp_path):
+    """out = haze((1 - a) C, (1 - a) alpha) + S with S, a the picture layer's streak AOVs: the
+    streaks over the hazed picture, themselves unhazed; the film and passes are the user's."""
     _street(scene)
-    vl = _streak_layer(scene)
+    _streak_quad(scene)
     vl0 = scene.view_layers[0]
     api.build_haze(scene)
     tree = scene.compositing_node_group
     before = _links(tree)
-    over = streak_layer.set_streak_layer(scene, vl.name)
+    over = streak_layer.set_streak_layer(scene, True)
     node = comp.haze_node(scene)
-    assert scene.render.film_transparent and vl0.use_pass_environment
-    env = next(n for n in tree.nodes if n.get(keys.ROLE) == "env_over")
-    srl = next(n for n in tree.nodes if n.get(keys.ROLE) == "streak_rlayers")
-    assert srl.layer == "Streaks"
-    assert node.inputs["Image"].links[0].from_node == env
-    assert not node.inputs["Alpha"].is_linked and node.inputs["Alpha"].default_value == 1.0
-    assert over.inputs["Background"].links[0].from_node == node
-    assert over.inputs["Foreground"].links[0].from_node == srl
+    assert not scene.render.film_transparent and not vl0.use_pass_environment
+    assert {a.name for a in vl0.aovs} == {streak_slot.AOV_LIGHT, streak_slot.AOV_ALPHA}
+    assert node.inputs["Image"].links[0].from_node.get(keys.ROLE) == "streak_slot"
     go = next(n for n in tree.nodes if n.bl_idname == "NodeGroupOutput")
     assert go.inputs[0].links[0].from_node == over
-    assert streak_layer.set_streak_layer(scene, vl.name) == over  # idempotent
+    assert streak_layer.set_streak_layer(scene, True) == over  # idempotent
     assert sum(n.get(keys.ROLE) == "streak_over" for n in tree.nodes) == 1
-    # Render: raw main passes and the streak layer, and the composite
     rl = _rl(tree)
     _raw_outputs(tree, rl, tmp_path, (("image", "RGBA", "Image"), ("depth", "FLOAT", "Depth"),
-                                      ("alpha", "FLOAT", "Alpha"),
-                                      ("env", "RGBA", "Environment")))
-    fo2 = _raw_outputs(tree, srl, tmp_path, (("streak", "RGBA", "Image"),))
-    fo2.file_name = "s_"
+                                      ("light", "RGBA", streak_slot.AOV_LIGHT),
+                                      ("alpha", "FLOAT", streak_slot.AOV_ALPHA)))
     out = _render(scene, tmp_path / "out.exr")
-    raw = {k: _load(tmp_path / f"raw_{k}.exr") for k in ("image", "depth", "alpha", "env")}
-    st = _load(tmp_path / "s_streak.exr")
+    raw = {k: _load(tmp_path / f"raw_{k}.exr") for k in ("image", "depth", "light", "alpha")}
+    a = raw["alpha"][..., :1]
+    assert a.max() == pytest.approx(ALPHA, rel=1e-6) and (a == 0).mean() > 0.5
+    np.testing.assert_allclose(raw["light"][..., :3], EMISSION * a * np.ones(3), rtol=1e-6)
     sigma, A, thr = _values(node)
-    main = raw["image"] + raw["env"]
-    main[..., 3] = 1.0
-    hazed = hz.apply_haze(main, raw["depth"][..., 0], sigma, A, alpha=1.0, threshold=thr)
-    sa = st[..., 3:4]
-    assert sa.max() == 1.0 and (sa == 0).mean() > 0.5
-    ref = st + (1 - sa) * hazed
-    np.testing.assert_allclose(out, ref, rtol=1e-3, atol=1e-5)
-    # The streak-free pixels equal an opaque-film render of the same haze
-    streak_layer.set_streak_layer(scene, None)
-    assert not scene.render.film_transparent and not vl0.use_pass_environment
+    keep = 1 - a
+    hazed = hz.apply_haze(keep * raw["image"], raw["depth"][..., 0], sigma, A,
+                          alpha=keep[..., 0], threshold=thr)
+    ref = hazed[..., :3] + raw["light"][..., :3]
+    np.testing.assert_allclose(out[..., :3], ref, rtol=1e-3, atol=1e-5)
+    np.testing.assert_allclose(out[..., 3], 1.0, atol=1e-6)
+    # Taking the slot out gives the haze its Render Layers again, and the passes go
+    streak_layer.set_streak_layer(scene, False)
     assert _links(tree) == sorted(before + _links_of_raw(tree))
-    opaque = _render(scene, tmp_path / "opaque.exr")
-    free = sa[..., 0] == 0
-    np.testing.assert_allclose(out[free], opaque[free], rtol=1e-4, atol=1e-5)
+    assert not vl0.aovs
+    free = a[..., 0] == 0
+    plain = _render(scene, tmp_path / "plain.exr")
+    np.testing.assert_allclose(out[free], plain[free], rtol=1e-6, atol=1e-7)
 
 
 def _links_of_raw(tree):
     return [lk for lk in _links(tree) if lk[2] == "Test Raw"]
 
 
-def test_streak_layer_with_user_transparent_film_and_remove_all(scene):
+def test_streak_slot_with_user_transparent_film_and_remove_all(scene):
     _street(scene)
-    vl = _streak_layer(scene)
     scene.render.film_transparent = True
     ng, _ = _user_tree(scene)
     before = scene_snapshot(scene)
-    streak_layer.set_streak_layer(scene, vl.name)
-    assert not any(n.get(keys.ROLE) == "env_over" for n in ng.nodes)
-    assert not scene.view_layers[0].use_pass_environment
+    streak_layer.set_streak_layer(scene, True)
+    assert scene.render.film_transparent
     node = comp.haze_node(scene)
     assert node.inputs["Alpha"].is_linked
-    with pytest.raises(RainError, match="no view layer"):
-        streak_layer.set_streak_layer(scene, "Nope")
-    api.remove_haze(scene)  # removes the streak layer too
+    api.remove_haze(scene)  # removes the slot too
+    assert not any(n.get(keys.ROLE) for n in ng.nodes)
+    streak_layer.set_streak_layer(scene, False)   # and this the passes
     assert scene_snapshot(scene) == before
     assert scene.render.film_transparent
-    assert not any(n.get(keys.ROLE) for n in ng.nodes)
 
 
 def test_operators(scene):
@@ -520,15 +505,14 @@ def test_moving_the_camera_schedules_one_update(scene):
 
 
 
-def test_streak_layer_alone_builds_the_haze_and_removing_it_keeps_the_haze(scene):
+def test_streak_slot_alone_builds_the_haze_and_removing_it_keeps_the_haze(scene):
     _street(scene)
-    vl = _streak_layer(scene)
-    streak_layer.set_streak_layer(scene, vl.name)
-    assert comp.haze_node(scene) is not None and scene.render.film_transparent
-    streak_layer.set_streak_layer(scene, None)
+    streak_layer.set_streak_layer(scene, True)
+    assert comp.haze_node(scene) is not None and not scene.render.film_transparent
+    streak_layer.set_streak_layer(scene, False)
     assert comp.haze_node(scene) is not None
-    assert not scene.render.film_transparent
-    assert not scene.view_layers[0].use_pass_environment
+    assert not any(n.get(keys.ROLE, "").startswith("streak") for n in
+                   scene.compositing_node_group.nodes)
     api.remove_haze(scene)
     assert scene.compositing_node_group is None and not scene.view_layers[0].use_pass_z
     assert comp.GROUP_NAME not in bpy.data.node_groups

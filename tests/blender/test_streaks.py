@@ -3,6 +3,7 @@ frame, holdout occlusion in a Cycles render, the conventional mode, determinism 
 processes, save/reload and add-on reload."""
 
 import os
+import pathlib
 import subprocess
 import sys
 import textwrap
@@ -13,6 +14,7 @@ import pytest
 
 from rain_addon import api
 from rain_addon.blender import map_store, streaks
+from rain_addon.blender.streak_slot import AOV_ALPHA, AOV_LIGHT
 from rain_addon.blender.camera import camera_model
 from rain_addon.blender import keys
 from rain_addon.blender.geometry import RAIN_COLLECTION
@@ -24,6 +26,7 @@ from rain_addon.physics.rainshadow import fall_direction
 from rain_addon.physics.sky import open_sky_illuminance
 
 from .scenes import box, camera, mesh_object, plane, render_exr
+from .test_streak_layer import pass_outputs
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -77,40 +80,33 @@ def test_build_and_remove_restore_the_scene(scene):
     layers0 = [vl.name for vl in scene.view_layers]
     ob = api.build_streaks(scene)
     assert ob.get(keys.OWNED) and RAIN_COLLECTION in [c.name for c in ob.users_collection]
-    vl = scene.view_layers[streaks.VIEW_LAYER]
-    lcs = {lc.name: lc for lc in vl.layer_collection.children}
-    assert lcs["Props"].holdout and not lcs[RAIN_COLLECTION].holdout
-    assert lcs[streaks.HOLDOUT_COLLECTION].holdout
-    # Objects of the scene collection are in the holdout collection too.
-    hold = bpy.data.collections[streaks.HOLDOUT_COLLECTION]
-    assert {"ground", "Camera"} <= {o.name for o in hold.objects}
-    user_lc = {lc.name: lc for lc in scene.view_layers[layers0[0]].layer_collection.children}
-    assert user_lc[RAIN_COLLECTION].exclude and user_lc[streaks.HOLDOUT_COLLECTION].exclude
+    # The streaks render in the user's layer (no view layer of their own, no holdouts), and
+    # the user's objects stay in their own collections only
+    assert [vl.name for vl in scene.view_layers] == layers0
+    lcs = {lc.name: lc for lc in scene.view_layers[0].layer_collection.children}
+    assert not lcs[RAIN_COLLECTION].exclude and not any(lc.holdout for lc in lcs.values())
+    assert [c.name for c in b.users_collection] == ["Props"]
+    assert [c.name for c in bpy.data.objects["ground"].users_collection] == ["Scene Collection"]
     assert scene.cycles.transparent_max_bounces == max(bounces0, streaks.TRANSPARENT_BOUNCES)
-    # no Russian roulette inside the rain: alpha and emission stay in step (conventional test)
-    assert scene.cycles.min_transparent_bounces == streaks.TRANSPARENT_BOUNCES
+    # the streaks do not dim a path (Cycles sees them fully transparent): no roulette to stop
+    assert scene.cycles.min_transparent_bounces == min_bounces0
     assert scene.render.use_lock_interface
     assert keys.RAINSHADOW in scene
     assert len(ob.data.polygons) >= streaks.MIN_CAPACITY
-    # A collection the user leaves out of the picture does not hold out the rain either.
-    hidden = bpy.data.collections.new("Reference")
-    scene.collection.children.link(hidden)
-    scene.view_layers[layers0[0]].layer_collection.children["Reference"].exclude = True
+    # Idempotent: a second build keeps the render object and its viewport twin, one layer.
+    owned = sorted(o.name for o in bpy.data.objects if o.get(keys.OWNED))
     api.build_streaks(scene)
-    assert vl.layer_collection.children["Reference"].exclude
-    assert not vl.layer_collection.children["Props"].exclude
-    # Idempotent: a second build keeps one object, one layer.
-    assert [o.name for o in bpy.data.objects if o.get(keys.OWNED)] == [ob.name]
-    assert [v.name for v in scene.view_layers].count(streaks.VIEW_LAYER) == 1
+    assert sorted(o.name for o in bpy.data.objects if o.get(keys.OWNED)) == owned
+    assert len(owned) == 2 and ob.name in owned
+    assert [vl.name for vl in scene.view_layers] == layers0
     api.remove_streaks(scene)
-    assert scene.view_layers[layers0[0]].layer_collection.children["Reference"].exclude
     assert [vl.name for vl in scene.view_layers] == layers0
     assert scene.cycles.transparent_max_bounces == bounces0
     assert scene.cycles.min_transparent_bounces == min_bounces0
     assert not scene.render.use_lock_interface
     assert not any(o.get(keys.OWNED) for o in bpy.data.objects)
+    assert not any(m.get(keys.OWNED) for m in bpy.data.materials)
     assert RAIN_COLLECTION not in bpy.data.collections
-    assert streaks.HOLDOUT_COLLECTION not in bpy.data.collections
     assert [c.name for c in bpy.data.objects["ground"].users_collection] == ["Scene Collection"]
     assert keys.RAINSHADOW not in scene and keys.STREAKS_OBJECT not in scene
 
@@ -119,7 +115,7 @@ def test_bad_input_changes_nothing(scene):
     plane(scene, "ground", (-5, -5), (5, 5), 0.0)
     with pytest.raises(RainError, match="camera"):
         api.build_streaks(scene)
-    assert streaks.VIEW_LAYER not in scene.view_layers
+    assert len(scene.view_layers) == 1 and scene.compositing_node_group is None
     assert RAIN_COLLECTION not in bpy.data.collections
     street(scene)
     scene.camera.data.type = "ORTHO"
@@ -129,7 +125,7 @@ def test_bad_input_changes_nothing(scene):
     scene.rain.drop_min_diameter = 7.0   # above drop_max_diameter (6)
     with pytest.raises(RainError, match="drop_min_diameter"):
         api.build_streaks(scene)
-    assert streaks.VIEW_LAYER not in scene.view_layers
+    assert scene.compositing_node_group is None and RAIN_COLLECTION not in bpy.data.collections
 
 
 # --- Which drops exist -------------------------------------------------------------------------
@@ -285,31 +281,34 @@ def test_conventional_mode_is_constant_white_light(scene, tmp_path):
     speed = np.linalg.norm(d["velocities"], axis=1)
     a = dr.time_coverage(d["diameters"], speed, streaks.exposure(scene))
     assert a.max() < 0.05  # what the physical method would have multiplied it by
-    # Rendered: every pixel of the layer is e * alpha with e = k E / 110 (premultiplied).
+    # Rendered: every pixel of the streak passes is e * alpha with e = k E / 110
+    # (premultiplied; overlapping streaks add, both sides alike)
     A = render_layer(scene, tmp_path / "conv.exr")
     e = 0.13 * 6000.0 / LUMINOUS_EFFICACY
     # the brightest pixel is close to the most opaque streak (not diluted by D / (v T) ~ 1%)
     assert A[..., 3].max() > 0.25 * d["opacity"].max()
-    assert A[..., 3].max() <= 1.0
     np.testing.assert_allclose(A[..., :3], e * A[..., 3:4] * np.ones(3), atol=2e-5)
 
 
 # --- Frames, renders ---------------------------------------------------------------------------
 
 def render_layer(scene, path, samples=4):
-    """Render only the streak view layer, uncomposited, to a float EXR; (h, w, 4) pixels."""
-    r = scene.render
+    """Render the picture layer and return its streak passes as (h, w, 4): RGB the light AOV
+    (alpha x emission of each streak a camera path reaches), A the alpha AOV."""
     scene.render.engine = "CYCLES"
     scene.cycles.samples = samples
     scene.cycles.device = "CPU"
-    scene.cycles.use_denoising = False          # the denoiser would mix in its own guesses
-    scene.render.film_transparent = True
-    r.use_compositing = False
-    for vl in scene.view_layers:
-        vl.use = vl.name == streaks.VIEW_LAYER
-    r.image_settings.file_format = "OPEN_EXR"
-    r.image_settings.color_depth = "32"
-    return render_exr(scene, path)
+    scene.cycles.use_denoising = False
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    path = pathlib.Path(path)
+    read = pass_outputs(scene, path.parent, [AOV_LIGHT, AOV_ALPHA])
+    render_exr(scene, path)
+    p = read()
+    scene.compositing_node_group.nodes.remove(scene.compositing_node_group.nodes["Test Passes"])
+    out = p[AOV_LIGHT].copy()
+    out[..., 3] = p[AOV_ALPHA][..., 0]
+    return out
 
 
 def test_handler_writes_the_frame_with_an_animated_camera(scene):
@@ -370,7 +369,7 @@ def test_rendered_streaks_hidden_behind_a_wall(scene, tmp_path):
     scene.collection.children.link(walls)
     scene.collection.objects.unlink(hi)
     walls.objects.link(hi)
-    # No new build_streaks: the render itself makes objects added since then holdouts.
+    # No new build_streaks: the streaks render in the layer the walls render in.
     d = api.streaks_for_frame(scene, scene.frame_current)
     cm = camera_model(scene)
     px, depth = cm.project(d["positions"])
@@ -378,7 +377,7 @@ def test_rendered_streaks_hidden_behind_a_wall(scene, tmp_path):
     hidden = render_layer(scene, tmp_path / "wall.exr")
     left, right = slice(0, 30), slice(34, 64)
     assert open_[:, left, 3].sum() > 0.5                      # there is rain behind the wall
-    assert np.all(hidden[:, left, 3] == 0.0)                  # holdout: alpha 0...
+    assert np.all(hidden[:, left, 3] == 0.0)                  # hidden: alpha 0...
     np.testing.assert_allclose(hidden[:, left, :3], 0.0, atol=1e-7)   # ... and no light
     np.testing.assert_allclose(hidden[:, right], open_[:, right], atol=1e-6)
     assert open_[:, right, 3].sum() > 0.5
@@ -508,10 +507,9 @@ def test_frames_3_4_alone_equal_1_to_4_in_other_processes(scene, tmp_path):
     scene.cycles.samples = 2
     scene.cycles.device = "CPU"
     scene.cycles.use_denoising = False
-    r.use_compositing = False
+    r.use_compositing = True
+    r.film_transparent = True         # the composite's alpha over the sky is the streaks'
     r.use_motion_blur = True          # motion steps visit subframes; streaks stay the frame's
-    for vl in scene.view_layers:
-        vl.use = vl.name == streaks.VIEW_LAYER
     r.image_settings.file_format = "OPEN_EXR"
     r.image_settings.color_depth = "32"
     blend = str(tmp_path / "det.blend")
@@ -553,34 +551,35 @@ def test_operators(scene):
     assert not bpy.ops.rain.build_streaks.poll()
 
 
-def test_composited_over_the_hazed_background(scene, tmp_path):
-    """Final picture = streak layer (premultiplied) + (1 - alpha) x the hazed picture without
-    streaks: the compositor's alpha-over of the streak view layer."""
+def test_composited_over_the_hazed_background(scene, tmp_path, monkeypatch):
+    """Final picture = streak passes (premultiplied) + (1 - alpha) x the hazed picture without
+    streaks. The picture without them is rendered with the same quads made invisible (alpha and
+    emission 0): a camera path crossing a streak draws its next random numbers as after any
+    transparent surface, so only with the quads in place are the two pictures' samples the same
+    (without them the pixels behind streaks differ by sampling noise, nowhere else)."""
     street(scene, res=(64, 48), lens=300.0, rate=100.0)
     scene.rain.drop_min_diameter = 1.0
     box(scene, "far", (-3, 20, 0), (3, 22, 5))
     api.setup_sky_world(scene)
     api.build_streaks(scene)
     r = scene.render
-    assert r.film_transparent                       # needed for the layer's holdout alpha
+    assert not r.film_transparent                   # the picture is rendered as the user has it
     scene.cycles.samples = 4
     scene.cycles.use_denoising = False
     r.engine = "CYCLES"
     r.image_settings.file_format = "OPEN_EXR"
     r.image_settings.color_depth = "32"
-
-    def render(path):
-        return render_exr(scene, path)
-
-    full = render(tmp_path / "full.exr")
     S = render_layer(scene, tmp_path / "layer.exr")
-    r.use_compositing = True
-    for vl in scene.view_layers:
-        vl.use = True
-    api.remove_streaks(scene)
-    bg = render(tmp_path / "bg.exr")
+    full = render_exr(scene, tmp_path / "full.exr")
+    monkeypatch.setattr(streaks, "update", lambda *a, **k: False)
+    me = streaks._object(scene).data
+    zero = np.zeros(len(me.polygons), np.float32)
+    for name in (streaks.ALPHA_ATTR, streaks.EMISSION_ATTR):
+        me.attributes[name].data.foreach_set("value", zero)
+    me.update_tag()
+    bg = render_exr(scene, tmp_path / "bg.exr")
     # a physical streak is a r D / w <= 0.033 x 0.5 opaque (D / (v T) <= 3.3% at 1/48 s);
-    # overlapping streaks add up (0.027 measured, no Russian roulette on transparent bounces)
+    # overlapping streaks add up (0.027 measured)
     assert S[..., 3].max() > 0.01
     pred = S[..., :3] + (1 - S[..., 3:4]) * bg[..., :3]
     np.testing.assert_allclose(full[..., :3], pred, rtol=1e-5, atol=1e-6)
@@ -602,12 +601,16 @@ def test_two_scenes_keep_their_own_layers(scene):
     ob2 = api.build_streaks(other)
     ob1 = streaks._object(scene)
     assert ob1 != ob2
-    assert set(other.objects.keys()) == {"ground2", "Cam2", ob2.name}
+    twins = [o for o in bpy.data.objects if o.get(keys.ROLE) == "streaks_viewport"]
+    tw2 = next(o for o in twins if o.parent == ob2)
+    assert len(twins) == 2 and tw2.data == ob2.data != ob1.data
+    assert set(other.objects.keys()) == {"ground2", "Cam2", ob2.name, tw2.name}
     assert ob1.name in scene.objects and ob2.name not in scene.objects
     assert "ground" not in other.objects
     api.remove_streaks(other)
     assert streaks._object(scene) == ob1 and ob1.name in scene.objects
     assert set(other.objects.keys()) == {"ground2", "Cam2"}
+    assert len(scene.objects) == 4              # ground, camera, ob1 and its twin
 
 
 def test_a_new_map_bake_refreshes_a_stale_rain_shadow(scene):
