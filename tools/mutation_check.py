@@ -160,6 +160,27 @@ MUTANTS: tuple[Mutant, ...] = (
            'bake = status["state"] != "fresh"',
            "bake = True",
            _in("tests/blender/test_batch.py", "test_default_keeps_a_fresh_map")),
+
+    # Issue 14: the streaks as passes of the picture layer.
+    Mutant("streak-airlight", "the haze gives the streaks' pixels the full airlight (its Alpha "
+           "from Render Layers, not (1 - a) alpha)",
+           "rain_addon/blender/streak_slot.py",
+           'L.new(ax, node.inputs["Alpha"])',
+           'L.new(rl.outputs["Alpha"], node.inputs["Alpha"])',
+           _in("tests/blender/test_streak_layer.py",
+               "test_cycles_composite_is_the_closed_form_with_the_denoiser_on")),
+    Mutant("streak-every-layer", "the rain renders in every view layer, not the picture's only",
+           "rain_addon/blender/streak_layer.py",
+           '_set(lc, "exclude", other != vl)',
+           '_set(lc, "exclude", False)',
+           _in("tests/blender/test_streak_layer.py",
+               "test_only_the_picture_layer_renders_the_streaks")),
+    Mutant("camera-sky", "camera rays see the attenuated sky even with the haze on",
+           "rain_addon/blender/world.py",
+           'lp.outputs["Is Camera Ray"]',
+           'lp.outputs["Is Shadow Ray"]',
+           _in("tests/blender/test_streak_layer.py",
+               "test_camera_rays_see_the_sky_as_the_hazed_render_shows_it")),
 )
 
 #: Seconds one mutant's tests may run before the mutant counts as an error.

@@ -2,7 +2,7 @@
 
 The preview is a mesh of small octahedra, one per lattice point, marked as the add-on's own
 (keys.OWNED), so it never occludes the sky, and hidden from renders. It has a collection of its
-own: the streak layer excludes RAIN_COLLECTION from the main view layer, which would hide it.
+own: the rain collection is enabled in the picture layer only, which would hide it elsewhere.
 Colour: E over the open sky's E at that height, through a dark-blue (sky blocked) to yellow
 (open sky) ramp, as a FLOAT_COLOR point attribute shown by its material and by Solid shading
 with Color: Attribute.

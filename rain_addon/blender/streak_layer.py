@@ -291,6 +291,13 @@ def attach(scene, ob, node, attrs: tuple[str, str]) -> None:
     streak_slot.add_slot(scene, scene.compositing_node_group, node)
 
 
+def _made_for(scene, datablocks) -> list:
+    """The streak objects and render material made for this very scene (their role and owner
+    are recorded together: no guess for data of the earlier design)."""
+    return [d for d in datablocks if d.get(keys.OWNED) and d.get(keys.OWNER) == scene
+            and d.get(keys.ROLE) in ("streaks_render", "streaks_viewport")]
+
+
 def detach(scene, ob) -> list[str]:
     """Undo attach (the streak object ``ob`` included, if this scene owns it); returns what
     was left, in words (an empty list when everything was put back)."""
@@ -303,12 +310,12 @@ def detach(scene, ob) -> list[str]:
              if c.get(keys.OWNED) and c.get(keys.ROLE) == "rain"]
     obs = {o for c in colls if owns(scene, c) for o in c.objects
            if o.get(keys.OWNED) and owns(scene, o)}
+    obs.update(_made_for(scene, bpy.data.objects))   # also out of the collection, or orphaned
     if ob is not None and owns(scene, ob):
         obs.add(ob)
     data = {o.data for o in obs if o.data is not None}
     mats = {s.material for o in obs for s in o.material_slots if s.material is not None}
-    mats.update(m for m in bpy.data.materials   # the render material of a deleted object
-                if m.get(keys.ROLE) == "streaks_render" and owns(scene, m))
+    mats.update(_made_for(scene, bpy.data.materials))  # a deleted object's render material
     for o in obs:
         bpy.data.objects.remove(o)
     for me in data:

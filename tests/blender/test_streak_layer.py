@@ -317,6 +317,32 @@ def test_camera_rays_see_the_sky_as_the_hazed_render_shows_it(scene, tmp_path):
     assert lit == pytest.approx(unlit, rel=1e-6)     # same samples, same light
 
 
+def test_eevee_camera_rays_see_the_airlight_and_the_light_is_unchanged(scene, tmp_path):
+    """EEVEE too: with the haze on the world gives the camera the airlight, while the light on
+    a white plane (the world's probe) stays the attenuated sky's."""
+    scene.render.engine = "BLENDER_EEVEE"
+    scene.eevee.taa_render_samples = 4
+    cycles(scene)
+    scene.render.engine = "BLENDER_EEVEE"
+    scene.rain.rain_rate = 25.0
+    cam = camera(scene, location=(0, 0, 3.0), rotation=(np.radians(91.0), 0, 0), lens=1000.0)
+    api.setup_sky_world(scene)
+    white = plane(scene, "white", (-50, -50), (50, 50), 0.0)
+    white.data.materials.append(bpy.data.materials.new("w"))
+    scene.render.use_compositing = False
+    cam.rotation_euler = (0, 0, 0)
+    unlit = render_exr(scene, tmp_path / "lit0.exr")[..., :3].mean()
+    node = api.build_haze(scene)
+    scene.render.use_compositing = False             # the raw picture, as the viewport has it
+    lit = render_exr(scene, tmp_path / "lit.exr")[..., :3].mean()
+    # 1e-4: EEVEE renders the same probe from the same world values (float16 buffers)
+    assert lit == pytest.approx(unlit, rel=1e-4)
+    cam.rotation_euler = (np.radians(91.0), 0, 0)
+    sky = render_exr(scene, tmp_path / "sky.exr")[..., :3]
+    # 2e-3: EEVEE's float16 colour buffers
+    np.testing.assert_allclose(sky, node.inputs["Airlight"].default_value, rtol=2e-3)
+
+
 # --- Removal through the records ---------------------------------------------------------------
 
 def _rain_setup(scene):

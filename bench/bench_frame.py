@@ -1,0 +1,233 @@
+"""What the rain adds to a frame's render time (issue 14: target <= 10%), and what the add-on's
+streak passes change in the pixels against the earlier design's streak view layer.
+
+    .venv/bin/python -m bench.bench_frame [--scene street|city] [--engine CYCLES|BLENDER_EEVEE]
+        [--res 640 360] [--samples 16] [--rounds 3] [--rate 25] [--out DIR]
+
+One process, one frame (frame 1), rendered interleaved --rounds times in the order
+A (no rain: the overcast sky world only), B (haze + the earlier streak layer, bench/legacy_layer.py)
+and C (haze + the add-on's streak passes); medians of the wall times and of the process CPU times
+(all render threads; steadier on a shared machine), and their ratios to A. The scene is the demo
+street or the box city (tests/blender/city.py; a camera down one of its streets), with the demo's
+render settings (Cycles CPU, no adaptive sampling, no denoiser, 4 bounces, BSDF-sampled world,
+shutter 1/1000 s, no motion blur) and a coarse ambient map (2 m, 64 directions: the light of the
+streaks does not change the render time). EEVEE: --samples is its TAA sample count.
+
+Pixels, from the last round: the composite C against B over the streak pixels (either design's
+streak alpha > 0), over those of them at occlusion edges (depth changes by more than 10% to a
+neighbour), and over all other pixels; the streak passes themselves (light, alpha) against the
+earlier layer's image; all as max and RMS, linear, and relative to the RMS of what the streaks
+add to the picture there (B - A). C's picture is sampled anew behind each streak (a camera path
+crossing a streak draws new random numbers), so its background there differs from B's by
+sampling noise: the noise floor is A rendered with another seed against A, over the same pixels.
+With --variants two more cases time the ways the earlier layer could have been made cheaper:
+L0, the streak layer with every user collection excluded instead of held out (only the streaks
+in it: occlusion would then need a depth test in the compositor), and L4, the earlier layer at 4
+samples (ViewLayer.samples). Nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="rain_bench_"))
+
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+
+import rain_addon  # noqa: E402
+from rain_addon import api  # noqa: E402
+from rain_addon.blender import compositor, streak_slot, streaks  # noqa: E402
+
+from . import legacy_layer  # noqa: E402
+
+
+def _street(scene):
+    from rain_addon.demo.street import build_street_scene
+    info = build_street_scene(scene)
+    return info["bounds"]
+
+
+def _city(scene):
+    from tests.blender.city import build_city
+    info = build_city(scene, seed=0, blocks=3)
+    cd = bpy.data.cameras.new("City Camera")
+    cd.lens, cd.clip_start = 35.0, 0.1
+    cam = bpy.data.objects.new("City Camera", cd)
+    scene.collection.objects.link(cam)
+    cam.location = (11.0, -30.0, 1.6)            # in the street x = 7..15, looking along +y
+    cam.rotation_euler = (np.radians(94.0), 0.0, np.radians(-8.0))
+    scene.camera = cam
+    return info["bounds"]
+
+
+def _settings(scene, a) -> None:
+    r = scene.render
+    r.engine = a.engine
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = a.samples
+    scene.cycles.use_adaptive_sampling = False
+    scene.cycles.use_denoising = False
+    scene.cycles.seed = 0
+    scene.cycles.max_bounces = 4
+    scene.eevee.taa_render_samples = a.samples
+    r.resolution_x, r.resolution_y = a.res
+    r.resolution_percentage = 100
+    r.use_motion_blur = False
+    r.motion_blur_shutter = 0.001 * r.fps / r.fps_base
+    r.image_settings.media_type = "IMAGE"
+    r.image_settings.file_format = "OPEN_EXR"
+    r.image_settings.color_depth = "32"
+    scene.rain.rain_rate = a.rate
+
+
+def build(a):
+    rain_addon.register()
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    bounds = (_street if a.scene == "street" else _city)(scene)
+    _settings(scene, a)
+    api.setup_sky_world(scene)
+    scene.world.cycles.sampling_method = "NONE"
+    scene.frame_set(1)
+    api.bake_ambient_map(scene, bounds=bounds, spacing=2.0, directions=64)
+    return scene
+
+
+def _load(path) -> np.ndarray:
+    im = bpy.data.images.load(path)
+    try:
+        px = np.empty(im.size[0] * im.size[1] * 4, np.float32)
+        im.pixels.foreach_get(px)
+        return px.reshape(im.size[1], im.size[0], 4)
+    finally:
+        bpy.data.images.remove(im)
+
+
+def _file_output(scene, out, prefix, sources):
+    """Write Render Layers outputs ``sources`` {item: (node, output name)} next to the frame."""
+    tree = scene.compositing_node_group
+    fo = tree.nodes.new("CompositorNodeOutputFile")
+    fo.directory, fo.file_name = out + "/", prefix
+    fo.format.media_type, fo.format.file_format, fo.format.color_depth = "IMAGE", "OPEN_EXR", "32"
+    for item, (node, name) in sources.items():
+        fo.file_output_items.new("RGBA", item)
+        tree.links.new(node.outputs[name], fo.inputs[item])
+
+
+def _render(scene, path) -> tuple[float, float]:
+    scene.render.filepath = path
+    t, c = time.perf_counter(), time.process_time()
+    bpy.ops.render.render(write_still=True)
+    return time.perf_counter() - t, time.process_time() - c
+
+
+def _case(scene, case: str, out: str, i: int, last: bool):
+    """Set the scene up for a case and render it; (wall s, CPU s)."""
+    api.remove_streaks(scene)                  # also converts the earlier layer away
+    api.remove_haze(scene)
+    assert len(scene.view_layers) == 1, "the earlier streak layer was left"
+    if case != "A":
+        api.build_haze(scene)
+        api.build_streaks(scene)
+        scene.frame_set(1)
+    tree = scene.compositing_node_group
+    rl = tree.nodes[compositor.haze_node(scene)["rlayers"]] if tree is not None else None
+    if case[0] in "BL":
+        srl = legacy_layer.build(scene)
+        if case == "B" and last:
+            _file_output(scene, out, "B_", {"streak": (srl, "Image"), "depth": (rl, "Depth")})
+        legacy_layer.variant(scene, case)
+    elif case == "C" and last:
+        _file_output(scene, out, "C_", {"light": (rl, streak_slot.AOV_LIGHT),
+                                        "alpha": (rl, streak_slot.AOV_ALPHA)})
+    if scene.render.engine != "CYCLES":   # EEVEE culls by the bounds (until the mesh's follow)
+        streaks._object(scene).data.update()
+    return _render(scene, os.path.join(out, f"{case}{i}.exr"))
+
+
+def _stats(d, mask) -> tuple[float, float]:
+    v = np.abs(d[mask])
+    return (float(v.max()), float(np.sqrt(np.mean(v ** 2)))) if v.size else (0.0, 0.0)
+
+
+def _edges(depth) -> np.ndarray:
+    z = np.log(np.maximum(depth, 1e-3))
+    e = np.zeros(z.shape, bool)
+    e[:, 1:] |= np.abs(np.diff(z, axis=1)) > np.log(1.1)
+    e[1:, :] |= np.abs(np.diff(z, axis=0)) > np.log(1.1)
+    e[:, :-1] |= e[:, 1:]
+    e[:-1, :] |= e[1:, :]
+    return e
+
+
+def pixels(out: str, i: int) -> dict:
+    """The last round's composites and passes compared (see the module's docstring)."""
+    A, B, C = (_load(os.path.join(out, f"{k}{i}.exr"))[..., :3] for k in "ABC")
+    A1 = _load(os.path.join(out, "A_seed1.exr"))[..., :3]
+    old = _load(os.path.join(out, "B_streak.exr"))
+    light = _load(os.path.join(out, "C_light.exr"))[..., :3]
+    alpha = _load(os.path.join(out, "C_alpha.exr"))[..., 0]
+    streak = (old[..., 3] > 0) | (alpha > 0)
+    edge = streak & _edges(_load(os.path.join(out, "B_depth.exr"))[..., 0])
+    size = float(np.sqrt(np.mean((B - A)[streak] ** 2))) if streak.any() else 0.0
+    return {"streak_px": int(streak.sum()), "edge_px": int(edge.sum()),
+            "streak_size_rms": size, "C-B streak": _stats(C - B, streak),
+            "C-B edge": _stats(C - B, edge), "C-B other": _stats(C - B, ~streak),
+            "light new-old": _stats(light - old[..., :3], streak),
+            "alpha new-old": _stats(alpha - old[..., 3], streak),
+            "noise floor": _stats(A1 - A, streak)}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scene", choices=("street", "city"), default="street")
+    ap.add_argument("--engine", default="CYCLES", choices=("CYCLES", "BLENDER_EEVEE"))
+    ap.add_argument("--res", type=int, nargs=2, default=(640, 360))
+    ap.add_argument("--samples", type=int, default=16)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--rate", type=float, default=25.0, help="rain rate, mm/h")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--variants", action="store_true",
+                    help="also time the earlier layer with the user's collections excluded "
+                    "(L0: only the streaks in it) and at 4 samples (L4)")
+    a = ap.parse_args(argv)
+    out = a.out or tempfile.mkdtemp(prefix="rain_bench_frame_")
+    os.makedirs(out, exist_ok=True)
+    scene = build(a)
+    cases = ("A", "B", "C") + (("L0", "L4") if a.variants else ())
+    times = {k: [] for k in cases}
+    for i in range(a.rounds):
+        for k in cases:
+            times[k].append(_case(scene, k, out, i, i == a.rounds - 1))
+        print(f"  round {i + 1}: " + ", ".join(
+            f"{k} {times[k][-1][0]:.2f} s (CPU {times[k][-1][1]:.2f} s)" for k in cases),
+            flush=True)
+    _case(scene, "A", out, 0, False)                       # the noise floor: another seed
+    scene.cycles.seed = 1
+    _render(scene, os.path.join(out, "A_seed1.exr"))
+    n = len(api.streaks_for_frame(scene, 1)["ids"])
+    print(f"{a.scene}, {a.engine} {a.res[0]}x{a.res[1]} {a.samples} samples, {a.rate} mm/h, "
+          f"{n} streaks in frame 1, {os.cpu_count()} CPUs, {a.rounds} rounds (medians):")
+    med = {k: np.median(np.array(v), axis=0) for k, v in times.items()}
+    for k, label in (("A", "no rain"), ("B", "earlier streak layer"), ("C", "streak passes"),
+                     ("L0", "layer, streaks only"), ("L4", "layer, 4 samples")):
+        if k not in med:
+            continue
+        print(f"  {k} {label:<22} wall {med[k][0]:7.2f} s ({med[k][0] / med['A'][0]:.3f})   "
+              f"CPU {med[k][1]:7.2f} s ({med[k][1] / med['A'][1]:.3f})")
+    p = pixels(out, a.rounds - 1)          # B and C of the last round
+    print(f"  pixels: {p.pop('streak_px')} streak pixels ({p.pop('edge_px')} at occlusion "
+          f"edges); RMS of what the streaks add there (B - A): {p['streak_size_rms']:.4g}")
+    size = p.pop("streak_size_rms") or 1.0
+    for k, (mx, rms) in p.items():
+        print(f"  {k:<14} max {mx:.4g}  RMS {rms:.4g}  (RMS / streaks' {rms / size:.3f})")
+    rain_addon.unregister()
+
+
+if __name__ == "__main__":
+    main(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else None)
