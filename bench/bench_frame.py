@@ -7,7 +7,11 @@ streak passes change in the pixels against the earlier design's streak view laye
 One process, one frame (frame 1), rendered interleaved --rounds times in the order
 A (no rain: the overcast sky world only), B (haze + the earlier streak layer, bench/legacy_layer.py)
 and C (haze + the add-on's streak passes); medians of the wall times and of the process CPU times
-(all render threads; steadier on a shared machine), and their ratios to A. The scene is the demo
+(all render threads; steadier on a shared machine), the least CPU time of each case, the median
+[range] of each round's CPU time over that round's A (neighbours in time share the load), the wall
+time of the sampling itself (render_stats) and of what follows it (compositing, saving), and
+their ratios to A. On a machine other processes load, --threads 1 keeps the CPU time closest to the
+work itself (no render thread waits for another one descheduled). The scene is the demo
 street or the box city (tests/blender/city.py; a camera down one of its streets), with the demo's
 render settings (Cycles CPU, no adaptive sampling, no denoiser, 4 bounces, BSDF-sampled world,
 shutter 1/1000 s, no motion blur) and a coarse ambient map (2 m, 64 directions: the light of the
@@ -77,6 +81,8 @@ def _settings(scene, a) -> None:
     scene.eevee.taa_render_samples = a.samples
     r.resolution_x, r.resolution_y = a.res
     r.resolution_percentage = 100
+    if a.threads:
+        r.threads_mode, r.threads = "FIXED", a.threads
     r.use_motion_blur = False
     r.motion_blur_shutter = 0.001 * r.fps / r.fps_base
     r.image_settings.media_type = "IMAGE"
@@ -119,11 +125,29 @@ def _file_output(scene, out, prefix, sources):
         tree.links.new(node.outputs[name], fo.inputs[item])
 
 
-def _render(scene, path) -> tuple[float, float]:
+_STATS: list = []
+
+
+def _on_stats(msg) -> None:
+    _STATS.append((time.perf_counter(), str(msg)))
+
+
+def _render(scene, path) -> tuple[float, ...]:
+    """Render a still: (wall s, CPU s, wall s of sampling, wall s after the last sample:
+    compositing and saving). The sampling is read from render_stats ('Sample 0/' to
+    'Finished', summed over the view layers)."""
     scene.render.filepath = path
+    _STATS.clear()
     t, c = time.perf_counter(), time.process_time()
     bpy.ops.render.render(write_still=True)
-    return time.perf_counter() - t, time.process_time() - c
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    sampling, start, last = 0.0, None, t
+    for ts, m in _STATS:
+        if "| Sample 0/" in m and start is None:
+            start = ts
+        elif m.endswith("| Finished") and start is not None:
+            sampling, start, last = sampling + ts - start, None, ts
+    return wall, cpu, sampling, t + wall - last
 
 
 def _case(scene, case: str, out: str, i: int, last: bool):
@@ -145,8 +169,8 @@ def _case(scene, case: str, out: str, i: int, last: bool):
     elif case == "C" and last:
         _file_output(scene, out, "C_", {"light": (rl, streak_slot.AOV_LIGHT),
                                         "alpha": (rl, streak_slot.AOV_ALPHA)})
-    if scene.render.engine != "CYCLES":   # EEVEE culls by the bounds (until the mesh's follow)
-        streaks._object(scene).data.update()
+    if scene.render.engine != "CYCLES" and case != "A":
+        streaks._object(scene).data.update()  # EEVEE culls by the bounds (until they follow)
     return _render(scene, os.path.join(out, f"{case}{i}.exr"))
 
 
@@ -192,6 +216,8 @@ def main(argv=None) -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--rate", type=float, default=25.0, help="rain rate, mm/h")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--threads", type=int, default=0,
+                    help="render threads (0: Blender's automatic count)")
     ap.add_argument("--variants", action="store_true",
                     help="also time the earlier layer with the user's collections excluded "
                     "(L0: only the streaks in it) and at 4 samples (L4)")
@@ -199,27 +225,35 @@ def main(argv=None) -> None:
     out = a.out or tempfile.mkdtemp(prefix="rain_bench_frame_")
     os.makedirs(out, exist_ok=True)
     scene = build(a)
+    bpy.app.handlers.render_stats.append(_on_stats)
     cases = ("A", "B", "C") + (("L0", "L4") if a.variants else ())
     times = {k: [] for k in cases}
     for i in range(a.rounds):
         for k in cases:
             times[k].append(_case(scene, k, out, i, i == a.rounds - 1))
         print(f"  round {i + 1}: " + ", ".join(
-            f"{k} {times[k][-1][0]:.2f} s (CPU {times[k][-1][1]:.2f} s)" for k in cases),
-            flush=True)
+            f"{k} {times[k][-1][0]:.2f} s (CPU {times[k][-1][1]:.2f} s, sampling "
+            f"{times[k][-1][2]:.2f} s)" for k in cases), flush=True)
     _case(scene, "A", out, 0, False)                       # the noise floor: another seed
     scene.cycles.seed = 1
     _render(scene, os.path.join(out, "A_seed1.exr"))
     n = len(api.streaks_for_frame(scene, 1)["ids"])
     print(f"{a.scene}, {a.engine} {a.res[0]}x{a.res[1]} {a.samples} samples, {a.rate} mm/h, "
-          f"{n} streaks in frame 1, {os.cpu_count()} CPUs, {a.rounds} rounds (medians):")
+          f"{n} streaks in frame 1, {os.cpu_count()} CPUs, render threads "
+          f"{a.threads or 'auto'}, {a.rounds} rounds (medians; best: the least CPU time), "
+          f"load average {os.getloadavg()[0]:.1f}:")
     med = {k: np.median(np.array(v), axis=0) for k, v in times.items()}
+    best = {k: np.min(np.array(v), axis=0) for k, v in times.items()}
+    per = {k: np.array(v)[:, 1] / np.array(times["A"])[:, 1] for k, v in times.items()}
     for k, label in (("A", "no rain"), ("B", "earlier streak layer"), ("C", "streak passes"),
                      ("L0", "layer, streaks only"), ("L4", "layer, 4 samples")):
         if k not in med:
             continue
         print(f"  {k} {label:<22} wall {med[k][0]:7.2f} s ({med[k][0] / med['A'][0]:.3f})   "
-              f"CPU {med[k][1]:7.2f} s ({med[k][1] / med['A'][1]:.3f})")
+              f"CPU {med[k][1]:7.2f} s ({med[k][1] / med['A'][1]:.3f})   best CPU "
+              f"{best[k][1]:7.2f} s ({best[k][1] / best['A'][1]:.3f})   CPU / A's in the same "
+              f"round {np.median(per[k]):.3f} [{per[k].min():.3f}-{per[k].max():.3f}]   sampling "
+              f"{med[k][2]:7.2f} s ({med[k][2] / med['A'][2]:.3f}), after it {med[k][3]:.2f} s")
     p = pixels(out, a.rounds - 1)          # B and C of the last round
     print(f"  pixels: {p.pop('streak_px')} streak pixels ({p.pop('edge_px')} at occlusion "
           f"edges); RMS of what the streaks add there (B - A): {p['streak_size_rms']:.4g}")

@@ -155,9 +155,10 @@ def _setup_objects(scene, ob, attrs) -> None:
         slot = ob.material_slots[0]
         slot.link = "OBJECT"
         old = slot.material
-        slot.material = _render_material(scene, src, attrs)
+        slot.material = mat = _render_material(scene, src, attrs)
         if old is not None and old != src and old.get(keys.OWNED) and old.users == 0:
             bpy.data.materials.remove(old)
+        mat.name = RENDER_MATERIAL          # the old one's name is free again
     ob.hide_viewport = True
     ob.hide_render = False
 

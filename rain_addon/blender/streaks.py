@@ -41,8 +41,8 @@ from . import rain_shadow_bake
 from .rain_shadow_bake import bake_shadow, load_shadow, shadow_for, shadow_status  # noqa: F401
 from .settings import params_from_scene
 from . import compositor, streak_layer, streak_slot
-from .streak_layer import (TRANSPARENT_BOUNCES, collection, find_collection,  # noqa: F401
-                           restore_render_flags, set_render_flags, set_streak_layer)
+from .streak_layer import (TRANSPARENT_BOUNCES, collection,  # noqa: F401
+                           restore_render_flags, set_render_flags)
 
 
 OBJECT_NAME = "Ambient Rain Streaks"

@@ -122,21 +122,28 @@ def _build(world) -> None:
     above = math("GREATER_THAN", z, 0.0)
     # ground + above * (sky - ground): exact sky above, exact ground below
     L_out = math("MULTIPLY_ADD", above, math("SUBTRACT", sky_L, gv.outputs[0]), gv.outputs[0])
-    # camera rays with the haze on: the airlight (what the compositor makes of the background)
+    bg = N.new("ShaderNodeBackground")
+    bg.inputs["Strength"].default_value = 1.0
+    L.new(L_out, bg.inputs["Color"])
+    # Camera rays with the haze on: the airlight (what the compositor makes of the background).
+    # A Mix Shader, so Cycles skips the sky for those rays and the airlight for all others, and
+    # folds the mix away while the switch is a constant 0 (no haze).
     cv = N.new("ShaderNodeValue")
     cv.name = cv.label = CAMERA_SKY_NODE
     ch = N.new("ShaderNodeValue")
     ch.name = ch.label = CAMERA_HAZE_NODE
     ch.outputs[0].default_value = 0.0
     lp = N.new("ShaderNodeLightPath")
-    L_out = math("MULTIPLY_ADD", math("MULTIPLY", lp.outputs["Is Camera Ray"], ch.outputs[0]),
-                 math("SUBTRACT", cv.outputs[0], L_out), L_out)
-    bg = N.new("ShaderNodeBackground")
-    bg.inputs["Strength"].default_value = 1.0
-    L.new(L_out, bg.inputs["Color"])
+    air = N.new("ShaderNodeBackground")
+    air.inputs["Strength"].default_value = 1.0
+    L.new(cv.outputs[0], air.inputs["Color"])
+    mix = N.new("ShaderNodeMixShader")
+    L.new(math("MULTIPLY", lp.outputs["Is Camera Ray"], ch.outputs[0]), mix.inputs["Fac"])
+    L.new(bg.outputs["Background"], mix.inputs[1])
+    L.new(air.outputs["Background"], mix.inputs[2])
     out = N.new("ShaderNodeOutputWorld")
-    L.new(bg.outputs["Background"], out.inputs["Surface"])
-    for i, n in enumerate((tc, sep, hv, gv, dv, cv, ch, lp, bg, out)):
+    L.new(mix.outputs["Shader"], out.inputs["Surface"])
+    for i, n in enumerate((tc, sep, hv, gv, dv, bg, cv, ch, lp, air, mix, out)):
         n.location = (-800 + 200 * i, 0)
     world[keys.SKY_VERSION] = WORLD_VERSION
 

@@ -203,6 +203,25 @@ def test_eevee_composite_is_the_closed_form_after_an_engine_switch(scene, tmp_pa
     ref, ok, _ = expected(scene, exact_overlap=True)
     # 2e-3: EEVEE's float16 colour buffers (11-bit mantissa)
     np.testing.assert_allclose(out[..., 0][ok], ref[ok], rtol=2e-3, atol=2e-3)
+    # And back to Cycles: the Transparent pass it does not render reads zero
+    scene.render.engine = "CYCLES"
+    out = render_exr(scene, tmp_path / "cycles.exr")
+    ref, ok, _ = expected(scene, exact_overlap=False)
+    np.testing.assert_allclose(out[..., 0][ok], ref[ok], rtol=2e-5, atol=2e-5)
+
+
+def test_an_engine_change_in_the_ui_links_the_transparent_pass(scene):
+    """The message-bus callback on the render engine (the UI's way; a render does it too)."""
+    wall_scene(scene)
+    api.build_streaks(scene)
+    sep = next(n for n in scene.compositing_node_group.nodes
+               if n.get(keys.ROLE) == "streak_coverage")
+    streaks._on_engine_change()
+    assert not sep.inputs[0].is_linked
+    scene.render.engine = "BLENDER_EEVEE"
+    streaks._on_engine_change()
+    assert sep.inputs[0].is_linked and sep.inputs[0].links[0].from_socket.name == "Transparent"
+    assert not streak_slot.ensure_transparent_link(scene)      # already linked: nothing to do
 
 
 def test_only_the_picture_layer_renders_the_streaks(scene):

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from rain_addon import api
-from rain_addon.blender import map_store, streaks
+from rain_addon.blender import map_store, streak_layer, streaks
 from rain_addon.blender.streak_slot import AOV_ALPHA, AOV_LIGHT
 from rain_addon.blender.camera import camera_model
 from rain_addon.blender import keys
@@ -98,6 +98,8 @@ def test_build_and_remove_restore_the_scene(scene):
     api.build_streaks(scene)
     assert sorted(o.name for o in bpy.data.objects if o.get(keys.OWNED)) == owned
     assert len(owned) == 2 and ob.name in owned
+    assert sorted(m.name for m in bpy.data.materials if m.get(keys.OWNED)) == sorted(
+        [streaks.MATERIAL_NAME, streak_layer.RENDER_MATERIAL])   # rebuilt, not piled up
     assert [vl.name for vl in scene.view_layers] == layers0
     api.remove_streaks(scene)
     assert [vl.name for vl in scene.view_layers] == layers0
