@@ -46,7 +46,7 @@ import numpy as np
 from ..physics import haze as hz
 from ..log import LOG
 from ..physics.errors import RainError
-from . import camera, handlers, haze_record, keys, map_store, settings, streak_slot
+from . import camera, handlers, haze_record, keys, map_store, settings, streak_slot, world
 from .nodes import math_node, role_node
 from .settings import params_from_scene
 from .sky_light import illuminance_at
@@ -272,6 +272,7 @@ def build_haze(scene):
         node = None
     if node is not None:
         _set_values(node, values)
+        world.link_camera_sky(scene, node)
         return node
     if keys.HAZE_STATE in scene:
         remove_haze(scene)  # a haze deleted by hand or in another tree: put that back first
@@ -315,6 +316,7 @@ def build_haze(scene):
     _set_values(node, values)
     if own:
         scene.compositing_node_group = tree
+    world.link_camera_sky(scene, node)
     return node
 
 
@@ -335,6 +337,7 @@ def remove_haze(scene) -> None:
         return
     tree = rec["tree"]                  # None: the user deleted the tree
     node = role_node(tree, "haze")
+    world.unlink_camera_sky(scene)      # while the drivers' tree is still the scene's
     problems, drop, layer = [], False, None
     if tree is not None:
         streak_slot.remove_slot(scene, tree)

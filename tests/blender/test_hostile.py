@@ -506,13 +506,14 @@ def test_second_remove_after_a_failed_one_does_not_pretend(scene, monkeypatch):
 
 
 def test_a_node_of_the_addon_left_without_its_record_is_named_each_time(scene):
-    """A node of the add-on whose record is gone (a removal that failed half-way, as the streak
-    slot's did with a renamed Render Layers node) is neither deleted blindly nor forgotten."""
+    """A node of the add-on that no removal step knows (its record gone, or a role of another
+    version of the add-on; the streak slot's nodes, the old design's "env_over" included, are
+    removed with the slot) is neither deleted blindly nor forgotten."""
     tree = _rain_scene(scene)
     _set_up(scene)
     stray = tree.nodes.new("ShaderNodeMix")
     stray.name = "Ambient Rain Background"
-    stray[keys.ROLE] = "env_over"
+    stray[keys.ROLE] = "sky_probe"
     msg = ("removing rain did not finish: haze: the add-on's node 'Ambient Rain Background' is "
            "left in 'User Compositor' without a record of what it changed: delete by hand")
     for _ in range(2):                            # the second Remove does not pretend either
