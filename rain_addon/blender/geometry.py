@@ -46,10 +46,12 @@ def is_own(ob) -> bool:
     return any(c.name == RAIN_COLLECTION for c in ob.users_collection)
 
 
-def scene_triangles(scene, depsgraph=None) -> tuple[np.ndarray, np.ndarray]:
+def scene_triangles(scene, depsgraph=None,
+                    casts_shadow: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """World-space vertices (V, 3) float64 and triangles (T, 3) int64 of every object that
     renders: modifiers, geometry nodes and collection instances evaluated; objects hidden for
-    rendering and the add-on's own rain objects left out."""
+    rendering and the add-on's own rain objects left out (with ``casts_shadow``, also objects
+    whose Shadow ray visibility is off)."""
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
     hidden = _render_hidden_objects(scene)
@@ -63,6 +65,8 @@ def scene_triangles(scene, depsgraph=None) -> tuple[np.ndarray, np.ndarray]:
         orig = ob.original
         src = inst.parent.original if inst.is_instance and inst.parent else orig
         if orig.hide_render or src.hide_render or src.name in hidden or is_own(orig):
+            continue
+        if casts_shadow and not getattr(orig, "visible_shadow", True):
             continue
         key = (ob.data.name if ob.data else ob.name, ob.name, inst.is_instance)
         if key not in local_cache:

@@ -21,3 +21,5 @@ MAP = "ambient_rain_map"
 STREAKS_OBJECT = "ambient_rain_streaks_object"
 RAINSHADOW = "ambient_rain_rainshadow"
 STREAKS_STATE = "ambient_rain_streaks_state"
+#: Light data: False when the light must not light the rain ("Lights Rain" off; absent: on).
+LIGHTS_RAIN = "ambient_rain_lights_rain"

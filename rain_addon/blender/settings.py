@@ -99,6 +99,8 @@ def _prop(s: table.Setting):
         return IntProperty(default=s.default, **kw)
     if s.kind == "bool":
         return BoolProperty(default=s.default, **kw)
+    if s.kind == "collection":
+        return PointerProperty(type=bpy.types.Collection, **kw)
     if s.kind == "enum":
         return EnumProperty(items=[(c.id, c.label, c.description) for c in s.choices],
                             default=s.default, **kw)

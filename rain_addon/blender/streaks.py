@@ -34,11 +34,12 @@ import numpy as np
 
 from ..log import LOG
 from ..physics import drops as drops_mod
+from ..physics.drop_lighting import strength_and_colour
 from ..physics.errors import RainError
 from ..physics.photometry import LUMINOUS_EFFICACY
 from ..physics.sky import open_sky_illuminance
 from . import camera as cam_mod
-from . import handlers, keys, map_store, settings
+from . import handlers, keys, light_visibility, map_store, settings
 from .bake_common import near_box, near_region_bounds
 from . import rain_shadow_bake
 from .rain_shadow_bake import bake_shadow, load_shadow, shadow_for, shadow_status  # noqa: F401
@@ -51,6 +52,8 @@ from .streak_layer import (HOLDOUT_COLLECTION, TRANSPARENT_BOUNCES, VIEW_LAYER, 
 OBJECT_NAME = "Ambient Rain Streaks"
 MATERIAL_NAME = "Ambient Rain Streaks"
 ALPHA_ATTR, EMISSION_ATTR = "rain_alpha", "rain_emission"
+#: FACE FLOAT_COLOR: the streak's colour (emission / its largest channel; white from the sky).
+COLOR_ATTR = "rain_color"
 MIN_CAPACITY = 1024
 
 #: Timings (s) of the last update, for the benchmark.
@@ -98,18 +101,24 @@ def _layer(scene, frame, depsgraph=None, cam=None) -> drops_mod.StreakLayer:
     cam = cam or cam_mod.camera_model(scene, depsgraph=depsgraph)
     sh = shadow_for(scene, p, cam, depsgraph)
     amap = map_store.load_map(scene) if p.method == "PHYSICAL" else None
+    lights, vis = (light_visibility.for_frame(scene, p, depsgraph) if p.method == "PHYSICAL"
+                   else ([], None))
     t1 = time.perf_counter()
     L = drops_mod.streak_layer(p, cam, frame_time(scene, frame), exposure(scene), shadow=sh,
                                sample_E=amap.sample if amap is not None else None,
-                               sky_E=_sky_sampler(p), timings=LAST_TIMINGS)
+                               sky_E=_sky_sampler(p), timings=LAST_TIMINGS, lights=lights,
+                               light_visibility=vis)
     LAST_TIMINGS.update(inputs=t1 - t0, layer=time.perf_counter() - t1)
     return L
 
 
 def streaks_for_frame(scene, frame) -> dict:
     """The drops of ``frame`` as numpy arrays: positions (N, 3) m at the frame's time (the middle
-    of the shutter), velocities (N, 3) m/s, diameters (N,) m, E_R (N,) lux, opacity (N,),
-    emission (N,) cd/m^2 (k E_R), widths (N,) m, ids (N,) uint64, bins (N,) size bins,
+    of the shutter), velocities (N, 3) m/s, diameters (N,) m, E_R (N,) lux (E_R_sky plus
+    the luminance of E_R_lights), E_R_sky (N,) lux (the map's part), E_R_lights (N, 3) lux
+    (the scene lights' part, RGB), I_lights (N, 3) cd/m^2 (the drops' radiance from the
+    lights), light_pairs (drop-light pairs lit), opacity (N,), emission (N, 3) cd/m^2 RGB
+    (k E_R_sky + I_lights / r), widths (N,) m, ids (N,) uint64, bins (N,) size bins,
     depth (N,) m, and time (s), exposure (s), count_total (resolvable drops before the drop
     budget; an unbiased float estimate when the budget thinned the field), budget_scale
     (count_total / N, the opacity factor) and light_source ('map', 'open sky' or 'constant').
@@ -157,6 +166,9 @@ def _material():
     L = nt.links
     L.new(a.outputs["Fac"], mix.inputs["Fac"])
     L.new(e.outputs["Fac"], em.inputs["Strength"])
+    c = nt.nodes.new("ShaderNodeAttribute")
+    c.attribute_type, c.attribute_name, c.location = "GEOMETRY", COLOR_ATTR, (-600, -400)
+    L.new(c.outputs["Color"], em.inputs["Color"])
     L.new(tr.outputs["BSDF"], mix.inputs[1])
     L.new(em.outputs["Emission"], mix.inputs[2])
     L.new(mix.outputs["Shader"], out.inputs["Surface"])
@@ -175,6 +187,8 @@ def _set_capacity(me, n_quads: int) -> None:
     for name in (ALPHA_ATTR, EMISSION_ATTR):
         if me.attributes.get(name) is None:
             me.attributes.new(name, "FLOAT", "FACE")
+    if me.attributes.get(COLOR_ATTR) is None:
+        me.attributes.new(COLOR_ATTR, "FLOAT_COLOR", "FACE")
     me[keys.OWNED] = True
 
 
@@ -219,10 +233,10 @@ def write_mesh(ob, L: drops_mod.StreakLayer, cam) -> None:
     buf = _BUFFERS.get(me.as_pointer())
     if buf is None or len(buf[1]) != cap:
         buf = [np.zeros((cap, 4, 3), np.float32), np.zeros(cap, np.float32),
-               np.zeros(cap, np.float32), cap]
+               np.zeros(cap, np.float32), cap, np.ones((cap, 4), np.float32)]
         _BUFFERS.clear()          # one streak mesh per scene; stale buffers are dropped
         _BUFFERS[me.as_pointer()] = buf
-    pos, alpha, emis, used = buf
+    pos, alpha, emis, used, color = buf
     drops_mod.streak_quads(cam, L.positions, L.velocities, L.diameters, L.widths,
                            L.exposure, origin, out=pos)
     t1 = time.perf_counter()
@@ -232,10 +246,12 @@ def write_mesh(ob, L: drops_mod.StreakLayer, cam) -> None:
         emis[n:used] = 0.0
     buf[3] = n
     alpha[:n] = L.opacity
-    np.multiply(L.emission, 1.0 / LUMINOUS_EFFICACY, out=emis[:n], casting="unsafe")
+    strength, color[:n, :3] = strength_and_colour(L.emission)
+    np.multiply(strength, 1.0 / LUMINOUS_EFFICACY, out=emis[:n], casting="unsafe")
     me.attributes["position"].data.foreach_set("vector", pos.ravel())
     me.attributes[ALPHA_ATTR].data.foreach_set("value", alpha)
     me.attributes[EMISSION_ATTR].data.foreach_set("value", emis)
+    me.attributes[COLOR_ATTR].data.foreach_set("color", color.ravel())
     me.update_tag()
     if tuple(ob.location) != tuple(origin):
         ob.location = tuple(float(v) for v in origin)

@@ -32,8 +32,10 @@ import time
 
 import numpy as np
 
+from . import drop_lighting
 from .camera import CameraModel
 from .drop_culling import _camera_frame, cells_in_view, expected_count, in_view  # noqa: F401
+from .lights import LUMA
 from .drop_physics import (BIN_DV, BIN_MAX_DD, N0, diameter_for_speed,  # noqa: F401
                            fall_speed, mean_fall_velocity, mp_density, mp_lambda,
                            sample_diameter, size_bins)
@@ -64,12 +66,16 @@ class StreakLayer:
     count_total: float        # drops before the budget (int; a float estimate when thinned)
     budget_scale: float       # count_total / N, or 1: the opacity factor of the budget
     # The light, filled in by streak_layer (None before):
-    E_R: np.ndarray | None = None        # (N,) lux, the illuminance lighting each drop
+    E_R: np.ndarray | None = None        # (N,) lux, E_R_sky + the luminance of E_R_lights
     widths: np.ndarray | None = None     # (N,) m
     opacity: np.ndarray | None = None    # (N,) material alpha, 0..1
-    emission: np.ndarray | None = None   # (N,) cd/m^2, k E_R
+    emission: np.ndarray | None = None   # (N, 3) cd/m^2 RGB: k E_R_sky + I_lights / r
     exposure: float | None = None        # s, the shutter time T
     light_source: str | None = None      # 'map', 'open sky' or 'constant'
+    E_R_sky: np.ndarray | None = None    # (N,) lux, the sky's part (the map)
+    E_R_lights: np.ndarray | None = None  # (N, 3) lux RGB, the scene lights' part
+    I_lights: np.ndarray | None = None   # (N, 3) cd/m^2 RGB, the drop's radiance from them
+    light_pairs: int = 0                 # drop-light pairs lit (not skipped)
 
     @classmethod
     def empty(cls, t: float = 0.0, lit: bool = False) -> "StreakLayer":
@@ -77,7 +83,8 @@ class StreakLayer:
         light = {}
         if lit:
             light = dict(E_R=np.zeros(0), widths=np.zeros(0), opacity=np.zeros(0),
-                         emission=np.zeros(0), exposure=0.0)
+                         emission=np.zeros((0, 3)), exposure=0.0, E_R_sky=np.zeros(0),
+                         E_R_lights=np.zeros((0, 3)), I_lights=np.zeros((0, 3)))
         return cls(positions=np.zeros((0, 3)), velocities=np.zeros((0, 3)),
                    diameters=np.zeros(0), ids=np.zeros(0, np.uint64),
                    bins=np.zeros(0, np.int32), depth=np.zeros(0), u_keep=np.zeros(0),
@@ -200,7 +207,8 @@ def _kept(idx, u, keep: float, shadow, X, b, budget: int | None):
 
 def streak_layer(p, cam: CameraModel, t: float, exposure: float, shadow=None,
                  sample_E=None, sky_E=None, bins: FieldBins | None = None,
-                 timings: dict | None = None) -> StreakLayer:
+                 timings: dict | None = None, lights=None,
+                 light_visibility=None) -> StreakLayer:
     """The drops of one instant with everything a renderer needs: field_drops' StreakLayer
     (with the settings' drop budget) with its light filled in.
 
@@ -209,6 +217,12 @@ def streak_layer(p, cam: CameraModel, t: float, exposure: float, shadow=None,
     of the frame's drops ('CENTER', the paper's single value), r = drop_reflectance.
     CONVENTIONAL (paper Fig. 5b): E_R = sky_illuminance everywhere, r = 0.5 and no time
     coverage (opacity = min(1, 0.5 (D / width) budget_scale)): the earlier method's bright lines.
+
+    ``lights`` (physics.lights.Light, PHYSICAL only) add their part per drop
+    (drop_lighting.drop_light, skipped under p.light_threshold; ``light_visibility(i, points)``
+    gives light i's visible fraction): a streak emits k E_R_sky + I_lights / r, so at its
+    alpha a r D / width it adds its sky light as the paper has it, and the light the drop
+    scatters from the lamps (the phase function times E) in full.
     """
     drops = field_drops(p, cam, t, exposure, shadow, bins, timings, budget=int(p.drop_budget))
     t1 = time.perf_counter()
@@ -216,12 +230,21 @@ def streak_layer(p, cam: CameraModel, t: float, exposure: float, shadow=None,
     P, D = drops.positions, drops.diameters
     speed = np.sqrt(np.einsum("ij,ij->i", drops.velocities, drops.velocities))
     E, r, source = _drop_light(p, P, D, sample_E, sky_E)
+    lit = drop_lighting.DropLight.none(len(D))
+    if lights and p.method == "PHYSICAL":
+        lit = drop_lighting.drop_light(lights, P, cam.position, E, float(p.light_threshold),
+                                       light_visibility)
+    emission = np.repeat((float(p.drop_k) * E)[:, None], 3, axis=1)
+    if r > 0.0 and lit.pairs:
+        emission += lit.I / r
     W = streak_width(cam, P, D, depth=drops.depth)
     layer = dataclasses.replace(
-        drops, E_R=E, widths=W, opacity=streak_opacity(D, speed, W, exposure, r, scale,
-                                                       coverage=p.method != "CONVENTIONAL"),
-        emission=float(p.drop_k) * E, count_total=total, budget_scale=scale,
-        exposure=float(exposure), light_source=source)
+        drops, E_R=E + lit.E @ LUMA if lit.pairs else E, widths=W,
+        opacity=streak_opacity(D, speed, W, exposure, r, scale,
+                               coverage=p.method != "CONVENTIONAL"),
+        emission=emission, count_total=total, budget_scale=scale,
+        exposure=float(exposure), light_source=source, E_R_sky=E, E_R_lights=lit.E,
+        I_lights=lit.I, light_pairs=lit.pairs)
     if timings is not None:
         timings.update(light=time.perf_counter() - t1)
     return layer

@@ -27,9 +27,11 @@ import numpy as np
 #: What may depend on a setting, in the order their hooks run: the baked map's staleness
 #: digest, the compositor haze, the world, the streak layer.
 DEPENDENCIES = ("map", "haze", "world", "streaks")
-KINDS = ("float", "int", "bool", "enum", "vector")
+#: "collection": a Blender Collection (a pointer; only for settings with param=False).
+KINDS = ("float", "int", "bool", "enum", "vector", "collection")
 #: Panel sections (blender/ui.py); "<section>.header" is the section's header row.
-SECTIONS = ("main", "sky", "rain", "haze", "haze.header", "streaks", "streaks.header", "map")
+SECTIONS = ("main", "sky", "rain", "haze", "haze.header", "streaks", "streaks.header", "map",
+            "lights", "lights.header")
 #: The range of an IntProperty (int32) where a setting gives no limit.
 INT32 = (-2**31, 2**31 - 1)
 
@@ -94,7 +96,7 @@ class Setting:
     @property
     def python_type(self):
         return {"float": float, "int": int, "bool": bool, "enum": str,
-                "vector": tuple[(float,) * max(self.size, 1)]}[self.kind]
+                "vector": tuple[(float,) * max(self.size, 1)], "collection": object}[self.kind]
 
 
 ALL = frozenset(DEPENDENCIES)
@@ -292,6 +294,31 @@ TABLE: tuple[Setting, ...] = (
                  "(paper Fig. 5b)")),
             depends=frozenset({"haze", "world", "streaks"}),
             panel=(Place("main", 30), Place("haze", 20), Place("streaks", 10))),
+    # The scene's own lights (physics/lights.py, physics/drop_lighting.py)
+    Setting("use_lights", "bool", True, "Scene Lights",
+            "Light the streaks with the scene's own lights too (street lamps, shop windows, "
+            "headlights): each drop by the lights it can see, in their colour, brightest where "
+            "the lamp shines through the rain toward the camera",
+            depends=frozenset({"streaks"}), panel=(Place("lights.header", 10),), param=False),
+    Setting("lights_from", "enum", "ALL", "Lights",
+            "Which lights light the rain (each light also has its own Lights Rain switch, in "
+            "the list below)",
+            choices=_choices(
+                ("ALL", "All Lights", "Every light that renders"),
+                ("COLLECTION", "Collection", "Only the lights in the chosen collection and its "
+                 "children")),
+            depends=frozenset({"streaks"}), panel=(Place("lights", 10),), param=False),
+    Setting("lights_collection", "collection", None, "Collection",
+            "The collection whose lights light the rain (none chosen: no light does)",
+            depends=frozenset({"streaks"}), panel=(Place("lights", 20),),
+            visible_if=("lights_from", ("COLLECTION",)), param=False),
+    # fraction of a drop's E_R that the skipped lights may add up to
+    Setting("light_threshold", "float", 0.01, "Skip Threshold",
+            "At each drop the faintest lights are left out (no shadow rays) while together "
+            "they stay below this fraction of the drop's light E_R: the error they can make. "
+            "0 keeps every light that reaches the drop",
+            min=0.0, max=1.0, soft_max=0.2, precision=3, bl_subtype="FACTOR",
+            depends=frozenset({"streaks"}), panel=(Place("lights", 30),)),
     Setting("use_haze", "bool", True, "Haze",
             "Add rain haze in the compositor: distant things fade into the sky light",
             depends=frozenset({"haze"}), panel=(Place("haze.header", 10),), param=False),
@@ -364,7 +391,10 @@ def check(s: Setting, v) -> str | None:
     Ints are not required to be integers here (RainParams takes 64.0 for 64, as before);
     the preset schema is stricter."""
     lo, hi = limits(s)
-    if s.kind == "enum":
+    if s.kind == "collection":
+        if v is not None and not hasattr(v, "all_objects"):
+            return f"{s.name} must be a collection or None, got {v!r}"
+    elif s.kind == "enum":
         if v not in s.choice_ids:
             return f"{s.name} must be one of {s.choice_ids}, got {v!r}"
     elif s.kind == "bool":

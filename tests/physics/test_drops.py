@@ -234,8 +234,8 @@ def test_budget_keeps_mean_contribution_and_is_coherent():
     assert cut.budget_scale == pytest.approx(cut.count_total / budget)
     # The summed light (opacity x emission) is kept to sampling accuracy (no opacity clips).
     assert cut.opacity.max() < 1.0
-    s_full = (full.opacity * full.emission).sum()
-    s_cut = (cut.opacity * cut.emission).sum()
+    s_full = (full.opacity[:, None] * full.emission).sum()      # emission is RGB (N, 3)
+    s_cut = (cut.opacity[:, None] * cut.emission).sum()
     rel = (np.std(full.opacity) / np.mean(full.opacity) / np.sqrt(budget)
            + np.sqrt((1 - keep) / keep / n))
     assert s_cut == pytest.approx(s_full, rel=4 * rel)
@@ -305,7 +305,7 @@ def test_light_modes():
     P = L.positions
     # Trilinear interpolation reproduces a linear field exactly.
     np.testing.assert_allclose(L.E_R, 5000 + 100 * P[:, 0] + 300 * P[:, 2], rtol=1e-9)
-    np.testing.assert_allclose(L.emission, 0.13 * L.E_R)
+    np.testing.assert_allclose(L.emission, 0.13 * L.E_R[:, None] * np.ones(3))  # white RGB
     assert L.light_source == "map"
     pc = RainParams(rain_rate=25.0, sky_illuminance=8000.0, streak_light="CENTER")
     C = dr.streak_layer(pc, c, 1.0, 0.02, sample_E=amap.sample)

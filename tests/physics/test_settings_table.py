@@ -103,7 +103,8 @@ def test_rain_params_fields_are_the_tables():
 def test_ui_only_settings_are_not_params():
     ui_only = {s.name for s in table.TABLE if not s.param}
     assert ui_only == {"map_bounds_mode", "map_bounds_min", "map_bounds_max", "map_padding",
-                       "use_haze", "use_streaks"}
+                       "use_haze", "use_streaks", "use_lights", "lights_from",
+                       "lights_collection"}
     assert not ui_only & {f.name for f in dataclasses.fields(RainParams)}
     assert not ui_only & set(pr.setting_keys())
 

@@ -1,0 +1,116 @@
+"""The scene's lights that light the rain: gathered from the evaluated scene as physics Lights.
+
+Which lights count: with Scene.rain.use_lights on, every light that renders (or, with
+lights_from = 'COLLECTION', those in lights_collection and its children), except those whose
+data has the "Lights Rain" switch off (the custom property keys.LIGHTS_RAIN set to False; no
+property means on). Lights in collection instances count like the instance's object. Each is
+read with its world transform (scale included), colour (times its blackbody colour when it uses
+a temperature), power times 2^exposure and shape (physics/lights.py has the units). A light's
+node tree, its diffuse/specular/volume factors and its custom distance are not read: the rain
+sees the light as Cycles' plain emitter (so a light whose factors are all 0 lights only the
+rain: the way to make an emissive mesh such as a lit shop window count, see docs/model.md).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import bpy
+import numpy as np
+
+from ..physics.errors import RainError
+from ..physics.lights import Light, blackbody_rgb
+from . import keys
+from .geometry import _render_hidden_objects
+
+
+def lights_rain(data) -> bool:
+    """The light data's "Lights Rain" switch (on unless set to False)."""
+    return bool(data.get(keys.LIGHTS_RAIN, True))
+
+
+def set_lights_rain(data, on: bool) -> None:
+    data[keys.LIGHTS_RAIN] = bool(on)
+
+
+def _allowed(scene):
+    """Names of the objects whose lights may count (None: all)."""
+    s = scene.rain
+    if s.lights_from != "COLLECTION":
+        return None
+    coll = s.lights_collection
+    return set() if coll is None else {o.name for o in coll.all_objects}
+
+
+def light_from_blender(name: str, data, matrix) -> Light:
+    """A physics Light from a Blender light datablock and its world matrix (4x4)."""
+    M = np.asarray(matrix, np.float64).reshape(4, 4)
+    color = np.asarray(data.color, np.float64)
+    if getattr(data, "use_temperature", False):
+        color = color * blackbody_rgb(float(data.temperature))
+    kind = data.type
+    kw = dict(name=name, kind=kind, position=tuple(M[:3, 3]), axes=tuple(M[:3, :3].ravel()),
+              color=tuple(float(c) for c in color),
+              power=float(data.energy) * 2.0 ** float(getattr(data, "exposure", 0.0)),
+              normalize=bool(getattr(data, "normalize", True)),
+              cast_shadow=bool(data.use_shadow))
+    if kind in ("POINT", "SPOT"):
+        kw.update(radius=float(data.shadow_soft_size),
+                  soft_falloff=bool(getattr(data, "use_soft_falloff", True)))
+    if kind == "SPOT":
+        kw.update(spot_size=float(data.spot_size), spot_blend=float(data.spot_blend))
+    elif kind == "AREA":
+        kw.update(shape=data.shape, size=float(data.size), size_y=float(data.size_y),
+                  spread=float(data.spread))
+    elif kind == "SUN":
+        kw.update(angle=float(data.angle))
+    elif kind not in ("POINT",):
+        raise RainError(f"light '{name}': unknown light type {kind!r}")
+    return Light(**kw)
+
+
+def scene_lights(scene, depsgraph=None) -> list[Light]:
+    """The lights that light the rain in the evaluated scene, sorted by name (RainError naming
+    the light when one has a NaN or negative power, colour or size)."""
+    if not scene.rain.use_lights:
+        return []
+    if depsgraph is None:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+    hidden = _render_hidden_objects(scene)
+    allowed = _allowed(scene)
+    out = []
+    for inst in depsgraph.object_instances:
+        ob = inst.object
+        if ob.type != "LIGHT" or ob.data is None:
+            continue
+        orig = ob.original
+        src = inst.parent.original if inst.is_instance and inst.parent else orig
+        if orig.hide_render or src.hide_render or src.name in hidden:
+            continue
+        if allowed is not None and src.name not in allowed and orig.name not in allowed:
+            continue
+        if not lights_rain(ob.data.original):
+            continue
+        name = orig.name if not inst.is_instance else f"{src.name}/{orig.name}"
+        out.append(light_from_blender(name, ob.data, inst.matrix_world))
+    out.sort(key=lambda lt: (lt.name, lt.position))
+    return out
+
+
+def light_digest(light: Light) -> str:
+    """A hash of everything about a light that its visibility depends on."""
+    vals = (light.kind, light.position, light.axes, light.radius, light.shape, light.size,
+            light.size_y, light.spread, light.angle, light.cast_shadow)
+    return hashlib.sha1(repr(tuple(round(v, 9) if isinstance(v, float) else v
+                                   for v in _flat(vals))).encode()).hexdigest()[:16]
+
+
+def _flat(vals):
+    for v in vals:
+        if isinstance(v, tuple):
+            yield from (float(x) for x in v)
+        elif isinstance(v, float) and not math.isfinite(v):
+            yield repr(v)
+        else:
+            yield v

@@ -1,0 +1,110 @@
+"""The light a drop gets from the scene's lights, and how bright that makes it (pure numpy).
+
+For drops at P (N, 3) seen from a camera at C, and lights i (physics/lights.py):
+
+    E_lights = sum_i V_i E_i c_i                      (N, 3) lux, per colour channel
+    I_lights = sum_i V_i E_i c_i p(Theta_i)           (N, 3) cd/m^2, the drop's radiance
+
+E_i is the light's unoccluded illuminance at the drop (lights.illuminance times
+LUMINOUS_EFFICACY: the world's and the map's lux scale), c_i its linear colour, V_i in [0, 1]
+the visible fraction (shadow rays, from the caller's ``visibility``), and p the water sphere's
+phase function (drop_phase.py) at the scattering angle Theta_i between the light's direction of
+travel and the direction from the drop to the camera.
+
+Skipping: at each drop the lights whose unoccluded shares are smallest are left out while their
+sum stays within ``threshold`` x E_R, E_R being the drop's sky illuminance plus every light's
+unoccluded share (luminances, Rec.709 Y). So the lights skipped at a drop change its E_R by at
+most that fraction: the same kind of bound as the map's tolerance, a fraction of the light the
+drop is lit by. A light that adds nothing (zero power, outside its cone, behind an area light)
+is always skipped, and no shadow ray is cast for a skipped pair.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .drop_phase import phase
+from .lights import LUMA, Light, illuminance
+from .photometry import LUMINOUS_EFFICACY
+
+
+@dataclasses.dataclass
+class DropLight:
+    """The lights' part of the streak light of N drops."""
+
+    E: np.ndarray         # (N, 3) lux per channel
+    I: np.ndarray         # (N, 3) cd/m^2 per channel, the drops' radiance toward the camera
+    pairs: int = 0        # drop-light pairs that reached the visibility test
+    skipped: int = 0      # pairs left out by the threshold (or adding nothing)
+
+    @classmethod
+    def none(cls, n: int) -> "DropLight":
+        return cls(E=np.zeros((n, 3)), I=np.zeros((n, 3)))
+
+
+def unoccluded(lights, P: np.ndarray):
+    """(E (N, L) lux of white light, w (L, N, 3) unit directions toward each light) at P."""
+    E = np.zeros((len(P), len(lights)))
+    W = np.zeros((len(lights), len(P), 3))
+    for i, light in enumerate(lights):
+        e, W[i] = illuminance(light, P)
+        E[:, i] = LUMINOUS_EFFICACY * e
+    return E, W
+
+
+def skipped(E: np.ndarray, E_sky: np.ndarray, threshold: float) -> np.ndarray:
+    """(N, L) True where a light is left out at a drop: its share E (N, L) (luminance, lux) is
+    among the smallest whose running sum stays within threshold x (E_sky + sum of E), and
+    wherever a share is 0."""
+    if E.shape[1] == 0:
+        return np.zeros(E.shape, bool)
+    total = np.asarray(E_sky, np.float64).reshape(-1) + E.sum(axis=1)
+    order = np.argsort(E, axis=1, kind="stable")
+    run = np.cumsum(np.take_along_axis(E, order, axis=1), axis=1)
+    out = np.empty(E.shape, bool)
+    np.put_along_axis(out, order, run <= float(threshold) * total[:, None], axis=1)
+    return out | (E <= 0.0)
+
+
+def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
+               visibility=None) -> DropLight:
+    """The lights' part of the light of drops at P (N, 3) seen from camera_position, with the
+    drops' sky illuminance E_sky (N,) lux for the skipping rule. ``visibility(i, points)`` ->
+    (n,) visible fractions of light i at those points (None: nothing blocks)."""
+    P = np.asarray(P, np.float64).reshape(-1, 3)
+    n = len(P)
+    if n == 0 or not lights:
+        return DropLight.none(n)
+    E, W = unoccluded(lights, P)
+    luma = np.array([float(LUMA @ np.asarray(lt.color, np.float64)) for lt in lights])
+    skip = skipped(E * luma, E_sky, threshold)
+    view = np.asarray(camera_position, np.float64) - P
+    view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
+    out = DropLight.none(n)
+    pairs = 0
+    for i, light in enumerate(lights):
+        keep = np.nonzero(~skip[:, i])[0]
+        if len(keep) == 0:
+            continue
+        pairs += len(keep)
+        e = E[keep, i]
+        if visibility is not None:
+            e = e * np.asarray(visibility(i, P[keep]), np.float64)
+        rgb = e[:, None] * np.asarray(light.color, np.float64)[None, :]
+        # The light travels along -w; Theta is its angle to the way out, toward the camera.
+        cos_theta = -np.einsum("ij,ij->i", W[i][keep], view[keep])
+        out.E[keep] += rgb
+        out.I[keep] += rgb * phase(cos_theta)[:, None]
+    out.pairs, out.skipped = pairs, int(skip.sum())
+    return out
+
+
+def strength_and_colour(emission) -> tuple[np.ndarray, np.ndarray]:
+    """Emission (N, 3) as its largest channel (N,) times a colour (N, 3) with that channel 1:
+    exactly white (1, 1, 1) where the channels are equal (a streak lit by the sky alone)."""
+    E = np.asarray(emission, np.float64).reshape(-1, 3)
+    m = E.max(axis=1)
+    rgb = np.where(m[:, None] > 0, E / np.where(m > 0, m, 1.0)[:, None], 1.0)
+    return m, rgb

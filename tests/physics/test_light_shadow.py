@@ -1,0 +1,158 @@
+"""Shadow rays toward lights with a size, the visibility lattice that spares them, and the
+per-drop sum of the lights (skip threshold, colour, phase), against closed-form occluders."""
+
+import math
+
+import numpy as np
+import pytest
+
+from rain_addon.physics import drop_lighting as dl
+from rain_addon.physics import light_rays, light_shadow
+from rain_addon.physics import lights as lt
+from rain_addon.physics.drop_phase import phase
+from rain_addon.physics.photometry import LUMINOUS_EFFICACY
+
+EYE = tuple(np.eye(3).ravel())
+
+
+def plane_blocker(x0):
+    """Segments crossing the half-plane x < x0 of the plane z = 1 (a roof edge along y)."""
+    calls = []
+
+    def blocked(O, D, L):
+        calls.append(len(O))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (1.0 - O[:, 2]) / D[:, 2]
+            x = O[:, 0] + t * D[:, 0]
+        return (t > 0) & (t < L) & (x < x0)
+    blocked.calls = calls
+    return blocked
+
+
+def disk_segment_fraction(c):
+    """Share of a unit disk's area beyond the chord at signed distance c from its centre."""
+    c = np.clip(c, -1.0, 1.0)
+    return (np.arccos(c) - c * np.sqrt(1 - c * c)) / math.pi
+
+
+def test_penumbra_fraction_of_a_spherical_light_behind_an_edge():
+    # A radius-r light 2 m above an edge at height 1: from a point 1 m below the edge the
+    # edge cuts the facing disk along a chord, the lit share the disk segment on x > x0' (the
+    # edge projected onto the light through the point). FULL_RAYS keeps it within 2% of the
+    # light's value (the sunflower's p99 half-plane error at 128 points is 1.9%).
+    r = 0.3
+    L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0, radius=r)
+    blocked = plane_blocker(0.0)
+    xs = np.linspace(-0.25, 0.25, 11)
+    P = np.c_[xs, np.zeros_like(xs), np.zeros_like(xs)]
+    V = light_shadow.exact(L, P, blocked)
+    # The edge x = 0 at z = 1 seen from (x, 0, 0) projects to x' = x + (0 - x) * 3 at z = 3.
+    xp = -2.0 * xs
+    want = disk_segment_fraction(xp / r)        # visible: the part of the disk at x > x'
+    assert np.max(np.abs(V - want)) < 0.02
+
+
+def test_point_like_lights_take_one_ray_and_share_of_weights_is_one():
+    L = lt.Light("L", "SPOT", (0.0, 0.0, 3.0), EYE, power=100.0, spot_size=2.0)
+    dirs, length, w = light_rays.shadow_rays(L, np.zeros((4, 3)), 128)
+    assert dirs.shape == (4, 1, 3) and np.allclose(length, 3.0) and np.all(w == 1)
+    A = lt.Light("A", "AREA", (0.0, 0.0, 2.0), EYE, power=100.0, shape="DISK", size=1.0)
+    dirs, length, w = light_rays.shadow_rays(A, np.array([[0.3, 0.0, 0.0]]), 128)
+    assert dirs.shape == (1, 128, 3) and np.all(w > 0)
+    assert np.allclose(np.linalg.norm(dirs, axis=2), 1.0)
+    S = lt.Light("S", "SUN", (0, 0, 0), EYE, power=3.0, angle=math.radians(10.0))
+    dirs, length, w = light_rays.shadow_rays(S, np.zeros((2, 3)), 64)
+    assert np.all(np.isinf(length))
+    assert np.all(dirs[..., 2] >= math.cos(math.radians(5.0)) - 1e-12)   # inside its disk
+
+
+def test_area_light_half_hidden_gives_the_half_polygons_share():
+    # A 1 x 1 m light at z = 2 over a point at the origin, its x < 0.1 half hidden by an
+    # edge at z = 1, x < 0.05 (projects to x < 0.1 on the light): the visible share is
+    # Lambert's formula for the strip x > 0.1 over the whole square's.
+    A = lt.Light("A", "AREA", (0.0, 0.0, 2.0), EYE, power=100.0, shape="SQUARE", size=1.0)
+    P = np.zeros((1, 3))
+    strip = np.array([[0.1, -0.5, 2.0], [0.5, -0.5, 2.0], [0.5, 0.5, 2.0], [0.1, 0.5, 2.0]])
+    Jf = lt.polygon_vector_irradiance(lt.outline(A), P)
+    Js = lt.polygon_vector_irradiance(strip, P)
+    w = Jf[0] / np.linalg.norm(Jf[0])
+    V = light_shadow.exact(A, P, plane_blocker(0.05))
+    assert V[0] == pytest.approx(abs(float(Js[0] @ w / (Jf[0] @ w))), abs=0.02)
+
+
+def test_lattice_answers_as_the_rays_do_with_fewer_rays():
+    L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0)
+    rng = np.random.default_rng(3)
+    P = rng.uniform([-3, -3, 0], [3, 3, 0.95], (2000, 3))
+    blocked = plane_blocker(0.0)
+    want = light_shadow.exact(L, P, blocked)
+    sh = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
+    np.testing.assert_array_equal(sh(P), want)
+    # Only drops in cells the shadow's edge cuts were cast; the rest read the lattice.
+    assert sh.counts["exact"] < 0.3 * len(P) and sh.counts["known"] + sh.counts["exact"] == 2000
+    # In another order, with another history, the same answers (nodes are world-fixed).
+    sh2 = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
+    sh2(P[1000:] + 2.0)
+    np.testing.assert_array_equal(sh2(P[::-1])[::-1], want)
+
+
+def test_no_shadow_rays_for_a_light_that_casts_none():
+    L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0, cast_shadow=False)
+    b = plane_blocker(0.0)
+    assert np.all(light_shadow.LightShadow(L, 0.5, b)(np.zeros((5, 3))) == 1.0)
+    assert b.calls == []
+
+
+def test_light_inside_geometry_is_dark():
+    # Every segment toward the light is blocked (a closed box around it).
+    L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0, radius=0.1)
+    sh = light_shadow.LightShadow(L, 0.5, lambda O, D, Ln: np.ones(len(O), bool))
+    assert np.all(sh(np.random.default_rng(0).uniform(-2, 2, (50, 3))) == 0.0)
+
+
+# --- The per-drop sum --------------------------------------------------------------------------
+
+def test_skipping_bounds_the_error_by_the_threshold():
+    rng = np.random.default_rng(5)
+    E = rng.exponential(100.0, (500, 6)) * (rng.uniform(size=(500, 6)) < 0.7)
+    sky = rng.uniform(0, 50, 500)
+    for thr in (0.0, 0.01, 0.1):
+        skip = dl.skipped(E, sky, thr)
+        lost = (E * skip).sum(axis=1)
+        assert np.all(lost <= thr * (sky + E.sum(axis=1)) + 1e-12)
+        assert np.all(skip[E == 0])
+        # Only the smallest shares go: any kept light is at least as large as any skipped one.
+        kept_min = np.where(~skip & (E > 0), E, np.inf).min(axis=1)
+        skip_max = np.where(skip & (E > 0), E, -np.inf).max(axis=1)
+        assert np.all(skip_max <= kept_min)
+    assert not dl.skipped(E, sky, 0.0)[E > 0].any()
+
+
+def test_drop_light_colour_phase_and_visibility():
+    red = lt.Light("R", "POINT", (0.0, 10.0, 0.0), EYE, power=1000.0, color=(1.0, 0.5, 0.0))
+    P = np.array([[0.0, 9.0, 0.0], [0.0, 11.0, 0.0]])
+    cam = np.array([0.0, 0.0, 0.0])
+    out = dl.drop_light([red], P, cam, np.zeros(2), 0.0)
+    E = LUMINOUS_EFFICACY * 1000.0 / (4 * math.pi) * np.array([1.0, 0.5, 0.0])
+    np.testing.assert_allclose(out.E, [E, E])
+    # The first drop is backlit: the lamp beyond it shines straight through it into the
+    # camera (Theta = 0). The second has the lamp between it and the camera: its light must
+    # turn back (Theta = 180).
+    np.testing.assert_allclose(out.I[0], E * phase(1.0))
+    np.testing.assert_allclose(out.I[1], E * phase(-1.0))
+    assert out.I[0, 0] > 100 * out.I[1, 0]
+    half = dl.drop_light([red], P, cam, np.zeros(2), 0.0, visibility=lambda i, Q: 0.5)
+    np.testing.assert_allclose(half.E, 0.5 * out.E)
+
+
+def test_skipped_lights_cast_nothing():
+    a = lt.Light("A", "POINT", (0.0, 0.0, 2.0), EYE, power=1000.0)
+    faint = lt.Light("B", "POINT", (50.0, 0.0, 2.0), EYE, power=1.0)
+    seen = []
+
+    def vis(i, Q):
+        seen.append(i)
+        return np.ones(len(Q))
+    out = dl.drop_light([a, faint], np.zeros((3, 3)), np.array([0, -5.0, 0]), np.zeros(3),
+                        0.01, visibility=vis)
+    assert seen == [0] and out.skipped == 3 and out.pairs == 3

@@ -1,0 +1,247 @@
+"""The scene lights' illuminance at a drop (physics/lights.py) against closed forms, and the
+hard cases of issue 15: a drop at the light, zero-size and huge area lights, 0 and 180 degree
+cones, zero and NaN power."""
+
+import math
+
+import numpy as np
+import pytest
+
+from rain_addon.physics import lights as lt
+from rain_addon.physics.errors import RainError
+
+EYE = tuple(np.eye(3).ravel())
+
+
+def light(kind="POINT", position=(0.0, 0.0, 0.0), axes=EYE, **kw):
+    return lt.Light(name="L", kind=kind, position=position, axes=axes, **kw)
+
+
+def E_at(L, *points):
+    return lt.illuminance(L, np.array(points, float))
+
+
+def rot_x(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+# --- Point and spot lights ----------------------------------------------------------------------
+
+def test_point_light_inverse_square_and_direction():
+    L = light(power=1000.0)
+    P = np.array([[2.0, 0, 0], [0, -3.0, 4.0], [0.1, 0.2, -0.3]])
+    E, w = lt.illuminance(L, P)
+    d = np.linalg.norm(P, axis=1)
+    np.testing.assert_allclose(E, 1000.0 / (4 * math.pi * d ** 2), rtol=1e-12)
+    np.testing.assert_allclose(w, -P / d[:, None], rtol=1e-12)
+
+
+def test_point_light_radius_soft_hard_and_unnormalized():
+    d, r = 0.6, 0.5
+    soft = light(power=1000.0, radius=r)
+    hard = light(power=1000.0, radius=r, soft_falloff=False)
+    raw = light(power=1000.0, radius=r, normalize=False)
+    I = 1000.0 / (4 * math.pi)
+    # Soft falloff: a disk of radius r facing the point, on axis L pi r^2 / (r^2 + d^2).
+    assert E_at(soft, (0, 0, d))[0][0] == pytest.approx(I / (d * d + r * r), rel=1e-12)
+    # A Lambertian sphere acts as a point from outside it, and inside it E = pi L = I / r^2.
+    assert E_at(hard, (0, 0, d))[0][0] == pytest.approx(I / d ** 2, rel=1e-12)
+    assert E_at(hard, (0, 0, 0.2))[0][0] == pytest.approx(I / r ** 2, rel=1e-12)
+    # Normalize off: radiance P / pi over the disk pi r^2, intensity P r^2.
+    assert E_at(raw, (0, 0, d))[0][0] == pytest.approx(1000.0 * r * r / (d * d + r * r))
+
+
+def test_drop_at_the_light_is_finite():
+    for L in (light(power=1000.0), light(power=1000.0, radius=0.2),
+              light("SPOT", power=1000.0, spot_size=1.0)):
+        E, w = E_at(L, (0.0, 0.0, 0.0))
+        assert np.all(np.isfinite(E)) and np.all(np.isfinite(w))
+        assert abs(np.linalg.norm(w[0]) - 1.0) < 1e-12
+    # Radius 0: held MIN_DISTANCE away, I / MIN_DISTANCE^2.
+    assert E_at(light(power=1000.0), (0, 0, 0))[0][0] == pytest.approx(
+        1000.0 / (4 * math.pi) / lt.MIN_DISTANCE ** 2)
+
+
+def test_spot_cone_blend_and_extreme_cones():
+    half = math.radians(30.0)
+    S = light("SPOT", power=1000.0, spot_size=2 * half, spot_blend=0.5)
+    I = 1000.0 / (4 * math.pi)
+    cos_half = math.cos(half)
+    width = (1 - cos_half) * 0.5
+    # Half way up the blend band, smoothstep(0.5) = 0.5; on the axis 1; outside the cone 0.
+    for cos_phi, att in ((cos_half + 0.5 * width, 0.5), (1.0, 1.0), (cos_half - 0.01, 0.0),
+                         (cos_half + 0.25 * width, 0.25 ** 2 * (3 - 0.5))):
+        phi = math.acos(cos_phi)
+        P = (2.0 * math.sin(phi), 0.0, -2.0 * math.cos(phi))       # the spot looks down -z
+        assert E_at(S, P)[0][0] == pytest.approx(I / 4.0 * att, rel=1e-9, abs=1e-12)
+    hard = light("SPOT", power=1000.0, spot_size=2 * half, spot_blend=0.0)
+    assert E_at(hard, (0.0, 0.0, -2.0))[0][0] == pytest.approx(I / 4.0)
+    assert E_at(hard, (2.0 * math.tan(half + 0.01), 0.0, -2.0))[0][0] == 0.0
+    zero = light("SPOT", power=1000.0, spot_size=0.0)
+    assert not zero.emits and E_at(zero, (0, 0, -2.0))[0][0] == 0.0
+    full = light("SPOT", power=1000.0, spot_size=math.pi, spot_blend=0.0)
+    E = E_at(full, (1.0, 0.0, -0.01), (1.0, 0.0, 0.01))[0]
+    assert E[0] == pytest.approx(I / (1 + 1e-4)) and E[1] == 0.0     # a hemisphere
+
+
+def test_spot_non_uniform_scale_widens_the_cone_along_the_scaled_axis():
+    half = math.radians(20.0)
+    S = light("SPOT", axes=tuple(np.diag([2.0, 1.0, 1.0]).ravel()), power=1000.0,
+              spot_size=2 * half, spot_blend=0.0)
+    # In the light's frame the ray (x / 2, y, z): the edge along x is at tan = 2 tan(half).
+    t = 2 * math.tan(half)
+    E = E_at(S, (0.99 * t, 0, -1.0), (1.01 * t, 0, -1.0), (0, 1.01 * math.tan(half), -1.0))[0]
+    assert E[0] > 0 and E[1] == 0 and E[2] == 0
+
+
+# --- Area lights ---------------------------------------------------------------------------------
+
+def area(shape="SQUARE", size=1.0, size_y=1.0, power=100.0, z=1.0, **kw):
+    # At height z, shining down (-z) onto the origin.
+    return light("AREA", position=(0.0, 0.0, z), power=power, shape=shape, size=size,
+                 size_y=size_y, **kw)
+
+
+@pytest.mark.parametrize("d", [1e-3, 0.05, 0.5, 2.0, 30.0])
+def test_disk_on_axis_closed_form(d):
+    r = 0.5
+    A = area("DISK", size=2 * r, z=d)
+    L = 100.0 / (math.pi * math.pi * r * r)
+    # E = L pi r^2 / (r^2 + d^2); the area-preserving polygon and the far field stay within
+    # 0.1% (the far field's own error is below (1 / FAR_FIELD)^2 = 0.25%).
+    assert E_at(A, (0, 0, 0))[0][0] == pytest.approx(L * math.pi * r * r / (r * r + d * d),
+                                                     rel=1e-3)
+
+
+@pytest.mark.parametrize("d", [0.01, 0.3, 1.0, 4.0])
+def test_square_on_axis_and_rectangle_corner_closed_forms(d):
+    a = 0.5
+    Sq = area("SQUARE", size=2 * a, z=d)
+    L = 100.0 / (math.pi * (2 * a) ** 2)
+    q = a / math.sqrt(a * a + d * d)
+    assert E_at(Sq, (0, 0, 0))[0][0] == pytest.approx(4 * L * q * math.atan(q), rel=1e-9)
+    # Above a corner of a 2a x 2b rectangle the plane parallel to it gets
+    # (L / 2) [a' atan(b / sqrt(a'^2 ...)) ...]: the unit-square corner view factor.
+    A, B = 1.0, 0.4
+    R = area("RECTANGLE", size=A, size_y=B, z=d)
+    Lr = 100.0 / (math.pi * A * B)
+    E, w = E_at(R, (A / 2, B / 2, 0.0))
+    normal = E[0] * w[0][2]                      # the component along +z, toward the light
+    x, y = A / math.hypot(A, d), B / math.hypot(B, d)
+    want = 0.5 * Lr * (x * math.atan(B / math.hypot(A, d)) + y * math.atan(A / math.hypot(B, d)))
+    assert normal == pytest.approx(want, rel=1e-9)
+    assert E[0] >= normal
+
+
+def test_ellipse_against_direct_integration():
+    A = area("ELLIPSE", size=1.2, size_y=0.5, z=0.4)
+    L = 100.0 / (math.pi * math.pi / 4 * 1.2 * 0.5)
+    P = np.array([[0.1, 0.05, 0.0], [0.7, 0.0, 0.1]])
+    # Midpoint rule over the ellipse in polar form (1200 x 1200 cells), the normal (+z)
+    # component of the vector irradiance.
+    n = 1200
+    s = (np.arange(n) + 0.5) / n
+    t = 2 * math.pi * (np.arange(n) + 0.5) / n
+    rr, tt = np.meshgrid(np.sqrt(s), t)
+    X, Y = 0.6 * rr * np.cos(tt), 0.25 * rr * np.sin(tt)
+    dA = (math.pi * 0.6 * 0.25) / (n * n)
+    E, w = lt.illuminance(A, P)
+    for k, p in enumerate(P):
+        v = np.stack([X - p[0], Y - p[1], np.full_like(X, 0.4 - p[2])], axis=-1)
+        rho = np.linalg.norm(v, axis=-1)
+        want = (L * (0.4 - p[2]) ** 2 / rho ** 4).sum() * dA
+        # The 48-gon stands in for the ellipse: 0.2% covers its edge near the second point.
+        assert E[k] * w[k][2] == pytest.approx(want, rel=2e-3)
+
+
+def test_area_light_is_one_sided_and_zero_and_huge_sizes():
+    A = area("SQUARE", size=1.0, z=1.0)
+    assert E_at(A, (0, 0, 2.0))[0][0] == 0.0                  # behind it
+    tiny = area("SQUARE", size=0.0, z=1.0)
+    E, w = E_at(tiny, (0, 0, 0), (1.0, 0, 0))
+    # A zero-size Lambertian emitter: intensity (P / pi) cos(a).
+    assert E[0] == pytest.approx(100.0 / math.pi)
+    assert E[1] == pytest.approx(100.0 / math.pi * math.cos(math.pi / 4) / 2.0)
+    huge = area("SQUARE", size=1e4, z=1.0)
+    L = 100.0 / (math.pi * 1e8)
+    # Nearly a half-space of radiance L: E -> pi L (the edge at 5 km removes 1e-8 of it).
+    assert E_at(huge, (3.0, -2.0, 0.0))[0][0] == pytest.approx(math.pi * L, rel=1e-6)
+
+
+def test_spread_zero_is_a_beam_and_spread_keeps_the_power():
+    beam = area("SQUARE", size=1.0, z=1.0, spread=0.0)
+    E = E_at(beam, (0.2, 0.3, -5.0), (0.6, 0.0, 0.0))[0]
+    assert E[0] == pytest.approx(100.0) and E[1] == 0.0        # P / A inside, 0 outside
+    # Whatever the spread, all the power crosses a plane below the light: the normal
+    # components integrate to P. The light is 0.5 m up; a spread of 40 degrees lands within
+    # 0.5 + 0.5 tan 20 = 0.68 m of the axis, 100 degrees within 0.5 + 0.5 tan 50 = 1.1 m:
+    # midpoint rule over 3 x 3 m (120 x 120 cells), the near field by quadrature.
+    for spread in (math.radians(40.0), math.radians(100.0)):
+        A = area("SQUARE", size=1.0, z=0.5, spread=spread)
+        g = (np.arange(120) + 0.5) / 120 * 3.0 - 1.5
+        X, Y = np.meshgrid(g, g)
+        P = np.c_[X.ravel(), Y.ravel(), np.full(X.size, 0.0)]
+        E, w = lt.illuminance(A, P)
+        assert (E * w[:, 2]).sum() * (3.0 / 120) ** 2 == pytest.approx(100.0, rel=0.01)
+
+
+def test_spread_near_field_against_dense_quadrature_and_far_field():
+    A = area("RECTANGLE", size=1.0, size_y=0.6, z=0.5, spread=math.radians(90.0))
+    c, u, v, n, lu, lv, Ar, scale = lt.area_frame(A)
+    L = 100.0 * scale
+    P = np.array([[0.2, 0.1, 0.0], [1.0, 0.0, 0.2]])
+    g = (np.arange(800) + 0.5) / 800 - 0.5
+    X, Y = np.meshgrid(g * lu, g * lv)
+    dA = lu * lv / 800 ** 2
+    E, w = lt.illuminance(A, P)
+    for k, p in enumerate(P):
+        R = np.stack([X - p[0], Y - p[1], np.full_like(X, 0.5 - p[2])], axis=-1)
+        rho = np.linalg.norm(R, axis=-1)
+        cos_e = (0.5 - p[2]) / rho
+        f = lt.spread_factor(A, cos_e)
+        J = (L * (f * cos_e / rho ** 3)[..., None] * R).sum(axis=(0, 1)) * dA
+        assert E[k] == pytest.approx(np.linalg.norm(J), rel=5e-3)
+    # Across the far-field boundary, along one ray from the centre, the two forms agree
+    # (E d^2 constant to (half-diagonal / d)^2 = 0.25%).
+    d = lt.FAR_FIELD * 0.5 * math.hypot(lu, lv)
+    ray = np.array([0.0, 0.3, -1.0]) / math.hypot(0.3, 1.0)
+    E2 = lt.illuminance(A, c + np.outer([0.97 * d, 1.03 * d], ray))[0]
+    assert E2[0] * 0.97 ** 2 == pytest.approx(E2[1] * 1.03 ** 2, rel=5e-3)
+
+
+# --- Sun, colour, validation ------------------------------------------------------------------
+
+def test_sun_gives_its_strength_from_its_axis():
+    S = light("SUN", axes=tuple(rot_x(math.radians(30.0)).ravel()), power=3.0, angle=0.1)
+    E, w = E_at(S, (0, 0, 0), (100.0, -5.0, 3.0))
+    np.testing.assert_allclose(E, 3.0)
+    np.testing.assert_allclose(w[0], rot_x(math.radians(30.0))[:, 2])
+
+
+@pytest.mark.parametrize("field,value", [("power", float("nan")), ("power", -1.0),
+                                         ("power", float("inf")), ("radius", float("nan")),
+                                         ("size", -0.5), ("spot_size", float("nan"))])
+def test_bad_light_is_refused_naming_it(field, value):
+    with pytest.raises(RainError, match=rf"light 'L': {field}"):
+        light(**{field: value})
+    with pytest.raises(RainError, match="colour"):
+        light(color=(1.0, float("nan"), 0.0))
+
+
+def test_zero_power_lights_nothing():
+    L = light(power=0.0)
+    assert not L.emits and E_at(L, (1.0, 0, 0))[0][0] == 0.0
+
+
+def test_blackbody_on_the_planckian_locus():
+    # CIE illuminant A is a 2856 K black body: x = 0.4476, y = 0.4074 (CIE 15). The colour
+    # back to XYZ through the inverse of the Rec.709 matrix gives its chromaticity; the CMF fit
+    # (Wyman et al. 2013) keeps it within 0.003.
+    rgb = lt.blackbody_rgb(2856.0)
+    xyz = np.linalg.solve(lt._XYZ_TO_709, rgb)
+    assert xyz[0] / xyz.sum() == pytest.approx(0.4476, abs=3e-3)
+    assert xyz[1] / xyz.sum() == pytest.approx(0.4074, abs=3e-3)
+    assert float(lt.LUMA @ rgb) == pytest.approx(1.0)
+    r6, r2 = lt.blackbody_rgb(6500.0), lt.blackbody_rgb(2000.0)
+    assert abs(r6[0] - r6[2]) < 0.1 and r2[0] > 2 * r2[2]           # white, and orange
