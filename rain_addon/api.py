@@ -10,10 +10,11 @@ from __future__ import annotations
 import dataclasses
 import time
 
+import bpy
 import numpy as np
 
-from .blender import (bake, bake_adaptive, compositor, keys, map_preview, map_store, settings,
-                      sky_light, streaks, world)
+from .blender import (bake, bake_adaptive, compositor, keys, lights, map_preview, map_store,
+                      settings, sky_light, streaks, world)
 from .log import LOG
 from .physics.ambient_map import AmbientMap
 from .physics.errors import RainError
@@ -164,8 +165,27 @@ def remove_streaks(scene=None) -> None:
 
 
 def streaks_for_frame(scene, frame):
-    """The drops of a frame as numpy arrays (positions, velocities, diameters, E_R, opacity)."""
+    """The drops of a frame as numpy arrays (positions, velocities, diameters, E_R with its
+    sky and light parts E_R_sky and E_R_lights, opacity, RGB emission)."""
     return streaks.streaks_for_frame(_scene(scene), frame)
+
+
+# --- The scene's lights (blender/lights.py) ---------------------------------------------------
+
+def scene_lights(scene=None) -> list:
+    """The lights that light the rain now, as physics.lights.Light (world space, Blender units;
+    RainError naming a light with a NaN or negative power)."""
+    return lights.scene_lights(_scene(scene))
+
+
+def set_lights_rain(light, on: bool, scene=None) -> None:
+    """Switch a light's "Lights Rain" on or off (an Object of type LIGHT or its Light data;
+    the switch is on the data, shared by its instances), then redraw the streaks."""
+    data = getattr(light, "data", light)
+    if not isinstance(data, bpy.types.Light):
+        raise RainError(f"{getattr(light, 'name', light)!r} is not a light")
+    lights.set_lights_rain(data, on)
+    settings.run_hooks(_scene(scene), {"streaks"})
 
 
 # --- The whole chain (the panel's Set up / Remove buttons and the batch entry) ---------------

@@ -291,10 +291,11 @@ def update(scene, depsgraph=None, force: bool = True) -> bool:
 def build_streaks(scene):
     """Create (or refresh) the streak layer: collection, object, material, view layer with the
     scene as holdout, compositor slot, rain-shadow map; then draw the current frame.
-    Returns the streak object. Raises RainError (before changing anything) on bad settings or
-    a missing or non-perspective camera."""
+    Returns the streak object. Raises RainError (before changing anything) on bad settings,
+    a bad light or a missing or non-perspective camera."""
     p = params_from_scene(scene)
     cam = cam_mod.camera_model(scene)
+    light_visibility.scene_lights(scene)   # a light with a NaN power is refused here
     lo, hi = near_region_bounds(scene, p)
     lo = np.minimum(lo, near_box(cam, p)[0])
     hi = np.maximum(hi, near_box(cam, p)[1])

@@ -7,6 +7,7 @@ import time
 import bpy
 
 from .. import api
+from ..blender.lights import lights_rain
 from . import reports_errors
 
 
@@ -261,4 +262,27 @@ class RAIN_OT_remove_streaks(_ApiOperator):
 
 
 CLASSES = CLASSES + (RAIN_OT_build_streaks, RAIN_OT_remove_streaks)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)
+
+
+class RAIN_OT_toggle_lights_rain(bpy.types.Operator):
+    """Switch whether this light lights the rain (its "Lights Rain" switch, on the light data)"""
+
+    bl_idname = "rain.toggle_lights_rain"
+    bl_label = "Lights Rain"
+    bl_options = {"REGISTER", "UNDO"}
+
+    light: bpy.props.StringProperty(name="Light", description="The light object's name")
+
+    @reports_errors
+    def execute(self, context) -> set[str]:
+        ob = context.scene.objects.get(self.light)
+        if ob is None or ob.type != "LIGHT":
+            self.report({"ERROR"}, f"no light '{self.light}' in the scene")
+            return {"CANCELLED"}
+        api.set_lights_rain(ob, not lights_rain(ob.data), context.scene)
+        return {"FINISHED"}
+
+
+CLASSES = CLASSES + (RAIN_OT_toggle_lights_rain,)
 register, unregister = bpy.utils.register_classes_factory(CLASSES)

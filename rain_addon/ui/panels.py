@@ -9,6 +9,7 @@ from ..physics import settings_table as table
 from ..physics.errors import RainError
 from ..physics.sky import cloud_base_height, extinction_per_m, open_sky_illuminance
 from ..blender import map_preview, map_store
+from ..blender.lights import lights_rain
 
 #: Koschmieder: visibility (2% contrast) = 3.912 / sigma.
 _KOSCHMIEDER = 3.912
@@ -183,6 +184,37 @@ class RAIN_PT_streaks(_RainPanel, bpy.types.Panel):
         draw_settings(layout.column(), s, "streaks")
 
 
+class RAIN_PT_lights(_RainPanel, bpy.types.Panel):
+    bl_label = "Scene Lights"
+    bl_idname = "RAIN_PT_lights"
+    bl_parent_id = "RAIN_PT_streaks"
+
+    def draw_header(self, context) -> None:
+        draw_settings(self.layout, context.scene.rain, "lights.header", text="")
+
+    def draw(self, context) -> None:
+        layout = self.layout
+        layout.use_property_split = True
+        s = context.scene.rain
+        layout.active = s.use_lights
+        draw_settings(layout.column(), s, "lights")
+        obs = sorted((o for o in context.scene.objects if o.type == "LIGHT"),
+                     key=lambda o: o.name)
+        col = layout.column(align=True)
+        for ob in obs:
+            on = lights_rain(ob.data)
+            op = col.operator("rain.toggle_lights_rain", text=ob.name, depress=on,
+                              icon=f"LIGHT_{ob.data.type}")
+            op.light = ob.name
+        try:
+            n = len(api.scene_lights(context.scene)) if s.use_lights else 0
+            text = (f"{n} light{'s' if n != 1 else ''} light the rain" if obs
+                    else "No lights in the scene: the sky alone lights the rain")
+            layout.label(text=text, icon="LIGHT" if n else "INFO")
+        except RainError as e:
+            layout.label(text=str(e), icon="ERROR")
+
+
 class RAIN_PT_map(_RainPanel, bpy.types.Panel):
     bl_label = "Ambient Map"
     bl_idname = "RAIN_PT_map"
@@ -210,5 +242,6 @@ class RAIN_PT_map(_RainPanel, bpy.types.Panel):
         draw_settings(col, s, "map")
 
 
-CLASSES = (RAIN_PT_main, RAIN_PT_sky, RAIN_PT_rain, RAIN_PT_haze, RAIN_PT_streaks, RAIN_PT_map)
+CLASSES = (RAIN_PT_main, RAIN_PT_sky, RAIN_PT_rain, RAIN_PT_haze, RAIN_PT_streaks, RAIN_PT_lights,
+           RAIN_PT_map)
 register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -19,7 +19,8 @@ from rain_addon.physics.errors import RainError
 from .scenes import box, camera
 
 FLT_MAX = float(np.finfo(np.float32).max)
-TYPES = {"float": "FLOAT", "vector": "FLOAT", "int": "INT", "bool": "BOOLEAN", "enum": "ENUM"}
+TYPES = {"float": "FLOAT", "vector": "FLOAT", "int": "INT", "bool": "BOOLEAN", "enum": "ENUM",
+         "collection": "POINTER"}
 BOUNDED = [s for s in table.TABLE if s.kind in ("float", "int", "vector") and s.min is not None]
 #: No partner value satisfies min < max here (see tests/physics/test_settings_table.py).
 IMPOSSIBLE = {("drop_min_diameter", "max"), ("drop_max_diameter", "min")}
@@ -31,6 +32,8 @@ def f32(x) -> float:
 
 def other(s):
     """A valid value of s other than its default (drop sizes kept in order)."""
+    if s.kind == "collection":
+        return bpy.data.collections.get("other") or bpy.data.collections.new("other")
     if s.kind == "bool":
         return not s.default
     if s.kind == "enum":
@@ -67,6 +70,9 @@ def test_property_is_the_tables(addon, s):
         return
     if s.kind == "bool":
         assert p.default == s.default
+        return
+    if s.kind == "collection":
+        assert p.fixed_type.identifier == "Collection" and s.default is None
         return
     if s.kind == "vector":
         assert p.array_length == s.size
@@ -351,6 +357,8 @@ OLD_PANEL = {
                 "drop_min_diameter", "drop_max_diameter", "drop_budget"],
     "Ambient Map": ["map_bounds_mode", "map_padding", "map_mode", "map_exact", "lattice_spacing",
                     "direction_count", "seed", "max_lattice_points", "max_bake_minutes"],
+    # issue 15 (not drawn by hand before the table)
+    "Scene Lights": ["use_lights", "lights_from", "light_threshold"],
 }
 OLD_PANEL_OTHER_MODES = dict(
     OLD_PANEL,

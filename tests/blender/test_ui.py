@@ -114,6 +114,7 @@ def test_every_setting_is_drawn_with_a_unit_and_tooltip(scene):
     drawn = {p for log in logs.values() for p in log.get("props", [])}
     s = scene.rain     # the fields shown only in the other modes
     s.extinction_model, s.map_bounds_mode, s.cloud_base_model = "LINEAR", "CUSTOM", "FIXED"
+    s.lights_from = "COLLECTION"
     other = draw_all(bpy.context)
     drawn |= {p for log in other.values() for p in log.get("props", [])}
     assert "extinction_linear" not in logs["Rain"]["props"]
