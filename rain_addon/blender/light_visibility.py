@@ -16,13 +16,19 @@ import hashlib
 
 import numpy as np
 
-from ..physics.light_shadow import LightShadow
-from .geometry import GEOMETRY_TYPES, Occluder, is_own, scene_triangles
+from ..physics.drop_lighting import skipped, unoccluded
+from ..physics.light_shadow import MAX_NODES, LightShadow, exact
+from ..physics.lights import LUMA
+from .geometry import GEOMETRY_TYPES, Occluder, _worker_count, is_own, scene_triangles
 from .lights import light_digest, scene_lights
 
 #: m: a shadow ray stops this short of its point on the light (a light on a wall, a shop
 #: window's light flush with its glass, must not be shadowed by that surface).
 END_MARGIN = 1e-3
+
+#: The visibility lattice's spacing, as a fraction of the map's lattice spacing (bench_lights
+#: compares 0.5 and 1: about the same share of drops in cut cells, eight times the nodes).
+SPACING_FACTOR = 1.0
 
 #: scene pointer -> {"token", "occ", "shadows": {digest: LightShadow}}
 _CACHE: dict = {}
@@ -60,10 +66,33 @@ def blocked_by(occ: Occluder):
             return out
         seg = np.minimum(L - END_MARGIN - 1e-6 * np.where(np.isfinite(L), L, 0.0),
                          _box_exit(occ, O, D))
-        for k in np.nonzero(seg > 0.0)[0].tolist():
-            out[k] = _hits(occ, O[k] - occ.origin, D[k], float(seg[k]))
+        idx = np.nonzero(seg > 0.0)[0]
+        out[idx] = _cast(occ, (O[idx] - occ.origin).tolist(), D[idx].tolist(),
+                         seg[idx].tolist())
         return out
     return blocked
+
+
+def _cast(occ: Occluder, O: list, D: list, S: list) -> list:
+    """Segments in the tree's local frame: hit or not. Hits nearer than occ.eps (the surface a
+    drop or a node lies on) are stepped over, at most a few times."""
+    from mathutils import Vector
+
+    rc, eps = occ.bvh.ray_cast, occ.eps
+    out = []
+    for o, d, dist in zip(O, D, S):
+        dv = Vector(d)
+        loc, _, _, t = rc(Vector(o), dv, dist)
+        steps = 0
+        while loc is not None and t < eps and steps < 4:
+            dist -= t + eps
+            if dist <= 0:
+                loc = None
+                break
+            loc, _, _, t = rc(loc + dv * eps, dv, dist)
+            steps += 1
+        out.append(loc is not None)
+    return out
 
 
 def _box_exit(occ: Occluder, O, D) -> np.ndarray:
@@ -81,25 +110,6 @@ def _box_exit(occ: Occluder, O, D) -> np.ndarray:
     return np.where(tmax > np.maximum(tmin, 0.0), tmax, 0.0)
 
 
-def _hits(occ: Occluder, o, d, dist: float) -> bool:
-    """One segment in the tree's local frame; hits nearer than occ.eps (the surface a drop or
-    a node lies on) are stepped over, at most a few times."""
-    from mathutils import Vector
-
-    o, d = Vector(o), Vector(d)
-    rc = occ.bvh.ray_cast
-    loc, _, _, t = rc(o, d, dist)
-    steps = 0
-    while loc is not None and t < occ.eps and steps < 4:
-        dist -= t + occ.eps
-        if dist <= 0:
-            return False
-        o = loc + d * occ.eps
-        loc, _, _, t = rc(o, d, dist)
-        steps += 1
-    return loc is not None
-
-
 def for_frame(scene, p, depsgraph=None):
     """(lights, visibility) for this frame: the lights that light the rain and
     ``visibility(i, points) -> fractions`` through each light's cached lattice."""
@@ -111,20 +121,25 @@ def for_frame(scene, p, depsgraph=None):
     if not lights:
         return [], None
     token = geometry_token(scene, depsgraph)
+    spacing = SPACING_FACTOR * float(p.lattice_spacing)
     entry = _CACHE.get(scene.as_pointer())
-    if entry is None or entry["token"] != token or entry["spacing"] != p.lattice_spacing:
-        entry = _entry(scene, token, float(p.lattice_spacing))
+    if entry is None or entry["token"] != token or entry["spacing"] != spacing:
+        entry = _entry(scene, token, spacing)
         _CACHE[scene.as_pointer()] = entry
     shadows = {}
     for light in lights:
         key = light_digest(light)
-        shadows[key] = entry["shadows"].get(key) or LightShadow(light, entry["spacing"],
-                                                                 entry["blocked"])
+        sh = entry["shadows"].get(key)
+        if sh is None:
+            sh = LightShadow(light, spacing, entry["blocked"])
+        sh.exact_edges = bool(p.light_exact)
+        shadows[key] = sh
     entry["shadows"] = shadows
     order = [shadows[light_digest(lt)] for lt in lights]
 
     def visibility(i, P):
         return order[i](P)
+    visibility.shadows = order
     return lights, visibility
 
 
@@ -141,13 +156,95 @@ def _entry(scene, token: str, spacing: float) -> dict:
     return entry
 
 
+_JOB = None
+
+
+def _bake_chunk(span):
+    light, nodes, blocked = _JOB
+    return exact(light, nodes[span[0]:span[1]], blocked)
+
+
+def prebake(scene, p, bounds, sample_E=None, depsgraph=None) -> int:
+    """Cast the visibility lattice's nodes over the box ``bounds`` ahead of the frames, for
+    each light where the skipping rule (drop_lighting.skipped, with the sky's E from
+    ``sample_E``, 0 without) keeps it at a node or a neighbour, in forked workers (never from
+    a frame handler). Frames then read the lattice. Returns the nodes cast."""
+    if p.method != "PHYSICAL":
+        return 0
+    lights, vis = for_frame(scene, p, depsgraph)
+    if not lights:
+        return 0
+    entry = _CACHE[scene.as_pointer()]
+    h = entry["spacing"]
+    a = np.floor(np.asarray(bounds[0]) / h).astype(np.int64)
+    b = np.floor(np.asarray(bounds[1]) / h).astype(np.int64) + 1
+    shape = tuple(b - a + 1)
+    if np.prod(shape) > MAX_NODES:
+        return 0
+    P = (np.indices(shape).reshape(3, -1).T + a) * h
+    E = unoccluded(lights, P)
+    sky = np.zeros(len(P)) if sample_E is None else np.asarray(sample_E(P), np.float64)
+    luma = np.array([float(LUMA @ np.asarray(lt.color)) for lt in lights])
+    keep = ~skipped(E * luma, sky, float(p.light_threshold))
+    entry["blocked"](P[:1], np.array([[0.0, 0.0, 1.0]]), np.array([1.0]))   # build the tree
+    total = 0
+    for i, light in enumerate(lights):
+        sh = vis.shadows[i]
+        if not light.cast_shadow:
+            continue
+        sh._cover(a, b)
+        o = a - sh.lo
+        sub = sh.grid[o[0]:o[0] + shape[0], o[1]:o[1] + shape[1], o[2]:o[2] + shape[2]]
+        todo = np.argwhere(_dilate(keep[:, i].reshape(shape)) & np.isnan(sub))
+        if len(todo):
+            sub[tuple(todo.T)] = _cast_nodes(light, (todo + a) * h, entry["cast"])
+            sh.counts["nodes"] += len(todo)
+            total += len(todo)
+    return total
+
+
+def _cast_nodes(light, nodes: np.ndarray, blocked) -> np.ndarray:
+    """``exact`` at the nodes, in forked workers that inherit the tree when there are many."""
+    import multiprocessing
+
+    global _JOB
+    spans = [(s, min(len(nodes), s + 2000)) for s in range(0, len(nodes), 2000)]
+    workers = _worker_count(None, 1 << 30)
+    _JOB = (light, nodes, blocked)
+    try:
+        if workers > 1 and len(spans) > 1:
+            with multiprocessing.get_context("fork").Pool(min(workers, len(spans))) as pool:
+                return np.concatenate(pool.map(_bake_chunk, spans))
+        return np.concatenate([_bake_chunk(sp) for sp in spans])
+    finally:
+        _JOB = None
+
+
+def _dilate(m: np.ndarray) -> np.ndarray:
+    """A boolean grid grown by one node along each axis (a drop's cell needs all 8 corners)."""
+    out = m.copy()
+    for ax in range(3):
+        for shift in (1, -1):
+            out |= np.roll(m, shift, axis=ax) & _not_wrapped(m.shape, ax, shift)
+    return out
+
+
+def _not_wrapped(shape, ax: int, shift: int) -> np.ndarray:
+    edge = np.ones(shape, bool)
+    idx = [slice(None)] * 3
+    idx[ax] = 0 if shift > 0 else -1
+    edge[tuple(idx)] = False
+    return edge
+
+
 def frame_stats(scene) -> dict:
-    """The cached lattices' tallies: drops answered by the lattice and by rays, nodes cast."""
+    """The cached lattices' tallies: drop-light answers read from the lattice ('known'),
+    interpolated in cut cells, cast ('exact'), and lattice nodes cast."""
     entry = _CACHE.get(scene.as_pointer())
-    out = {"known": 0, "exact": 0, "nodes": 0, "lights": 0}
+    out = {"known": 0, "interpolated": 0, "exact": 0, "nodes": 0, "lights": 0}
     if entry is not None:
         for sh in entry["shadows"].values():
             out["lights"] += 1
-            for k in ("known", "exact", "nodes"):
+            for k in ("known", "interpolated", "exact", "nodes"):
                 out[k] += sh.counts[k]
     return out

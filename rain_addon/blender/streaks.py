@@ -300,6 +300,8 @@ def build_streaks(scene):
     lo = np.minimum(lo, near_box(cam, p)[0])
     hi = np.maximum(hi, near_box(cam, p)[1])
     bake_shadow(scene, p, (lo, hi), parallel=True)
+    amap = map_store.load_map(scene) if p.method == "PHYSICAL" else None
+    light_visibility.prebake(scene, p, near_box(cam, p), amap.sample if amap else None)
     state = dict(scene.get(keys.STREAKS_STATE, {}))
     ob = _object(scene, create=True)
     setup_view_layers(scene)

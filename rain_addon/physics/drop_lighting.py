@@ -44,14 +44,24 @@ class DropLight:
         return cls(E=np.zeros((n, 3)), I=np.zeros((n, 3)))
 
 
-def unoccluded(lights, P: np.ndarray):
-    """(E (N, L) lux of white light, w (L, N, 3) unit directions toward each light) at P."""
+def unoccluded(lights, P: np.ndarray) -> np.ndarray:
+    """(N, L) lux of white light: each light's unoccluded share at points P."""
+    return _unoccluded(lights, P, None)[0]
+
+
+def _unoccluded(lights, P: np.ndarray, view):
+    """unoccluded, and with the unit directions ``view`` (3, N) from the points to the camera
+    the cosines (N, L) of the scattering angles (each light's direction of travel against the
+    view; None without)."""
     E = np.zeros((len(P), len(lights)))
-    W = np.zeros((len(lights), len(P), 3))
+    C = None if view is None else np.zeros((len(P), len(lights)))
     for i, light in enumerate(lights):
-        e, W[i] = illuminance(light, P)
+        e, w = illuminance(light, P)
         E[:, i] = LUMINOUS_EFFICACY * e
-    return E, W
+        if view is not None:
+            wt = w.T
+            C[:, i] = -(wt[0] * view[0] + wt[1] * view[1] + wt[2] * view[2])
+    return E, C
 
 
 def skipped(E: np.ndarray, E_sky: np.ndarray, threshold: float) -> np.ndarray:
@@ -77,27 +87,23 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     n = len(P)
     if n == 0 or not lights:
         return DropLight.none(n)
-    E, W = unoccluded(lights, P)
-    luma = np.array([float(LUMA @ np.asarray(lt.color, np.float64)) for lt in lights])
-    skip = skipped(E * luma, E_sky, threshold)
-    view = np.asarray(camera_position, np.float64) - P
-    view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
-    out = DropLight.none(n)
+    view = np.asarray(camera_position, np.float64)[:, None] - P.T
+    view /= np.maximum(np.sqrt(view[0] ** 2 + view[1] ** 2 + view[2] ** 2), 1e-12)
+    E, cos_theta = _unoccluded(lights, P, view)
+    colours = np.array([lt.color for lt in lights], np.float64)        # (L, 3)
+    skip = skipped(E * (colours @ LUMA), E_sky, threshold)
+    E[skip] = 0.0
     pairs = 0
-    for i, light in enumerate(lights):
+    for i in range(len(lights)):
         keep = np.nonzero(~skip[:, i])[0]
-        if len(keep) == 0:
-            continue
         pairs += len(keep)
-        e = E[keep, i]
-        if visibility is not None:
-            e = e * np.asarray(visibility(i, P[keep]), np.float64)
-        rgb = e[:, None] * np.asarray(light.color, np.float64)[None, :]
-        # The light travels along -w; Theta is its angle to the way out, toward the camera.
-        cos_theta = -np.einsum("ij,ij->i", W[i][keep], view[keep])
-        out.E[keep] += rgb
-        out.I[keep] += rgb * phase(cos_theta)[:, None]
-    out.pairs, out.skipped = pairs, int(skip.sum())
+        if len(keep) and visibility is not None:
+            E[keep, i] *= np.asarray(visibility(i, P[keep]), np.float64)
+    # The sums over lights per channel: E c and E p(Theta) c, as (N, L) @ (L, 3).
+    lit = E > 0.0
+    ph = np.zeros_like(E)
+    ph[lit] = phase(cos_theta[lit])
+    out = DropLight(E=E @ colours, I=(E * ph) @ colours, pairs=pairs, skipped=int(skip.sum()))
     return out
 
 

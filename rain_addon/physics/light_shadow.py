@@ -9,15 +9,16 @@ point is in the penumbra) FULL_RAYS more, whose weighted unblocked share is the 
 fraction. COARSE_RAYS rays that all agree are taken as the answer (fully lit or fully dark): a
 blocker that hides less of the light than the gaps between them can be missed.
 
-The lattice (``LightShadow``): nodes at integer multiples of ``spacing`` in world space hold the
-coarse answer at the node (1 fully lit, 0 fully dark, else a fraction), computed the first time
-a drop needs them and kept while the light and the geometry stay the same. A drop whose eight
-surrounding nodes are all 1 (or all 0) takes 1 (or 0) without a ray: "no rays where the answer
-is known". Any other cell is cut by a shadow's edge and the drop gets ``exact``. A node's value
-depends only on its place, so any process, any frame order and any camera give the same answer
-(a blocker thinner than the spacing that misses all eight nodes of a cell is missed too, as by
-the ambient map). A light that casts no shadow (or a scene without geometry) is visible
-everywhere.
+The lattice (``LightShadow``): nodes at integer multiples of ``spacing`` in world space hold
+``exact`` at the node, computed the first time a drop needs them and kept while the light and
+the geometry stay the same. A drop whose eight surrounding nodes are all 1 (or all 0) takes 1
+(or 0) without a ray: "no rays where the answer is known". A cell with other corners is cut by
+a shadow's edge or lies in a penumbra: its drops take the trilinear interpolation of the
+corners, or, with ``exact_edges``, ``exact`` at the drop (a ray or more per drop and frame). A
+node's value depends only on its place, so any process, any frame order and any camera give
+the same answer (a blocker thinner than the spacing that misses all eight nodes of a cell is
+missed too, as by the ambient map). A light that casts no shadow (or a scene without
+geometry) is visible everywhere.
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ COARSE_RAYS = 16
 FULL_RAYS = 128
 #: A lattice that would grow past this many nodes starts again over the frame's drops only.
 MAX_NODES = 4_000_000
+#: The eight corners of a lattice cell, in the order of LightShadow's corner arrays.
+_OFFSETS = tuple((a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1))
 
 
 def visible_fraction(light: Light, P: np.ndarray, blocked, n: int):
@@ -44,11 +47,6 @@ def visible_fraction(light: Light, P: np.ndarray, blocked, n: int):
     tot = w.sum(axis=1)
     frac = np.where(tot > 0, (w * ~b).sum(axis=1) / np.where(tot > 0, tot, 1.0), 1.0)
     return frac, b.all(axis=1) | ~b.any(axis=1)
-
-
-def coarse(light: Light, P: np.ndarray, blocked) -> np.ndarray:
-    """The lattice nodes' estimator: COARSE_RAYS rays (1 for a point-like light)."""
-    return visible_fraction(light, P, blocked, 1 if is_point_like(light) else COARSE_RAYS)[0]
 
 
 def exact(light: Light, P: np.ndarray, blocked) -> np.ndarray:
@@ -65,14 +63,15 @@ def exact(light: Light, P: np.ndarray, blocked) -> np.ndarray:
 
 class LightShadow:
     """One light's visibility at drops, through the lattice (see the module docstring).
-    ``counts`` tallies the drops answered by the lattice ('known') and by rays ('exact'), and
-    the lattice nodes computed ('nodes')."""
+    ``counts`` tallies the drops answered by the lattice ('known': all corners agree;
+    'interpolated': a cut cell) and by rays ('exact'), and the lattice nodes computed."""
 
-    def __init__(self, light: Light, spacing: float, blocked):
+    def __init__(self, light: Light, spacing: float, blocked, exact_edges: bool = False):
         self.light, self.h, self.blocked = light, float(spacing), blocked
+        self.exact_edges = bool(exact_edges)
         self.lo = None                 # int (3,): the lattice index of grid[0, 0, 0]
         self.grid = np.zeros((0, 0, 0), np.float32)
-        self.counts = {"known": 0, "exact": 0, "nodes": 0}
+        self.counts = {"known": 0, "interpolated": 0, "exact": 0, "nodes": 0}
 
     def __call__(self, P) -> np.ndarray:
         P = np.asarray(P, np.float64).reshape(-1, 3)
@@ -82,15 +81,35 @@ class LightShadow:
         i0 = np.floor(g).astype(np.int64)
         self._cover(i0.min(axis=0), i0.max(axis=0) + 1)
         corners = self._corners(i0)
-        out = np.empty(len(P))
-        lit, dark = (corners == 1.0).all(axis=1), (corners == 0.0).all(axis=1)
-        out[lit], out[dark] = 1.0, 0.0
-        cut = np.nonzero(~(lit | dark))[0]
-        if len(cut):
+        lo, hi = corners.min(axis=1), corners.max(axis=1)
+        out = np.where(lo == 1.0, 1.0, 0.0)
+        cut = np.nonzero((lo < 1.0) & (hi > 0.0))[0]
+        if len(cut) and self.exact_edges:
             out[cut] = exact(self.light, P[cut], self.blocked)
+            self.counts["exact"] += len(cut)
+        elif len(cut):
+            out[cut] = _trilinear(g[cut] - i0[cut], corners[cut])
+            self.counts["interpolated"] += len(cut)
         self.counts["known"] += len(P) - len(cut)
-        self.counts["exact"] += len(cut)
         return out
+
+    def bake(self, lo, hi, blocked=None) -> int:
+        """Compute every node not yet known in the world box lo..hi (with ``blocked``, e.g. a
+        parallel caster, instead of the shadow's own); returns how many."""
+        a = np.floor(np.asarray(lo, np.float64) / self.h).astype(np.int64)
+        b = np.floor(np.asarray(hi, np.float64) / self.h).astype(np.int64) + 1
+        if not self.light.cast_shadow or np.prod(b - a + 1) > MAX_NODES:
+            return 0
+        self._cover(a, b)
+        o = a - self.lo
+        sub = self.grid[o[0]:o[0] + b[0] - a[0] + 1, o[1]:o[1] + b[1] - a[1] + 1,
+                        o[2]:o[2] + b[2] - a[2] + 1]
+        todo = np.argwhere(np.isnan(sub))
+        if len(todo):
+            vals = exact(self.light, (todo + a) * self.h, blocked or self.blocked)
+            sub[tuple(todo.T)] = vals
+            self.counts["nodes"] += len(todo)
+        return len(todo)
 
     def _cover(self, lo, hi) -> None:
         """Grow the grid (unknown nodes NaN) to hold lattice indices lo..hi."""
@@ -111,14 +130,28 @@ class LightShadow:
 
     def _corners(self, i0: np.ndarray) -> np.ndarray:
         """(N, 8) node values around each drop, computing the nodes not yet known."""
-        offs = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)])
-        idx = (i0 - self.lo)[:, None, :] + offs[None, :, :]          # (N, 8, 3)
-        flat = np.ravel_multi_index((idx[..., 0], idx[..., 1], idx[..., 2]), self.grid.shape)
-        vals = self.grid.ravel()[flat]
-        todo = np.unique(flat[np.isnan(vals)])
-        if len(todo):
+        sy, sz = self.grid.shape[1], self.grid.shape[2]
+        r = i0 - self.lo
+        base = (r[:, 0] * sy + r[:, 1]) * sz + r[:, 2]
+        offs = np.array([(a * sy + b) * sz + c for a, b, c in _OFFSETS])
+        flat = base[:, None] + offs[None, :]
+        grid = self.grid.reshape(-1)
+        vals = grid[flat]
+        missing = np.isnan(vals)
+        if missing.any():
+            todo = np.unique(flat[missing])
             ijk = np.stack(np.unravel_index(todo, self.grid.shape), axis=1) + self.lo
-            self.grid.ravel()[todo] = coarse(self.light, ijk * self.h, self.blocked)
+            grid[todo] = exact(self.light, ijk * self.h, self.blocked)
             self.counts["nodes"] += len(todo)
-            vals = self.grid.ravel()[flat]
+            vals = grid[flat]
         return vals
+
+
+def _trilinear(f: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Trilinear interpolation at fractions f (n, 3) in [0, 1) of corner values (n, 8)."""
+    fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+    out = np.zeros(len(f))
+    for j, (a, b, c) in enumerate(_OFFSETS):
+        out += ((fx if a else 1 - fx) * (fy if b else 1 - fy) * (fz if c else 1 - fz)
+                * corners[:, j])
+    return out

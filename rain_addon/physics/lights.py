@@ -33,6 +33,7 @@ The models follow Cycles (measured against its renders in bench/bench_lights.py)
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -148,20 +149,22 @@ def _intensity(light: Light) -> float:
 
 
 def _point(light: Light, P: np.ndarray):
-    v = light.centre - P
-    d2 = np.einsum("ij,ij->i", v, v)
+    # Per component on contiguous rows (numpy is slow over 3-wide rows): v = centre - P.
+    v = light.centre[:, None] - P.T
+    d2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
     d = np.sqrt(d2)
     r = float(light.radius)
     if r > 0.0 and light.soft_falloff:
         E = _intensity(light) / (d2 + r * r)
     else:
-        E = _intensity(light) / np.maximum(d, max(r, MIN_DISTANCE)) ** 2
+        E = _intensity(light) / np.maximum(d2, max(r, MIN_DISTANCE) ** 2)
     near = d < 1e-12
-    w = v / np.where(near, 1.0, d)[:, None]
+    v /= np.where(near, 1.0, d)
+    w = v.T
     if near.any():   # at the light's centre: the direction the light points, reversed
         w[near] = _default_dirs(light, 1)[0] if light.kind == "POINT" else -_axis(light)
     if light.kind == "SPOT":
-        E = E * spot_attenuation(light, -w)
+        E *= spot_attenuation(light, -w)
     return E, w
 
 
@@ -175,6 +178,11 @@ def smoothstep(x):
     return x * x * (3.0 - 2.0 * x)
 
 
+@functools.lru_cache(maxsize=256)
+def _inverse_axes(axes: tuple) -> np.ndarray:
+    return np.linalg.inv(np.asarray(axes, np.float64).reshape(3, 3))
+
+
 def spot_attenuation(light: Light, rays: np.ndarray) -> np.ndarray:
     """The spot's cone and blend (N,) for rays (N, 3) from the light toward the points: the
     angle phi from the axis is measured in the light's own frame (a non-uniform scale widens
@@ -182,9 +190,9 @@ def spot_attenuation(light: Light, rays: np.ndarray) -> np.ndarray:
     half = 0.5 * float(light.spot_size)
     if half <= 0.0:
         return np.zeros(len(rays))
-    local = np.linalg.solve(light.matrix, np.asarray(rays, np.float64).T).T
-    n = np.linalg.norm(local, axis=1)
-    cos_phi = -local[:, 2] / np.where(n > 0, n, 1.0)
+    local = _inverse_axes(tuple(light.axes)) @ np.asarray(rays, np.float64).T   # (3, N)
+    n = np.sqrt(local[0] * local[0] + local[1] * local[1] + local[2] * local[2])
+    cos_phi = -local[2] / np.where(n > 0, n, 1.0)
     cos_half = math.cos(min(half, math.pi / 2))
     width = (1.0 - cos_half) * float(light.spot_blend)
     if width <= 0.0:
@@ -234,16 +242,23 @@ def polygon_vector_irradiance(vertices: np.ndarray, P: np.ndarray) -> np.ndarray
     """Lambert's formula: the vector irradiance J (N, 3) at points P (N, 3) of a planar polygon
     of unit radiance, J = 1/2 sum_k theta_k n_k over its edges (theta_k the angle the edge
     subtends, n_k the unit normal of the plane through the point and the edge). Exact."""
-    J = np.zeros((len(P), 3))
-    R = vertices[None, :, :] - P[:, None, :]                    # (N, K, 3)
-    R /= np.linalg.norm(R, axis=2, keepdims=True)
-    Rn = np.roll(R, -1, axis=1)
-    cos_t = np.clip(np.einsum("nkj,nkj->nk", R, Rn), -1.0, 1.0)
-    theta = np.arccos(cos_t)
-    cr = np.cross(R, Rn)
-    norm = np.linalg.norm(cr, axis=2)
-    J = 0.5 * np.einsum("nk,nkj->nj", theta / np.where(norm > 0, norm, 1.0), cr)
-    return J
+    V = np.asarray(vertices, np.float64)
+    PT = np.asarray(P, np.float64).T
+    units = []
+    for v in V:                                  # unit vectors to the vertices, (3, N) each
+        r = v[:, None] - PT
+        r /= np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+        units.append(r)
+    J = np.zeros_like(PT)
+    for k, a in enumerate(units):
+        b = units[(k + 1) % len(units)]
+        c = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                      a[0] * b[1] - a[1] * b[0]])
+        sin_t = np.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+        theta = np.arctan2(sin_t, a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+        c *= 0.5 * theta / np.where(sin_t > 0, sin_t, 1.0)
+        J += c
+    return J.T
 
 
 def _area(light: Light, P: np.ndarray):
@@ -252,32 +267,33 @@ def _area(light: Light, P: np.ndarray):
     rel = P - c
     h = rel @ n                                     # height above the emitting side
     E = np.zeros(len(P))
-    w = np.tile(-n, (len(P), 1))
+    wT = np.repeat(-n[:, None], len(P), axis=1)     # (3, N), filled per part below
     front = np.nonzero(h > 0)[0]
     if len(front) == 0:
-        return E, w
+        return E, wT.T
     if light.spread <= 0.0:
         return _beam(light, P, rel, h, u, v, n, lu, lv, A)
-    d = np.linalg.norm(rel[front], axis=1)
-    half_diag = 0.5 * math.hypot(lu, lv)
-    far = (d > FAR_FIELD * half_diag) | (A <= 0.0)
-    idx_far, idx_near = front[far], front[~far]
+    relT = rel.T
+    d = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+    far = (d > FAR_FIELD * 0.5 * math.hypot(lu, lv)) | (A <= 0.0)
+    idx_far, idx_near = front[far[front]], front[~far[front]]
     if len(idx_far):
         # A point of intensity L A cos(a) f(a); a zero-size light keeps its power P / pi.
         LA = L * A if A > 0 else float(light.power) / math.pi
-        cos_e = h[idx_far] / d[far]
-        E[idx_far] = LA * cos_e * spread_factor(light, cos_e) / d[far] ** 2
-        w[idx_far] = -rel[idx_far] / d[far][:, None]
+        df = d[idx_far]
+        cos_e = h[idx_far] / df
+        E[idx_far] = LA * cos_e * spread_factor(light, cos_e) / (df * df)
+        wT[:, idx_far] = -relT[:, idx_far] / df
     if len(idx_near):
         if light.spread >= math.pi:
-            J = L * polygon_vector_irradiance(outline(light), P[idx_near])
-            J *= -np.sign(J @ n)[:, None]        # toward the light, against its emission
+            J = L * polygon_vector_irradiance(outline(light), P[idx_near]).T     # (3, n)
+            J *= -np.sign(n @ J)                  # toward the light, against its emission
         else:
-            J = L * _spread_quadrature(light, P[idx_near])
-        m = np.linalg.norm(J, axis=1)
+            J = L * _spread_quadrature(light, P[idx_near]).T
+        m = np.sqrt(J[0] * J[0] + J[1] * J[1] + J[2] * J[2])
         E[idx_near] = m
-        w[idx_near] = np.where(m[:, None] > 0, J / np.where(m > 0, m, 1.0)[:, None], -n)
-    return E, w
+        wT[:, idx_near] = np.where(m > 0, J / np.where(m > 0, m, 1.0), -n[:, None])
+    return E, wT.T
 
 
 def spread_factor(light: Light, cos_a) -> np.ndarray:

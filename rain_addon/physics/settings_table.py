@@ -319,6 +319,11 @@ TABLE: tuple[Setting, ...] = (
             "0 keeps every light that reaches the drop",
             min=0.0, max=1.0, soft_max=0.2, precision=3, bl_subtype="FACTOR",
             depends=frozenset({"streaks"}), panel=(Place("lights", 30),)),
+    Setting("light_exact", "bool", False, "Exact Shadow Edges",
+            "Drops where a shadow's edge or a penumbra crosses the lights' visibility lattice "
+            "cast their own shadow rays instead of interpolating it: exact, for rays every "
+            "frame (off: the lattice, at the map's spacing, is interpolated there)",
+            depends=frozenset({"streaks"}), panel=(Place("lights", 40),)),
     Setting("use_haze", "bool", True, "Haze",
             "Add rain haze in the compositor: distant things fade into the sky light",
             depends=frozenset({"haze"}), panel=(Place("haze.header", 10),), param=False),

@@ -358,7 +358,7 @@ OLD_PANEL = {
     "Ambient Map": ["map_bounds_mode", "map_padding", "map_mode", "map_exact", "lattice_spacing",
                     "direction_count", "seed", "max_lattice_points", "max_bake_minutes"],
     # issue 15 (not drawn by hand before the table)
-    "Scene Lights": ["use_lights", "lights_from", "light_threshold"],
+    "Scene Lights": ["use_lights", "lights_from", "light_threshold", "light_exact"],
 }
 OLD_PANEL_OTHER_MODES = dict(
     OLD_PANEL,

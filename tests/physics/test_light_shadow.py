@@ -84,16 +84,38 @@ def test_lattice_answers_as_the_rays_do_with_fewer_rays():
     L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0)
     rng = np.random.default_rng(3)
     P = rng.uniform([-3, -3, 0], [3, 3, 0.95], (2000, 3))
-    blocked = plane_blocker(0.0)
-    want = light_shadow.exact(L, P, blocked)
-    sh = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
+    want = light_shadow.exact(L, P, plane_blocker(0.0))
+    # Exact edges: the same answers, and only drops in cells the shadow's edge cuts cast.
+    sh = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0), exact_edges=True)
     np.testing.assert_array_equal(sh(P), want)
-    # Only drops in cells the shadow's edge cuts were cast; the rest read the lattice.
     assert sh.counts["exact"] < 0.3 * len(P) and sh.counts["known"] + sh.counts["exact"] == 2000
+    # The lattice alone: the same where the cell's corners agree; in a cut cell a value
+    # between 0 and 1 that is the corners' trilinear blend, so right within the cell.
+    fast = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
+    V = fast(P)
+    cut = (V > 0) & (V < 1)
+    np.testing.assert_array_equal(V[~cut], want[~cut])
+    assert fast.counts["interpolated"] == sh.counts["exact"] >= cut.sum() > 0
     # In another order, with another history, the same answers (nodes are world-fixed).
     sh2 = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
     sh2(P[1000:] + 2.0)
-    np.testing.assert_array_equal(sh2(P[::-1])[::-1], want)
+    np.testing.assert_array_equal(sh2(P[::-1])[::-1], V)
+    # Baking a box first changes nothing either.
+    sh3 = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
+    assert sh3.bake(P.min(axis=0), P.max(axis=0)) > 0
+    np.testing.assert_array_equal(sh3(P), V)
+
+
+def test_interpolated_edge_of_a_point_light_is_the_lattice_blend():
+    # Point light at (0, 0, 3) above the edge x = 0 of a plane at z = 1 that blocks x < 0:
+    # the shadow's boundary is the vertical plane x = 0. At spacing 0.5 the nodes at x = 0 see
+    # the light (the blocker is x < 0, strictly), those at x = -0.5 do not: between them the
+    # lattice's value is linear in x, (x + 0.5) / 0.5.
+    L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0)
+    sh = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
+    x = np.array([-0.4, -0.25, -0.1])
+    V = sh(np.c_[x, np.full(3, 0.2), np.full(3, 0.3)])
+    np.testing.assert_allclose(V, (x + 0.5) / 0.5, atol=1e-12)
 
 
 def test_no_shadow_rays_for_a_light_that_casts_none():
