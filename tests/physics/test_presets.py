@@ -35,7 +35,18 @@ def _gensky(alpha_deg: float) -> float:
     return 300.0 + 21000.0 * math.sin(math.radians(alpha_deg))
 
 
+def _twilight(depression: float) -> float:
+    """Overcast twilight lux with the sun ``depression`` degrees below the horizon (3 or 12):
+    the AMS Glossary's clear-sky values (means of its ranges: 497.5 lux at sunset, 2.75 at 6
+    degrees down, 0.008 at 12), geometric between 0 and 6 degrees, times Radiance gensky's
+    overcast sky at sunset (300 lux) over the clear one."""
+    clear = {3.0: math.sqrt(497.5 * 2.75), 12.0: 0.008}[depression]
+    return clear * 300.0 / 497.5
+
+
 SKY_VALUES = {
+    "sky_dusk_street": _twilight(3.0),                                  # ~22 lux
+    "sky_night_street": _twilight(12.0),                                # ~0.005 lux
     "sky_overcast_very_dark": 2000.0,
     "sky_overcast_dark": 5000.0,
     "sky_overcast_normal": 15000.0,
@@ -84,7 +95,8 @@ def test_rain_presets_sit_in_their_category(fid):
 def test_sky_presets_match_their_source(fid):
     p = pr.load_preset(os.path.join(PRESETS, fid + ".toml"))
     assert p.kind == "sky" and set(p.settings) == {"sky_illuminance"}
-    assert p.settings["sky_illuminance"] == pytest.approx(SKY_VALUES[fid], abs=0.5)
+    want = SKY_VALUES[fid]
+    assert p.settings["sky_illuminance"] == pytest.approx(want, abs=min(0.5, 0.01 * want))
 
 
 def test_tokyo_seasons_in_order():
