@@ -28,7 +28,10 @@ arcade, where E_R is lower, the streaks are dimmer in their own light yet change
 more over the arcade's dark interior than over the brighter asphalt. No drop falls under the
 arcade ceiling or the shelter roof (the rain-shadow map); the shelter is outside the view.
 
-Written to out_dir: fig5_a..d.png, fig5_contact_sheet.png (2x2 with captions),
+Then the night shot (night.py): the same street at dusk with three lamps and a shop window,
+night_e.png (streaks lit by the sky alone) and night_f.png (by the lamps too).
+
+Written to out_dir: fig5_a..d.png, night_e/f.png, fig5_contact_sheet.png (3x2 with captions),
 fig5_c_streak_light.png (a diagnostic: every streak of (c)'s frame 1 as a line coloured by its
 E_R over (a)'s darkened picture of the same frame), animation_c/c_0001.png... (frames of (c)),
 summary.json and summary.txt (bake time and error estimate per bake, drops per frame with the
@@ -54,7 +57,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from . import sheet, street
+from . import night, sheet, street
 from .measure import (  # noqa: F401 - fig5's names from before the split into modules
     CHANGE_LEVELS, _drop_stats, _field, _in_open, _near_arcade, _under_cover, far_building_box,
     image_stats, load_png, luminance, sky_box, streak_contrast, streak_light_figure,
@@ -195,11 +198,13 @@ def run(out_dir: str, quick: bool = False, quality: Quality | None = None) -> di
     summary = _summary_head(scene, q, info, t_build, box)
     demo = _Demo(scene, q, out_dir, info, box)
     _render_cases(demo, summary)
+    shots = night.run(demo, summary, HEAVY_RAIN)      # last: (a)-(d) are as they were
 
     keys = [k for k, _, _ in CASES]
     sheet_path = os.path.join(out_dir, "fig5_contact_sheet.png")
     sheet.write_png(sheet_path, sheet.contact_sheet(
-        [demo.images[k] for k in keys], [demo.cases[k]["caption"] for k in keys], columns=2,
+        [demo.images[k] for k in keys] + [im for im, _ in shots],
+        [demo.cases[k]["caption"] for k in keys] + [c for _, c in shots], columns=2,
         scale=1 if q.resolution[0] < 320 else 2))
     summary["cases"] = {k: demo.cases[k] for k in keys}
     summary["checks"] = checks(summary)

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from ..physics.lights import LUMA
 from . import sheet, street
 
 
@@ -176,9 +177,9 @@ def streak_contrast(scene, with_streaks: np.ndarray, without: np.ndarray, frame:
     """What each streak of a frame does to the picture, by the arcade and in the open: at the
     pixel of each drop's centre, the 8-bit change of display value (largest channel) and the
     background there (the picture without streaks, Rec. 709 luma of the display values, 0-255),
-    with the drops' E_R, alpha and streak light alpha k E_R (cd/m^2, what the streak adds over
-    a black background); medians per region and the share of drops changing their pixel by
-    >= 3/255. The change is alpha (k E_R - background radiance): a dimmer streak can still show
+    with the drops' E_R, alpha and streak light alpha Y(emission) (alpha k E_R by day; cd/m^2,
+    what the streak adds over a black background); medians per region and the share of drops
+    changing their pixel by >= 3/255. The change is alpha (k E_R - background radiance): a dimmer streak can still show
     more over a darker background."""
     from .. import api
     from ..blender.camera import camera_model
@@ -191,7 +192,7 @@ def streak_contrast(scene, with_streaks: np.ndarray, without: np.ndarray, frame:
         return out
     E = np.asarray(d["E_R"], np.float64)
     A = np.asarray(d["opacity"], np.float64)
-    light = A * np.asarray(d["emission"], np.float64)
+    light = A * (np.asarray(d["emission"], np.float64).reshape(-1, 3) @ LUMA)   # RGB: luminance
     h, w = without.shape[:2]
     px, _ = cam.project(P)
     col = np.clip(np.floor(px[:, 0]).astype(int), 0, w - 1)

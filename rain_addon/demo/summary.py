@@ -66,6 +66,7 @@ def format_summary(s: dict) -> str:
     L += _image_lines(s)
     L += _cost_lines(s)
     L += _streak_lines(s)
+    L += _night_lines(s)
     L.append("open-sky E_h at 1.6 m (world of PHYSICAL, map, streaks) / sky_illuminance: "
              + ", ".join(f"({k}) {c['open_sky_lux'] / s['sky_illuminance_lux']:.3f}"
                          for k, c in s["cases"].items() if "open_sky_lux" in c))
@@ -74,6 +75,20 @@ def format_summary(s: dict) -> str:
         L.append("checks: " + ", ".join(f"{k} = {v:.3f}" if isinstance(v, float) else f"{k} = {v}"
                                         for k, v in ch.items()))
     return "\n".join(L) + "\n"
+
+
+def _night_lines(s: dict) -> list[str]:
+    """The night shot (night.py): drops in the lamps' cones and between them."""
+    n = s.get("night")
+    if not n:
+        return []
+    return [f"night shot: sky {n['sky_lux']:g} lux, {n['rain_rate']:g} mm/h, film "
+            f"{n['exposure_ev']:+g} EV; {n['drops']} drops, {n['light_pairs']} drop-light pairs "
+            f"lit; {n['drops_in_cones']} in a lamp's cone scatter a median "
+            f"{n['median_I_lights_in_cones']:.3g} cd/m^2 toward the camera, "
+            f"{n['drops_between_cones']} between the cones {n['median_I_lights_between_cones']:.3g}"
+            f" (the sky's k E_R {n['median_sky_light']:.3g}); mean luminance (e) "
+            f"{n['e_mean_luminance']:.4f}, (f) {n['f_mean_luminance']:.4f}"]
 
 
 def _bake_lines(s: dict) -> list[str]:

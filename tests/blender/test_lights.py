@@ -1,0 +1,271 @@
+"""Streaks lit by the scene's lights in Blender (issue 15): which lights count and how they are
+read, bad lights refused, the light part of E_R per drop (closed form, colour, phase, shadows),
+the RGB streak mesh and its render, and the same frame in another process."""
+
+import math
+import os
+import subprocess
+import sys
+import textwrap
+
+import bpy
+import numpy as np
+import pytest
+
+from rain_addon import api
+from rain_addon.blender import light_visibility, streaks
+from rain_addon.blender.camera import camera_model
+from rain_addon.blender.geometry import Occluder, scene_triangles
+from rain_addon.physics.drop_phase import phase
+from rain_addon.physics.errors import RainError
+from rain_addon.physics.lights import LUMA, blackbody_rgb
+from rain_addon.physics.photometry import LUMINOUS_EFFICACY
+
+from .scenes import box, camera, plane, render_exr, scene_snapshot
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def lamp(scene, kind="POINT", location=(0.0, 0.0, 4.0), name="Lamp", **data):
+    ld = bpy.data.lights.new(name, kind)
+    for k, v in data.items():
+        setattr(ld, k, v)
+    ob = bpy.data.objects.new(name, ld)
+    ob.location = location
+    scene.collection.objects.link(ob)
+    return ob
+
+
+def street(scene, res=(640, 360), rate=100.0):
+    plane(scene, "ground", (-40, -40), (40, 40), 0.0)
+    camera(scene, location=(0, -6, 1.6), lens=24.0)
+    scene.render.resolution_x, scene.render.resolution_y = res
+    scene.render.resolution_percentage = 100
+    scene.rain.rain_rate = rate
+    scene.rain.drop_budget = 20_000
+
+
+# --- Which lights count, and how they are read -------------------------------------------------
+
+def test_lights_are_read_with_exposure_colour_and_transform(scene):
+    a = lamp(scene, "SPOT", (1.0, 2.0, 3.0), energy=500.0, exposure=1.5, color=(1.0, 0.5, 0.2),
+             spot_size=math.radians(50), spot_blend=0.3, shadow_soft_size=0.2)
+    a.scale = (2.0, 1.0, 1.0)
+    lamp(scene, "AREA", (0.0, 0.0, 2.0), name="Window", energy=40.0, shape="ELLIPSE", size=2.0,
+         size_y=0.5, spread=math.radians(90), use_temperature=True, temperature=3000.0)
+    lamp(scene, "SUN", name="Sun", energy=3.0, angle=math.radians(2))
+    got = {lt.name: lt for lt in api.scene_lights(scene)}
+    assert list(got) == ["Lamp", "Sun", "Window"]            # sorted by name
+    s = got["Lamp"]
+    assert s.power == pytest.approx(500.0 * 2 ** 1.5) and s.color == pytest.approx((1, 0.5, 0.2))
+    assert s.spot_size == pytest.approx(math.radians(50)) and s.radius == pytest.approx(0.2)
+    np.testing.assert_allclose(np.reshape(s.axes, (3, 3)), np.diag([2.0, 1.0, 1.0]), atol=1e-7)
+    w = got["Window"]
+    np.testing.assert_allclose(w.color, blackbody_rgb(3000.0), rtol=1e-6)
+    assert (w.shape, w.size, w.size_y) == ("ELLIPSE", 2.0, 0.5)
+    assert got["Sun"].angle == pytest.approx(math.radians(2))
+
+
+def test_which_lights_light_the_rain(scene):
+    a = lamp(scene, name="A")
+    b = lamp(scene, name="B")
+    c = lamp(scene, name="C")
+    c.hide_render = True
+    names = lambda: [lt.name for lt in api.scene_lights(scene)]   # noqa: E731
+    assert names() == ["A", "B"]
+    api.set_lights_rain(b, False)
+    assert names() == ["A"]
+    bpy.ops.rain.toggle_lights_rain(light="B")                    # the panel's button
+    assert names() == ["A", "B"]
+    coll = bpy.data.collections.new("Lamps")
+    scene.collection.children.link(coll)
+    scene.rain.lights_from = "COLLECTION"
+    assert names() == []                                          # none chosen: none count
+    scene.rain.lights_collection = coll
+    coll.objects.link(a)
+    assert names() == ["A"]
+    scene.rain.use_lights = False
+    assert names() == []
+    with pytest.raises(RainError, match="not a light"):
+        api.set_lights_rain(bpy.data.objects.new("empty", None), True)
+
+
+# Blender stores these as given (a negative radius it clamps to 0 itself).
+@pytest.mark.parametrize("field,value", [("energy", float("nan")), ("energy", -5.0),
+                                         ("energy", float("inf")),
+                                         ("shadow_soft_size", float("nan"))])
+def test_a_bad_light_is_refused_and_changes_nothing(scene, field, value):
+    street(scene)
+    ob = lamp(scene)
+    setattr(ob.data, field, value)
+    with pytest.raises(RainError, match="light 'Lamp'"):
+        api.scene_lights(scene)
+    before = scene_snapshot(scene)
+    with pytest.raises(RainError, match="light 'Lamp'"):
+        api.build_streaks(scene)
+    assert scene_snapshot(scene) == before
+
+
+# --- The light part of E_R ----------------------------------------------------------------------
+
+def test_a_lamp_lights_drops_by_inverse_square_colour_and_phase(scene):
+    street(scene)
+    scene.rain.sky_illuminance = 100.0
+    scene.rain.light_threshold = 0.0
+    ob = lamp(scene, location=(0.0, 3.0, 3.0), energy=800.0, color=(1.0, 0.6, 0.2),
+              shadow_soft_size=0.0)
+    rgb = np.array(ob.data.color, np.float64)          # (1, 0.6, 0.2) as float32 holds them
+    api.build_streaks(scene)
+    d = api.streaks_for_frame(scene, 2)
+    P = d["positions"]
+    assert len(P) > 200 and d["light_pairs"] == len(P)
+    v = np.array([0.0, 3.0, 3.0]) - P
+    dist = np.linalg.norm(v, axis=1)
+    # Nothing blocks: E = 110 P / (4 pi d^2) per unit of colour.
+    E = LUMINOUS_EFFICACY * 800.0 / (4 * math.pi * dist ** 2)
+    np.testing.assert_allclose(d["E_R_lights"], E[:, None] * rgb, rtol=1e-9)
+    np.testing.assert_allclose(d["E_R"], d["E_R_sky"] + d["E_R_lights"] @ LUMA, rtol=1e-12)
+    # The drop's radiance: p(Theta) E, Theta between the lamp's light and the way to the camera.
+    cam = camera_model(scene).position
+    view = (cam - P) / np.linalg.norm(cam - P, axis=1, keepdims=True)
+    cos_t = np.einsum("ij,ij->i", -v / dist[:, None], view)
+    np.testing.assert_allclose(d["I_lights"], (E * phase(cos_t))[:, None] * rgb, rtol=1e-9)
+    r = scene.rain.drop_reflectance
+    np.testing.assert_allclose(d["emission"], scene.rain.drop_k * d["E_R_sky"][:, None]
+                               + d["I_lights"] / r, rtol=1e-12)
+    # The mesh: strength = the largest channel / 110, colour = emission / that channel.
+    scene.frame_set(2)
+    me = streaks._object(scene).data
+    n = len(P)
+    e = np.empty(len(me.polygons), np.float32)
+    me.attributes[streaks.EMISSION_ATTR].data.foreach_get("value", e)
+    c = np.empty(len(me.polygons) * 4, np.float32)
+    me.attributes[streaks.COLOR_ATTR].data.foreach_get("color", c)
+    m = d["emission"].max(axis=1)
+    np.testing.assert_allclose(e[:n], m / LUMINOUS_EFFICACY, rtol=1e-6)
+    np.testing.assert_allclose(c.reshape(-1, 4)[:n, :3], d["emission"] / m[:, None], rtol=1e-6)
+
+
+def test_without_lights_the_streaks_are_white_and_unchanged(scene):
+    street(scene)
+    api.build_streaks(scene)
+    d = api.streaks_for_frame(scene, 2)
+    assert d["light_pairs"] == 0 and np.all(d["E_R_lights"] == 0)
+    np.testing.assert_array_equal(d["E_R"], d["E_R_sky"])
+    k = float(scene.rain.drop_k)              # 0.13 as float32 holds it
+    np.testing.assert_array_equal(d["emission"], np.repeat(k * d["E_R"][:, None], 3, 1))
+    scene.frame_set(2)
+    me = streaks._object(scene).data
+    c = np.empty(len(me.polygons) * 4, np.float32)
+    me.attributes[streaks.COLOR_ATTR].data.foreach_get("color", c)
+    assert np.all(c == 1.0)                 # exactly white: the same pixels as before
+
+
+def _segment_blocked(occ, P, target):
+    from mathutils import Vector
+    out = []
+    for p in P:
+        d = np.asarray(target) - p
+        L = np.linalg.norm(d)
+        hit = occ.bvh.ray_cast(Vector(p - occ.origin), Vector(d / L), L - 1e-3)
+        out.append(hit[0] is not None)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("exact_edges", [False, True])
+def test_a_wall_casts_the_lamps_shadow_on_the_rain(scene, exact_edges):
+    street(scene)
+    scene.rain.light_threshold = 0.0
+    scene.rain.light_exact = exact_edges
+    # A wall along the view, right of the camera; the lamp beyond it lights only its side.
+    box(scene, "wall", (0.25, -9.0, 0.0), (0.35, 10.0, 5.0))
+    lamp(scene, location=(2.0, -2.0, 4.0), energy=800.0, shadow_soft_size=0.0)
+    api.build_streaks(scene)
+    d = api.streaks_for_frame(scene, 2)
+    P = d["positions"]
+    occ = Occluder(*scene_triangles(scene))
+    shade = _segment_blocked(occ, P, (2.0, -2.0, 4.0))
+    assert 50 < shade.sum() < len(P) - 50
+    lit = d["E_R_lights"][:, 0] > 0
+    if exact_edges:           # every drop by its own ray where a shadow's edge is near
+        np.testing.assert_array_equal(lit, ~shade)
+    else:                     # the lattice: right wherever a cell's corners agree
+        h = light_visibility.SPACING_FACTOR * scene.rain.lattice_spacing
+        far = np.abs(P[:, 0] - 0.3) > 1.5 * h            # the shadow's edge: the wall's plane
+        np.testing.assert_array_equal(lit[far], ~shade[far])
+    st = light_visibility.frame_stats(scene)
+    assert st["known"] > 0 and st["nodes"] > 0
+
+
+def test_streak_colour_in_a_cycles_render(scene, tmp_path):
+    from .test_streaks import render_layer
+    street(scene, res=(160, 90))
+    scene.render.motion_blur_shutter = 0.024    # 1/1000 s: streak alpha r D / (v T) ~ 0.1
+    scene.rain.sky_illuminance = 1.0        # the lamp's light alone, nearly
+    lamp(scene, location=(0.0, 0.0, 2.5), energy=2000.0, color=(1.0, 0.5, 0.1),
+         shadow_soft_size=0.0)
+    api.build_streaks(scene)
+    A = render_layer(scene, tmp_path / "lit.exr", samples=2)
+    px = A[A[..., 3] > 0.02]
+    assert len(px) > 5
+    # Emission over transparency: each pixel is alpha x emission, in the lamp's colour.
+    ratio = px[:, :3] / px[:, :1]
+    np.testing.assert_allclose(np.median(ratio, axis=0), [1.0, 0.5, 0.1], rtol=0.03)
+
+
+def test_temperature_colour_matches_cycles(scene, tmp_path):
+    # A white diffuse plane lit by a 2700 K light: Cycles' RGB against the physics' blackbody
+    # (Planck through Wyman et al.'s fit of the CIE observer, not Blender's own fit): each
+    # channel within 1% of the brightest (the blue of a 2700 K light, 0.1 of its red, is then
+    # within 5% of itself).
+    plane(scene, "probe", (-0.5, -0.5), (0.5, 0.5), 0.0)
+    mat = bpy.data.materials.new("white")
+    bsdf = mat.node_tree.nodes["Principled BSDF"]
+    bsdf.inputs["Base Color"].default_value = (1, 1, 1, 1)
+    bsdf.inputs["Roughness"].default_value = 1.0
+    scene.objects["probe"].data.materials.append(mat)
+    lamp(scene, location=(0, 0, 2.0), energy=1000.0, use_temperature=True, temperature=2700.0,
+         shadow_soft_size=0.0)
+    cam = camera(scene, location=(0, 0, 1.0), rotation=(0, 0, 0))
+    cam.data.type, cam.data.ortho_scale = "ORTHO", 0.1
+    scene.render.engine, scene.cycles.samples, scene.cycles.device = "CYCLES", 16, "CPU"
+    scene.render.resolution_x = scene.render.resolution_y = 8
+    scene.render.image_settings.file_format, scene.render.image_settings.color_depth = \
+        "OPEN_EXR", "32"
+    px = render_exr(scene, tmp_path / "t.exr")[..., :3].reshape(-1, 3).mean(axis=0)
+    want = blackbody_rgb(2700.0)
+    np.testing.assert_allclose(px / px.max(), want / want.max(), atol=0.01)
+
+
+# --- Determinism -----------------------------------------------------------------------------
+
+SCRIPT = textwrap.dedent("""
+    import os, sys, tempfile
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp())
+    sys.path.insert(0, {root!r})
+    import bpy, numpy as np
+    import rain_addon
+    rain_addon.register()
+    from rain_addon import api
+    bpy.ops.wm.open_mainfile(filepath={blend!r})
+    d = api.streaks_for_frame(bpy.context.scene, 5)
+    np.savez({npz!r}, **{{k: d[k] for k in ("E_R_lights", "I_lights", "emission", "ids")}})
+""")
+
+
+def test_lit_frame_is_the_same_in_another_process(scene, tmp_path):
+    street(scene)
+    box(scene, "wall", (0.25, -9.0, 0.0), (0.35, 10.0, 5.0))
+    lamp(scene, "SPOT", (1.0, -4.0, 3.5), energy=900.0, shadow_soft_size=0.15,
+         spot_size=math.radians(100))
+    api.build_streaks(scene)
+    blend = str(tmp_path / "lit.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    here = api.streaks_for_frame(scene, 5)
+    npz = str(tmp_path / "other.npz")
+    subprocess.run([sys.executable, "-c", SCRIPT.format(root=ROOT, blend=blend, npz=npz)],
+                   check=True, capture_output=True, cwd=ROOT)
+    other = np.load(npz)
+    assert len(here["ids"]) > 50 and here["light_pairs"] > 0
+    for k in ("E_R_lights", "I_lights", "emission", "ids"):
+        np.testing.assert_array_equal(other[k], here[k], err_msg=k)
