@@ -40,7 +40,6 @@ from rain_addon.blender import light_visibility  # noqa: E402
 from rain_addon.blender.settings import params_from_scene  # noqa: E402
 from rain_addon.physics import drop_phase  # noqa: E402
 from rain_addon.physics import lights as lt  # noqa: E402
-from rain_addon.physics.photometry import LUMINOUS_EFFICACY  # noqa: E402
 
 R = math.radians
 
@@ -203,8 +202,9 @@ def run_phase(samples: int) -> None:
         ref = float(np.mean(refs))
         mine = drop_phase.cap_average(R(deg), R(SUN_ANGLE / 2), n=1.33, polarized=False)[0]
         pol = drop_phase.cap_average(R(deg), R(SUN_ANGLE / 2), n=1.33)[0]
-        print(f"| {deg} | {refs[0]:.5f} / {refs[1]:.5f} | {mine:.5f} | {100 * (mine / ref - 1):+.1f}% "
-              f"({100 * (mine - ref) / iso:+.2f}% of 1/4pi) | {pol:.5f} |")
+        print(f"| {deg} | {refs[0]:.5f} / {refs[1]:.5f} | {mine:.5f} | "
+              f"{100 * (mine / ref - 1):+.1f}% ({100 * (mine - ref) / iso:+.2f}% of 1/4pi) | "
+              f"{pol:.5f} |")
 
 
 # --- Per-frame cost and determinism on a night street ---------------------------------------

@@ -179,8 +179,8 @@ def streak_contrast(scene, with_streaks: np.ndarray, without: np.ndarray, frame:
     background there (the picture without streaks, Rec. 709 luma of the display values, 0-255),
     with the drops' E_R, alpha and streak light alpha Y(emission) (alpha k E_R by day; cd/m^2,
     what the streak adds over a black background); medians per region and the share of drops
-    changing their pixel by >= 3/255. The change is alpha (k E_R - background radiance): a dimmer streak can still show
-    more over a darker background."""
+    changing their pixel by >= 3/255. The change is alpha (k E_R - background radiance): a
+    dimmer streak can still show more over a darker background."""
     from .. import api
     from ..blender.camera import camera_model
     scene.frame_set(frame)

@@ -242,14 +242,15 @@ def polygon_vector_irradiance(vertices: np.ndarray, P: np.ndarray) -> np.ndarray
     """Lambert's formula: the vector irradiance J (N, 3) at points P (N, 3) of a planar polygon
     of unit radiance, J = 1/2 sum_k theta_k n_k over its edges (theta_k the angle the edge
     subtends, n_k the unit normal of the plane through the point and the edge). Exact."""
+    # float32 past the subtraction (a hot path; 1e-6 relative is far inside any tolerance).
     V = np.asarray(vertices, np.float64)
     PT = np.asarray(P, np.float64).T
     units = []
     for v in V:                                  # unit vectors to the vertices, (3, N) each
-        r = v[:, None] - PT
+        r = (v[:, None] - PT).astype(np.float32)
         r /= np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
         units.append(r)
-    J = np.zeros_like(PT)
+    J = np.zeros(PT.shape, np.float32)
     for k, a in enumerate(units):
         b = units[(k + 1) % len(units)]
         c = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
@@ -258,7 +259,7 @@ def polygon_vector_irradiance(vertices: np.ndarray, P: np.ndarray) -> np.ndarray
         theta = np.arctan2(sin_t, a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
         c *= 0.5 * theta / np.where(sin_t > 0, sin_t, 1.0)
         J += c
-    return J.T
+    return J.T.astype(np.float64)
 
 
 def _area(light: Light, P: np.ndarray):
@@ -266,34 +267,31 @@ def _area(light: Light, P: np.ndarray):
     L = float(light.power) * scale
     rel = P - c
     h = rel @ n                                     # height above the emitting side
-    E = np.zeros(len(P))
-    wT = np.repeat(-n[:, None], len(P), axis=1)     # (3, N), filled per part below
-    front = np.nonzero(h > 0)[0]
-    if len(front) == 0:
-        return E, wT.T
     if light.spread <= 0.0:
         return _beam(light, P, rel, h, u, v, n, lu, lv, A)
-    relT = rel.T
     d = np.sqrt(np.einsum("ij,ij->i", rel, rel))
-    far = (d > FAR_FIELD * 0.5 * math.hypot(lu, lv)) | (A <= 0.0)
-    idx_far, idx_near = front[far[front]], front[~far[front]]
-    if len(idx_far):
-        # A point of intensity L A cos(a) f(a); a zero-size light keeps its power P / pi.
-        LA = L * A if A > 0 else float(light.power) / math.pi
-        df = d[idx_far]
-        cos_e = h[idx_far] / df
-        E[idx_far] = LA * cos_e * spread_factor(light, cos_e) / (df * df)
-        wT[:, idx_far] = -relT[:, idx_far] / df
-    if len(idx_near):
+    front = h > 0
+    near = front & (d <= FAR_FIELD * 0.5 * math.hypot(lu, lv)) & (A > 0.0)
+    # The far field everywhere (a point of intensity L A cos(a) f(a); a zero-size light keeps
+    # its power P / pi), then the near field where it holds.
+    LA = L * A if A > 0 else float(light.power) / math.pi
+    dd = np.where(d > 0, d, 1.0)
+    cos_e = np.where(front, h / dd, 0.0)
+    E = LA * cos_e * spread_factor(light, cos_e) / (dd * dd)
+    w = -rel / dd[:, None]
+    w[~front] = -n
+    idx = np.nonzero(near)[0]
+    if len(idx):
+        Q = P if len(idx) == len(P) else P[idx]
         if light.spread >= math.pi:
-            J = L * polygon_vector_irradiance(outline(light), P[idx_near]).T     # (3, n)
-            J *= -np.sign(n @ J)                  # toward the light, against its emission
+            J = L * polygon_vector_irradiance(outline(light), Q)
+            J *= -np.sign(J @ n)[:, None]         # toward the light, against its emission
         else:
-            J = L * _spread_quadrature(light, P[idx_near]).T
-        m = np.sqrt(J[0] * J[0] + J[1] * J[1] + J[2] * J[2])
-        E[idx_near] = m
-        wT[:, idx_near] = np.where(m > 0, J / np.where(m > 0, m, 1.0), -n[:, None])
-    return E, wT.T
+            J = L * _spread_quadrature(light, Q)
+        m = np.sqrt(np.einsum("ij,ij->i", J, J))
+        E[idx] = m
+        w[idx] = np.where(m[:, None] > 0, J / np.where(m > 0, m, 1.0)[:, None], -n)
+    return E, w
 
 
 def spread_factor(light: Light, cos_a) -> np.ndarray:
