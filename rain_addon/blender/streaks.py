@@ -166,13 +166,24 @@ def _material():
     L = nt.links
     L.new(a.outputs["Fac"], mix.inputs["Fac"])
     L.new(e.outputs["Fac"], em.inputs["Strength"])
-    c = nt.nodes.new("ShaderNodeAttribute")
-    c.attribute_type, c.attribute_name, c.location = "GEOMETRY", COLOR_ATTR, (-600, -400)
-    L.new(c.outputs["Color"], em.inputs["Color"])
     L.new(tr.outputs["BSDF"], mix.inputs[1])
     L.new(em.outputs["Emission"], mix.inputs[2])
     L.new(mix.outputs["Shader"], out.inputs["Surface"])
+    _colour_node(nt)
     return mat
+
+
+def _colour_node(nt) -> None:
+    """The streak colour (COLOR_ATTR) into the Emission's colour, once."""
+    if any(n.bl_idname == "ShaderNodeAttribute" and n.attribute_name == COLOR_ATTR
+           for n in nt.nodes):
+        return
+    em = next((n for n in nt.nodes if n.bl_idname == "ShaderNodeEmission"), None)
+    if em is None:
+        return
+    c = nt.nodes.new("ShaderNodeAttribute")
+    c.attribute_type, c.attribute_name, c.location = "GEOMETRY", COLOR_ATTR, (-600, -400)
+    nt.links.new(c.outputs["Color"], em.inputs["Color"])
 
 
 def _set_capacity(me, n_quads: int) -> None:
@@ -187,8 +198,6 @@ def _set_capacity(me, n_quads: int) -> None:
     for name in (ALPHA_ATTR, EMISSION_ATTR):
         if me.attributes.get(name) is None:
             me.attributes.new(name, "FLOAT", "FACE")
-    if me.attributes.get(COLOR_ATTR) is None:
-        me.attributes.new(COLOR_ATTR, "FLOAT_COLOR", "FACE")
     me[keys.OWNED] = True
 
 
@@ -251,6 +260,11 @@ def write_mesh(ob, L: drops_mod.StreakLayer, cam) -> None:
     me.attributes["position"].data.foreach_set("vector", pos.ravel())
     me.attributes[ALPHA_ATTR].data.foreach_set("value", alpha)
     me.attributes[EMISSION_ATTR].data.foreach_set("value", emis)
+    if me.attributes.get(COLOR_ATTR) is None:       # a new mesh, or one saved before colour
+        me.attributes.new(COLOR_ATTR, "FLOAT_COLOR", "FACE")
+        for mat in me.materials:
+            if mat is not None and mat.get(keys.OWNED):
+                _colour_node(mat.node_tree)
     me.attributes[COLOR_ATTR].data.foreach_set("color", color.ravel())
     me.update_tag()
     if tuple(ob.location) != tuple(origin):

@@ -24,15 +24,18 @@ import numpy as np
 NIGHT_EXPOSURE_EV = 3.0
 #: The sky at dusk: presets/sky_dusk_street.toml.
 NIGHT_PRESET = "sky_dusk_street"
-#: Street lamps: (x, y) of the head (m), at LAMP_HEIGHT; spot cone and blend; power (W, Blender
-#: units: 100 W is 11,000 lm on the add-on's 110 lm/W scale, a sodium street lamp) and colour
-#: temperature (high-pressure sodium, 2,100 K).
-LAMPS = ((4.4, 1.0), (4.4, 6.5), (-4.4, 3.5))
+#: Street lamps: (x, y) of the head (m), at LAMP_HEIGHT: the first over the street 3.5 m ahead of
+#: the camera, the second 9.5 m ahead by the arcade (between their cones a dark gap at 4-7 m),
+#: the third across the street; spot cone and blend; power (W, Blender units: 100 W is 11,000
+#: lm on the add-on's 110 lm/W scale, a sodium street lamp) and colour temperature
+#: (high-pressure sodium, 2,100 K).
+LAMPS = ((2.0, -0.5), (4.6, 5.5), (-3.5, 2.5))
 LAMP_HEIGHT = 4.8
 LAMP_CONE_DEG, LAMP_BLEND, LAMP_RADIUS = 70.0, 0.25, 0.08
 LAMP_POWER_W, LAMP_KELVIN = 100.0, 2100.0
-#: The shop window's light: centre, width x height (m), facing the street (-x), 40 W, 3,200 K.
-WINDOW = ((7.95, 3.5, 1.4), (2.5, 1.8), 40.0, 3200.0)
+#: The shop window's light: centre, width x height (m), facing the street (-x), 12 W (a window
+#: of radiance 12 / (pi 4.5 m^2) = 0.85 W m^-2 sr^-1, 93 cd/m^2), 3,200 K.
+WINDOW = ((7.95, 3.5, 1.4), (2.5, 1.8), 12.0, 3200.0)
 
 CASES = (("e", "(e) Dusk, {rain:g} mm/h, three street lamps and a shop window: streaks lit by "
                 "the sky alone"),

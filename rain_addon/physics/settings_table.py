@@ -294,35 +294,30 @@ TABLE: tuple[Setting, ...] = (
                  "(paper Fig. 5b)")),
             depends=frozenset({"haze", "world", "streaks"}),
             panel=(Place("main", 30), Place("haze", 20), Place("streaks", 10))),
-    # The scene's own lights (physics/lights.py, physics/drop_lighting.py)
+    # The scene's own lights (physics/lights.py, drop_lighting.py, light_shadow.py)
     Setting("use_lights", "bool", True, "Scene Lights",
-            "Light the streaks with the scene's own lights too (street lamps, shop windows, "
-            "headlights): each drop by the lights it can see, in their colour, brightest where "
-            "the lamp shines through the rain toward the camera",
+            "Light the streaks with the scene's lights too (street lamps, shop windows, "
+            "headlights): each drop by the lights it sees, in their colour",
             depends=frozenset({"streaks"}), panel=(Place("lights.header", 10),), param=False),
     Setting("lights_from", "enum", "ALL", "Lights",
-            "Which lights light the rain (each light also has its own Lights Rain switch, in "
-            "the list below)",
-            choices=_choices(
-                ("ALL", "All Lights", "Every light that renders"),
-                ("COLLECTION", "Collection", "Only the lights in the chosen collection and its "
-                 "children")),
+            "Which lights light the rain (each also has its own Lights Rain switch, below)",
+            choices=_choices(("ALL", "All Lights", "Every light that renders"),
+                             ("COLLECTION", "Collection", "The lights of the chosen collection "
+                              "and its children")),
             depends=frozenset({"streaks"}), panel=(Place("lights", 10),), param=False),
     Setting("lights_collection", "collection", None, "Collection",
             "The collection whose lights light the rain (none chosen: no light does)",
             depends=frozenset({"streaks"}), panel=(Place("lights", 20),),
             visible_if=("lights_from", ("COLLECTION",)), param=False),
-    # fraction of a drop's E_R that the skipped lights may add up to
+    # the share of a drop's E_R the skipped lights may add up to
     Setting("light_threshold", "float", 0.01, "Skip Threshold",
             "At each drop the faintest lights are left out (no shadow rays) while together "
-            "they stay below this fraction of the drop's light E_R: the error they can make. "
-            "0 keeps every light that reaches the drop",
+            "they stay below this fraction of its light E_R: the error they can make",
             min=0.0, max=1.0, soft_max=0.2, precision=3, bl_subtype="FACTOR",
             depends=frozenset({"streaks"}), panel=(Place("lights", 30),)),
     Setting("light_exact", "bool", False, "Exact Shadow Edges",
-            "Drops where a shadow's edge or a penumbra crosses the lights' visibility lattice "
-            "cast their own shadow rays instead of interpolating it: exact, for rays every "
-            "frame (off: the lattice, at the map's spacing, is interpolated there)",
+            "Where a shadow's edge or a penumbra cuts a cell of the lights' visibility lattice, "
+            "drops cast their own shadow rays (exact; rays every frame) instead of blending it",
             depends=frozenset({"streaks"}), panel=(Place("lights", 40),)),
     Setting("use_haze", "bool", True, "Haze",
             "Add rain haze in the compositor: distant things fade into the sky light",

@@ -269,3 +269,36 @@ def test_lit_frame_is_the_same_in_another_process(scene, tmp_path):
     assert len(here["ids"]) > 50 and here["light_pairs"] > 0
     for k in ("E_R_lights", "I_lights", "emission", "ids"):
         np.testing.assert_array_equal(other[k], here[k], err_msg=k)
+
+
+def test_set_up_bakes_the_lattice_the_frames_read(scene):
+    street(scene)
+    box(scene, "wall", (0.25, -9.0, 0.0), (0.35, 10.0, 5.0))
+    lamp(scene, "SPOT", (1.0, -4.0, 3.5), energy=900.0, shadow_soft_size=0.15,
+         spot_size=math.radians(100))
+    api.build_streaks(scene)
+    baked = light_visibility.frame_stats(scene)["nodes"]
+    assert baked > 100
+    for f in (2, 3, 4):
+        api.streaks_for_frame(scene, f)
+    st = light_visibility.frame_stats(scene)
+    # The frames found their nodes baked (a drop whose light the nodes' skipping rule left out
+    # may still need one), and answered most drops from the lattice without a ray.
+    assert st["nodes"] - baked < 0.05 * baked
+    assert st["exact"] == 0 and st["known"] > st["interpolated"] > 0
+
+
+def test_streaks_of_a_file_from_before_colour_get_it(scene):
+    street(scene)
+    ob = api.build_streaks(scene)
+    me, nt = ob.data, ob.data.materials[0].node_tree
+    # What a file saved before issue 15 holds: no colour attribute, no colour node.
+    me.attributes.remove(me.attributes[streaks.COLOR_ATTR])
+    nt.nodes.remove(next(n for n in nt.nodes if getattr(n, "attribute_name", "")
+                         == streaks.COLOR_ATTR))
+    lamp(scene, location=(0.0, -3.0, 3.0), energy=800.0, color=(1.0, 0.5, 0.2))
+    api.build_streaks(scene)
+    assert me.attributes.get(streaks.COLOR_ATTR) is not None
+    em = next(n for n in nt.nodes if n.bl_idname == "ShaderNodeEmission")
+    link = em.inputs["Color"].links[0]
+    assert link.from_node.attribute_name == streaks.COLOR_ATTR
