@@ -296,7 +296,28 @@ def run_frame(repeats: int) -> None:
     for name, _, _ in MODES[1:]:
         print(f"\n{name}: {np.median(arr[name][:, 0]) / base:.2f} x the update without lights "
               "(medians; target <= 2)")
+    print(f"\nrays for every drop-light pair, no lattice (one update): "
+          f"{_rays_only_update(sc) * 1e3:.0f} ms")
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+
+
+def _rays_only_update(sc) -> float:
+    """One update with every lit drop-light pair answered by its own shadow rays (the
+    lattice's lookup replaced by light_shadow.exact): what the lattice saves."""
+    from rain_addon.physics import light_shadow
+    call = light_shadow.LightShadow.__call__
+
+    def rays(self, P):
+        P = np.asarray(P, np.float64).reshape(-1, 3)
+        if not self.light.cast_shadow or self.blocked is None or len(P) == 0:
+            return np.ones(len(P))
+        return light_shadow.exact(self.light, P, self.blocked)
+    sc.rain.use_lights, sc.rain.light_exact = True, False       # (the hook's redraw first)
+    light_shadow.LightShadow.__call__ = rays
+    try:
+        return _timed_update(sc)[0]
+    finally:
+        light_shadow.LightShadow.__call__ = call
 
 
 def frame_digest() -> str:

@@ -70,11 +70,16 @@ def skipped(E: np.ndarray, E_sky: np.ndarray, threshold: float) -> np.ndarray:
     wherever a share is 0."""
     if E.shape[1] == 0:
         return np.zeros(E.shape, bool)
-    total = np.asarray(E_sky, np.float64).reshape(-1) + E.sum(axis=1)
+    total = np.asarray(E_sky, np.float64).reshape(-1) + E @ np.ones(E.shape[1])
     order = np.argsort(E, axis=1, kind="stable")
     run = np.cumsum(np.take_along_axis(E, order, axis=1), axis=1)
-    out = np.empty(E.shape, bool)
-    np.put_along_axis(out, order, run <= float(threshold) * total[:, None], axis=1)
+    k = (run <= float(threshold) * total[:, None]).sum(axis=1)       # a prefix: run grows
+    # The k-th smallest share and its light (ties in the stable order, by light index).
+    rows = np.arange(len(E))
+    last = order[rows, np.maximum(k - 1, 0)]
+    t = np.where(k > 0, E[rows, last], -np.inf)
+    idx = np.arange(E.shape[1])[None, :]
+    out = (E < t[:, None]) | ((E == t[:, None]) & (idx <= last[:, None]))
     return out | (E <= 0.0)
 
 

@@ -100,9 +100,18 @@ def phase(cos_theta, n: float = WATER_IOR, polarized: bool = True) -> np.ndarray
     """p(Theta) in 1/sr at scattering-angle cosines cos_theta: cos_theta = 1 when the light
     shines straight through the drop into the camera, -1 when it comes from behind the
     camera. Linear in Theta between bin centres."""
-    centres, table = phase_table(float(n), bool(polarized))
-    th = np.arccos(np.clip(np.asarray(cos_theta, np.float64), -1.0, 1.0))
-    return np.interp(th, centres, table.sum(axis=1))
+    total = _totals(float(n), bool(polarized))
+    # Bins are uniform in Theta: index and fraction directly (np.interp's search is slower).
+    x = np.arccos(np.clip(np.asarray(cos_theta, np.float64), -1.0, 1.0)) * (BINS / math.pi) - 0.5
+    x = np.clip(x, 0.0, BINS - 1.0)
+    i = np.minimum(x.astype(np.int64), BINS - 2)
+    f = x - i
+    return total[i] * (1.0 - f) + total[i + 1] * f
+
+
+@functools.lru_cache(maxsize=8)
+def _totals(n: float, polarized: bool) -> np.ndarray:
+    return phase_table(n, polarized)[1].sum(axis=1)
 
 
 def cap_average(theta, half_angle: float, n: float = WATER_IOR, polarized: bool = True,

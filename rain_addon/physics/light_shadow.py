@@ -80,15 +80,15 @@ class LightShadow:
         g = P / self.h
         i0 = np.floor(g).astype(np.int64)
         self._cover(i0.min(axis=0), i0.max(axis=0) + 1)
-        corners = self._corners(i0)
-        lo, hi = corners.min(axis=1), corners.max(axis=1)
+        corners = self._corners(i0)                                   # (8, N)
+        lo, hi = np.minimum.reduce(corners), np.maximum.reduce(corners)
         out = np.where(lo == 1.0, 1.0, 0.0)
         cut = np.nonzero((lo < 1.0) & (hi > 0.0))[0]
         if len(cut) and self.exact_edges:
             out[cut] = exact(self.light, P[cut], self.blocked)
             self.counts["exact"] += len(cut)
         elif len(cut):
-            out[cut] = _trilinear(g[cut] - i0[cut], corners[cut])
+            out[cut] = _trilinear(g[cut] - i0[cut], corners[:, cut])
             self.counts["interpolated"] += len(cut)
         self.counts["known"] += len(P) - len(cut)
         return out
@@ -129,12 +129,12 @@ class LightShadow:
         self.grid = np.full(tuple(hi - lo + 1), np.nan, np.float32)
 
     def _corners(self, i0: np.ndarray) -> np.ndarray:
-        """(N, 8) node values around each drop, computing the nodes not yet known."""
+        """(8, N) node values around each drop, computing the nodes not yet known."""
         sy, sz = self.grid.shape[1], self.grid.shape[2]
         r = i0 - self.lo
         base = (r[:, 0] * sy + r[:, 1]) * sz + r[:, 2]
         offs = np.array([(a * sy + b) * sz + c for a, b, c in _OFFSETS])
-        flat = base[:, None] + offs[None, :]
+        flat = offs[:, None] + base[None, :]
         grid = self.grid.reshape(-1)
         vals = grid[flat]
         missing = np.isnan(vals)
@@ -148,10 +148,10 @@ class LightShadow:
 
 
 def _trilinear(f: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """Trilinear interpolation at fractions f (n, 3) in [0, 1) of corner values (n, 8)."""
+    """Trilinear interpolation at fractions f (n, 3) in [0, 1) of corner values (8, n)."""
     fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
     out = np.zeros(len(f))
     for j, (a, b, c) in enumerate(_OFFSETS):
         out += ((fx if a else 1 - fx) * (fy if b else 1 - fy) * (fz if c else 1 - fz)
-                * corners[:, j])
+                * corners[j])
     return out
