@@ -1,7 +1,7 @@
 """Streaks lit by the scene's lights (issue 15): the numbers to meet.
 
-    .venv/bin/python -m bench.bench_lights [--probes] [--phase] [--frame] [--determinism]
-                                           [--samples 1024] [--repeats 9]
+    .venv/bin/python -m bench.bench_lights [--probes] [--phase] [--frame] [--spacing]
+                                           [--determinism] [--samples 1024] [--repeats 9]
 
 --probes: E_R from each light (the add-on: physics/lights.py with its shadow lattice and rays)
   against Cycles' irradiance on a small diffuse probe facing the light at the same point
@@ -14,8 +14,10 @@
 --frame: per-frame streak update (generation, lighting, upload: cells..upload as in
   bench_streaks) at 1920x1080, 100 mm/h, on a night street with 10 lights against the same
   frame with none, interleaved in one run (medians); target <= 2x.
+--spacing: the visibility lattice at half and at the map's spacing against exact rays at the
+  frame's drops (error of the visible fraction, nodes cast).
 --determinism: the same frame of the lit street in two fresh processes: identical arrays.
-With no option, all four. Nothing is asserted; the figures go to bench/report.md.
+With no option, all five. Nothing is asserted; the figures go to bench/report.md.
 """
 
 from __future__ import annotations
@@ -320,6 +322,37 @@ def _rays_only_update(sc) -> float:
         light_shadow.LightShadow.__call__ = call
 
 
+def run_spacing(n_points: int = 1500) -> None:
+    """The visibility lattice at half and at the map's spacing against exact rays at drops
+    of the night street's frame: the error of the visible fraction and the nodes it takes."""
+    from rain_addon import api
+    from rain_addon.physics import light_shadow
+    sc, _ = night_street()
+    p = params_from_scene(sc)
+    P = api.streaks_for_frame(sc, 3)["positions"]
+    lights, _ = light_visibility.for_frame(sc, p)
+    blocked = light_visibility._CACHE[sc.as_pointer()]["blocked"]
+    rng = np.random.default_rng(0)
+    picks = [P[rng.choice(len(P), min(n_points, len(P)), replace=False)] for _ in lights]
+    want = [light_shadow.exact(lt_, Q, blocked) for lt_, Q in zip(lights, picks)]
+    print(f"\n## Visibility lattice spacing ({len(lights)} lights x {len(picks[0])} drops of the "
+          "night street's frame 3, |lattice - exact rays| of the visible fraction)\n")
+    print("| spacing | nodes | share of pairs in cut cells | RMS | p99 | max | pairs > 0.02 | "
+          "seconds |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for fac in (0.5, 1.0):
+        t0 = time.perf_counter()
+        errs, nodes, cut = [], 0, 0
+        for lt_, Q, W in zip(lights, picks, want):
+            sh = light_shadow.LightShadow(lt_, fac * p.lattice_spacing, blocked)
+            errs.append(np.abs(sh(Q) - W))
+            nodes, cut = nodes + sh.counts["nodes"], cut + sh.counts["interpolated"]
+        e = np.concatenate(errs)
+        print(f"| {fac:g} x map ({fac * p.lattice_spacing:g} m) | {nodes:,} | "
+              f"{cut / len(e):.1%} | {np.sqrt(np.mean(e ** 2)):.3f} | {np.quantile(e, 0.99):.3f} "
+              f"| {e.max():.3f} | {np.mean(e > 0.02):.1%} | {time.perf_counter() - t0:.1f} |")
+
+
 def frame_digest() -> str:
     from rain_addon import api
     sc, _ = night_street()
@@ -347,12 +380,12 @@ def run_determinism() -> None:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser()
-    for flag in ("probes", "phase", "frame", "determinism"):
+    for flag in ("probes", "phase", "frame", "spacing", "determinism"):
         ap.add_argument(f"--{flag}", action="store_true")
     ap.add_argument("--samples", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=9)
     a = ap.parse_args(argv)
-    every = not (a.probes or a.phase or a.frame or a.determinism)
+    every = not (a.probes or a.phase or a.frame or a.spacing or a.determinism)
     rain_addon.register()
     if a.probes or every:
         run_probes(a.samples)
@@ -360,6 +393,8 @@ def main(argv=None) -> None:
         run_phase(a.samples)
     if a.frame or every:
         run_frame(a.repeats)
+    if a.spacing or every:
+        run_spacing()
     if a.determinism or every:
         run_determinism()
     rain_addon.unregister()

@@ -234,8 +234,18 @@ def test_quick_demo_end_to_end(addon, tmp_path):
     s = fig5.run(str(tmp_path), quick=True)
     for f in ("fig5_a.png", "fig5_b.png", "fig5_c.png", "fig5_d.png", "fig5_contact_sheet.png",
               "fig5_c_streak_light.png",
-              "summary.json", "summary.txt", "animation_c/c_0001.png", "animation_c/c_0002.png"):
+              "summary.json", "summary.txt", "animation_c/c_0001.png", "animation_c/c_0002.png",
+              "night_e.png", "night_f.png"):
         assert os.path.isfile(tmp_path / f), f
+    # The night shot (issue 15): the dusk preset's sky, the lamps in the scene, its own film.
+    import bpy
+
+    from rain_addon import api
+    from rain_addon.demo import night
+    n = s["night"]
+    assert n["sky_lux"] == pytest.approx(22.3) and n["exposure_ev"] == night.NIGHT_EXPOSURE_EV
+    assert {lt.name for lt in api.scene_lights(bpy.context.scene)} == {
+        "Street Lamp 1", "Street Lamp 2", "Street Lamp 3", "Shop Window"}
     with open(tmp_path / "summary.json") as fh:
         assert json.load(fh)["cases"].keys() == {"a", "b", "c", "d"}
     c, d, a, b = (s["cases"][k] for k in "cdab")

@@ -157,7 +157,7 @@ def test_menus_draw_every_preset(scene):
     bpy.types.RAIN_MT_sky_presets.draw(fake, bpy.context)
     assert "rain.save_preset" in log["ops"]
     n_sky = len([f for f in os.listdir(presets_ui.BUILTIN_DIR) if f.startswith("sky_")])
-    assert log["ops"].count("rain.apply_preset") == n_sky == 10
+    assert log["ops"].count("rain.apply_preset") == n_sky == 12    # dusk and night: issue 15
 
 
 def test_buttons_that_cannot_run_say_why(scene):
