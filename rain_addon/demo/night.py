@@ -3,8 +3,8 @@ and a shop window, rendered with the streaks lit by the sky alone and by the lam
 
 After Fig. 5 (whose pictures stay as they were: this runs last), on the same street and camera:
 the sky preset "Dusk street" (the sun 3 degrees below the horizon, 22 lux), HEAVY_RAIN, the
-lamps (sodium-orange spots on 5 m posts, narrow enough that their cones leave dark gaps in the
-near region) and a warm shop window under the arcade (an area light in front of the glass, as
+lamps (sodium-orange spots on 4 m posts, one just ahead of the camera so that part of the near
+region is in its cone and part is not) and a warm shop window under the arcade (an area light in front of the glass, as
 docs/model.md tells users to light an emissive window). The film is exposed for the lamps,
 NIGHT_EXPOSURE_EV, the same for both pictures. Both render the lamps' light on the street in
 Cycles; only the streaks differ: (e) use_lights off (the sky's k E_R alone, near black at 22
@@ -24,18 +24,18 @@ import numpy as np
 NIGHT_EXPOSURE_EV = 3.0
 #: The sky at dusk: presets/sky_dusk_street.toml.
 NIGHT_PRESET = "sky_dusk_street"
-#: Street lamps: (x, y) of the head (m), at LAMP_HEIGHT: the first over the street 3.5 m ahead of
-#: the camera, the second 9.5 m ahead by the arcade (between their cones a dark gap at 4-7 m),
-#: the third across the street; spot cone and blend; power (W, Blender units: 100 W is 11,000
-#: lm on the add-on's 110 lm/W scale, a sodium street lamp) and colour temperature
-#: (high-pressure sodium, 2,100 K).
-LAMPS = ((2.0, -0.5), (4.6, 5.5), (-3.5, 2.5))
-LAMP_HEIGHT = 4.8
-LAMP_CONE_DEG, LAMP_BLEND, LAMP_RADIUS = 70.0, 0.25, 0.08
+#: Street lamps: (x, y) of the head (m), at LAMP_HEIGHT: the first over the street 4.5 m ahead
+#: of the camera, so the drops in its cone nearer the camera are lit from beyond them (forward
+#: scattering: they glow), the second far along by the arcade, the third across the street;
+#: spot cone and blend; power (W, Blender units: 100 W is 11,000 lm on the add-on's 110 lm/W
+#: scale, a sodium street lamp) and colour temperature (high-pressure sodium, 2,100 K).
+LAMPS = ((2.5, 0.5), (5.0, 14.0), (-2.5, 5.0))
+LAMP_HEIGHT = 4.2
+LAMP_CONE_DEG, LAMP_BLEND, LAMP_RADIUS = 100.0, 0.25, 0.08
 LAMP_POWER_W, LAMP_KELVIN = 100.0, 2100.0
-#: The shop window's light: centre, width x height (m), facing the street (-x), 12 W (a window
-#: of radiance 12 / (pi 4.5 m^2) = 0.85 W m^-2 sr^-1, 93 cd/m^2), 3,200 K.
-WINDOW = ((7.95, 3.5, 1.4), (2.5, 1.8), 12.0, 3200.0)
+#: The shop window's light, under the arcade 16 m ahead: centre, width x height (m), facing the
+#: street (-x), 6 W (radiance 6 / (pi 4.5 m^2) = 0.42 W m^-2 sr^-1, 47 cd/m^2), 3,200 K.
+WINDOW = ((7.95, 12.0, 1.4), (2.5, 1.8), 6.0, 3200.0)
 
 CASES = (("e", "(e) Dusk, {rain:g} mm/h, three street lamps and a shop window: streaks lit by "
                 "the sky alone"),
