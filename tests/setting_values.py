@@ -4,7 +4,11 @@ from rain_addon.physics import settings_table as table
 
 
 def other(s):
-    """A valid value of setting s other than its default."""
+    """A valid value of setting s other than its default (a collection setting: a collection
+    named 'other', made in bpy.data when missing)."""
+    if s.kind == "collection":
+        import bpy
+        return bpy.data.collections.get("other") or bpy.data.collections.new("other")
     if s.kind == "bool":
         return not s.default
     if s.kind == "enum":

@@ -264,6 +264,31 @@ MUTANTS: tuple[Mutant, ...] = (
            'lp.outputs["Is Shadow Ray"]',
            _in("tests/blender/test_streak_layer.py",
                "test_camera_rays_see_the_sky_as_the_hazed_render_shows_it")),
+
+    # Issue 15: the scene's lights.
+    Mutant("spot-blend-linear", "spot blend as a linear ramp instead of Cycles' smoothstep",
+           "rain_addon/physics/lights.py",
+           "return smoothstep((cos_phi - cos_half) / width)",
+           "return np.clip((cos_phi - cos_half) / width, 0.0, 1.0)",
+           _in("tests/physics/test_lights.py", "test_spot_cone_blend_and_extreme_cones")),
+    Mutant("soft-falloff-off", "soft falloff E = I / (d^2 + r^2) without the radius",
+           "rain_addon/physics/lights.py",
+           "E = _intensity(light) / (d2 + r * r)",
+           "E = _intensity(light) / d2",
+           _in("tests/physics/test_lights.py",
+               "test_point_light_radius_soft_hard_and_unnormalized")),
+    Mutant("phase-reflection-halved", "the drop's reflected order at half its Fresnel power",
+           "rain_addon/physics/drop_phase.py",
+           "return R if p == 0 else",
+           "return 0.5 * R if p == 0 else",
+           _in("tests/physics/test_drop_phase.py",
+               "test_reflection_is_the_mirror_sphere_closed_form")),
+    Mutant("skip-threshold-x2", "lights skipped up to twice the threshold",
+           "rain_addon/physics/drop_lighting.py",
+           "k = (run <= float(threshold) * total[:, None]).sum(axis=1)",
+           "k = (run <= 2.0 * float(threshold) * total[:, None]).sum(axis=1)",
+           _in("tests/physics/test_light_shadow.py",
+               "test_skipping_bounds_the_error_by_the_threshold")),
 )
 
 #: Seconds one mutant's tests may run before the mutant counts as an error.

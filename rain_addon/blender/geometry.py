@@ -91,11 +91,13 @@ def _local_mesh(ob):
     return co.reshape(-1, 3).astype(np.float64), tri.reshape(-1, 3)
 
 
-def scene_triangles(scene, depsgraph=None) -> tuple[np.ndarray, np.ndarray]:
+def scene_triangles(scene, depsgraph=None,
+                    casts_shadow: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """World-space vertices (V, 3) float64, in metres (scene units times the unit scale), and
     triangles (T, 3) int64 of every object of ``scene`` that renders: modifiers, geometry nodes
     and collection instances evaluated; objects hidden for rendering and the add-on's own rain
-    objects left out. ``depsgraph``: the scene's own by default (scene_depsgraph)."""
+    objects left out (with ``casts_shadow``, also objects whose Shadow ray visibility is off).
+    ``depsgraph``: the scene's own by default (scene_depsgraph)."""
     if depsgraph is None:
         depsgraph = scene_depsgraph(scene)
     hidden = _render_hidden_objects(scene)
@@ -109,6 +111,8 @@ def scene_triangles(scene, depsgraph=None) -> tuple[np.ndarray, np.ndarray]:
         orig = ob.original
         src = inst.parent.original if inst.is_instance and inst.parent else orig
         if orig.hide_render or src.hide_render or src.name in hidden or is_own(orig):
+            continue
+        if casts_shadow and not getattr(orig, "visible_shadow", True):
             continue
         key = _instance_key(ob, inst.is_instance)
         if key not in local_cache:

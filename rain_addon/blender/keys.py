@@ -31,3 +31,5 @@ STREAKS_STATE = "ambient_rain_streaks_state"
 OWNER = "ambient_rain_owner"
 #: On the view layer the streaks render in: the passes the add-on added and what they were.
 LAYER_STATE = "ambient_rain_layer_state"
+#: Light data: False when the light must not light the rain ("Lights Rain" off; absent: on).
+LIGHTS_RAIN = "ambient_rain_lights_rain"

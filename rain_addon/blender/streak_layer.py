@@ -90,11 +90,11 @@ def _layer_collection(root, name: str):
 
 # --- Objects and materials --------------------------------------------------------------------
 
-def _render_material(scene, src, attrs: tuple[str, str]):
+def _render_material(scene, src, attrs: tuple[str, str, str]):
     """A copy of the streak material ``src`` for the render object: ``src``'s own output for
     EEVEE, and for Cycles a fully transparent surface with the two AOV outputs (alpha x emission,
-    alpha) read from the mesh's face attributes ``attrs`` = (alpha, emission). Made anew on
-    each set-up, so it follows the streak material."""
+    alpha) read from the mesh's face attributes ``attrs`` = (alpha, emission, colour). Made
+    anew on each set-up, so it follows the streak material."""
     mat = _mark(scene, src.copy(), "streaks_render")
     mat.name = RENDER_MATERIAL
     nt = mat.node_tree
@@ -108,19 +108,23 @@ def _render_material(scene, src, attrs: tuple[str, str]):
     tr = nt.nodes.new("ShaderNodeBsdfTransparent")
     tr.inputs["Color"].default_value = (1, 1, 1, 1)
     nt.links.new(tr.outputs["BSDF"], out.inputs["Surface"])
-    a, e = nt.nodes.new("ShaderNodeAttribute"), nt.nodes.new("ShaderNodeAttribute")
-    a.attribute_type = e.attribute_type = "GEOMETRY"
-    a.attribute_name, e.attribute_name = attrs
+    a, e, c = (nt.nodes.new("ShaderNodeAttribute") for _ in range(3))
+    a.attribute_type = e.attribute_type = c.attribute_type = "GEOMETRY"
+    a.attribute_name, e.attribute_name, c.attribute_name = attrs
     ae = nt.nodes.new("ShaderNodeMath")
     ae.operation = "MULTIPLY"
     nt.links.new(a.outputs["Fac"], ae.inputs[0])
     nt.links.new(e.outputs["Fac"], ae.inputs[1])
-    for name, src_socket, dst in ((AOV_LIGHT, ae.outputs[0], "Color"),
+    aec = nt.nodes.new("ShaderNodeVectorMath")     # alpha x emission x the streak's colour
+    aec.operation = "SCALE"
+    nt.links.new(c.outputs["Color"], aec.inputs[0])
+    nt.links.new(ae.outputs[0], aec.inputs["Scale"])
+    for name, src_socket, dst in ((AOV_LIGHT, aec.outputs["Vector"], "Color"),
                                   (AOV_ALPHA, a.outputs["Fac"], "Value")):
         aov = nt.nodes.new("ShaderNodeOutputAOV")
         aov.aov_name = name
         nt.links.new(src_socket, aov.inputs[dst])
-    for i, n in enumerate((a, e, ae, tr, out)):
+    for i, n in enumerate((a, e, c, ae, aec, tr, out)):
         n.location = (-600 + 200 * i, -500)
     return mat
 
@@ -281,9 +285,9 @@ def forget_shared(scene, ob) -> None:
             scene.collection.children.unlink(coll)
 
 
-def attach(scene, ob, node, attrs: tuple[str, str]) -> None:
+def attach(scene, ob, node, attrs: tuple[str, str, str]) -> None:
     """Make the streak object ``ob`` render in the picture layer of the haze node ``node`` and
-    composite its passes over the haze; ``attrs`` are the mesh's (alpha, emission) face
+    composite its passes over the haze; ``attrs`` are the mesh's (alpha, emission, colour) face
     attributes. Idempotent; converts a file of the earlier design."""
     vl = picture_layer(scene, node)
     _remove_legacy(scene)

@@ -1,5 +1,5 @@
 """The streak material: Transparent and Emission mixed by the mesh's rain_alpha, emission
-strength rain_emission, blended in EEVEE with no shadow (the same pixels in Cycles)."""
+strength rain_emission and colour rain_color, blended in EEVEE with no shadow (the same pixels in Cycles)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ from . import keys
 
 MATERIAL_NAME = "Ambient Rain Streaks"
 ALPHA_ATTR, EMISSION_ATTR = "rain_alpha", "rain_emission"
+#: FACE FLOAT_COLOR: the streak's colour (emission / its largest channel; white from the sky).
+COLOR_ATTR = "rain_color"
 
 
 def streak_material():
@@ -16,6 +18,7 @@ def streak_material():
     mat = bpy.data.materials.get(MATERIAL_NAME)
     if mat is not None and mat.get(keys.OWNED):
         _eevee_settings(mat)      # a material saved before these settings gets them too
+        colour_node(mat.node_tree)
         return mat
     mat = bpy.data.materials.new(MATERIAL_NAME)
     mat[keys.OWNED] = True
@@ -41,7 +44,22 @@ def streak_material():
     L.new(tr.outputs["BSDF"], mix.inputs[1])
     L.new(em.outputs["Emission"], mix.inputs[2])
     L.new(mix.outputs["Shader"], out.inputs["Surface"])
+    colour_node(nt)
     return mat
+
+
+def colour_node(nt) -> None:
+    """The streak colour (COLOR_ATTR) into the Emission's colour, once (a material saved
+    before colour gets it too)."""
+    if any(n.bl_idname == "ShaderNodeAttribute" and n.attribute_name == COLOR_ATTR
+           for n in nt.nodes):
+        return
+    em = next((n for n in nt.nodes if n.bl_idname == "ShaderNodeEmission"), None)
+    if em is None:
+        return
+    c = nt.nodes.new("ShaderNodeAttribute")
+    c.attribute_type, c.attribute_name, c.location = "GEOMETRY", COLOR_ATTR, (-600, -400)
+    nt.links.new(c.outputs["Color"], em.inputs["Color"])
 
 
 def _eevee_settings(mat) -> None:

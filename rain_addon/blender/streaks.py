@@ -31,19 +31,20 @@ import numpy as np
 
 from ..log import LOG
 from ..physics import drops as drops_mod
+from ..physics.drop_lighting import strength_and_colour
 from ..physics.errors import RainError
 from ..physics.photometry import LUMINOUS_EFFICACY
 from ..physics.sky import open_sky_illuminance
 from . import camera as cam_mod
-from . import handlers, keys, map_store, settings, units
+from . import handlers, keys, light_visibility, map_store, settings, units
 from .bake_common import near_box, near_region_bounds
 from . import rain_shadow_bake
 from .rain_shadow_bake import bake_shadow, load_shadow, shadow_for, shadow_status  # noqa: F401
 from .settings import params_from_scene
 from . import compositor, streak_layer, streak_slot
 from .sky_light import map_light
-from .streak_material import (ALPHA_ATTR, EMISSION_ATTR, MATERIAL_NAME,  # noqa: F401
-                              streak_material)
+from .streak_material import (ALPHA_ATTR, COLOR_ATTR, EMISSION_ATTR,  # noqa: F401
+                              MATERIAL_NAME, colour_node, streak_material)
 from .streak_layer import (TRANSPARENT_BOUNCES, collection,  # noqa: F401
                            restore_render_flags, set_render_flags)
 
@@ -96,18 +97,24 @@ def _layer(scene, frame, depsgraph=None, cam=None) -> drops_mod.StreakLayer:
     cam = cam or cam_mod.camera_model(scene, depsgraph=depsgraph)
     sh = shadow_for(scene, p, cam, depsgraph)
     amap = map_store.load_map(scene) if p.method == "PHYSICAL" else None
+    lights, vis = (light_visibility.for_frame(scene, p, depsgraph) if p.method == "PHYSICAL"
+                   else ([], None))
     t1 = time.perf_counter()
     L = drops_mod.streak_layer(p, cam, frame_time(scene, frame), exposure(scene), shadow=sh,
                                sample_E=map_light(scene, amap, p) if amap is not None else None,
-                               sky_E=_sky_sampler(p), timings=LAST_TIMINGS)
+                               sky_E=_sky_sampler(p), timings=LAST_TIMINGS, lights=lights,
+                               light_visibility=vis)
     LAST_TIMINGS.update(inputs=t1 - t0, layer=time.perf_counter() - t1)
     return L
 
 
 def streaks_for_frame(scene, frame) -> dict:
     """The drops of ``frame`` as numpy arrays: positions (N, 3) m at the frame's time (the middle
-    of the shutter), velocities (N, 3) m/s, diameters (N,) m, E_R (N,) lux, opacity (N,),
-    emission (N,) cd/m^2 (k E_R), widths (N,) m, ids (N,) uint64, bins (N,) size bins,
+    of the shutter), velocities (N, 3) m/s, diameters (N,) m, E_R (N,) lux (E_R_sky plus
+    the luminance of E_R_lights), E_R_sky (N,) lux (the map's part), E_R_lights (N, 3) lux
+    (the scene lights' part, RGB), I_lights (N, 3) cd/m^2 (the drops' radiance from the
+    lights), light_pairs (drop-light pairs lit), opacity (N,), emission (N, 3) cd/m^2 RGB
+    (k E_R_sky + I_lights / r), widths (N,) m, ids (N,) uint64, bins (N,) size bins,
     depth (N,) m, and time (s), exposure (s), count_total (resolvable drops before the drop
     budget; an unbiased float estimate when the budget thinned the field), budget_scale
     (count_total / N, the opacity factor) and light_source ('map', 'open sky' or 'constant').
@@ -141,6 +148,9 @@ def _set_capacity(me, n_quads: int) -> None:
     for name in (ALPHA_ATTR, EMISSION_ATTR):
         if me.attributes.get(name) is None:
             me.attributes.new(name, "FLOAT", "FACE")
+    if me.attributes.get(COLOR_ATTR) is None:
+        me.attributes.new(COLOR_ATTR, "FLOAT_COLOR", "FACE")
+    me.attributes[COLOR_ATTR].data.foreach_set("color", np.ones(4 * n_quads, np.float32))
     me[keys.OWNED] = True
 
 
@@ -187,10 +197,10 @@ def write_mesh(ob, L: drops_mod.StreakLayer, cam, scale: float = 1.0) -> None:
     buf = _BUFFERS.get(me.as_pointer())
     if buf is None or len(buf[1]) != cap:
         buf = [np.zeros((cap, 4, 3), np.float32), np.zeros(cap, np.float32),
-               np.zeros(cap, np.float32), cap]
+               np.zeros(cap, np.float32), cap, np.ones((cap, 4), np.float32)]
         _BUFFERS.clear()          # one streak mesh per scene; stale buffers are dropped
         _BUFFERS[me.as_pointer()] = buf
-    pos, alpha, emis, used = buf
+    pos, alpha, emis, used, color = buf
     drops_mod.streak_quads(cam, L.positions, L.velocities, L.diameters, L.widths,
                            L.exposure, origin, out=pos)
     if scale != 1.0:
@@ -202,10 +212,17 @@ def write_mesh(ob, L: drops_mod.StreakLayer, cam, scale: float = 1.0) -> None:
         emis[n:used] = 0.0
     buf[3] = n
     alpha[:n] = L.opacity
-    np.multiply(L.emission, 1.0 / LUMINOUS_EFFICACY, out=emis[:n], casting="unsafe")
+    strength, color[:n, :3] = strength_and_colour(L.emission)
+    np.multiply(strength, 1.0 / LUMINOUS_EFFICACY, out=emis[:n], casting="unsafe")
     me.attributes["position"].data.foreach_set("vector", pos.ravel())
     me.attributes[ALPHA_ATTR].data.foreach_set("value", alpha)
     me.attributes[EMISSION_ATTR].data.foreach_set("value", emis)
+    if me.attributes.get(COLOR_ATTR) is None:       # a new mesh, or one saved before colour
+        me.attributes.new(COLOR_ATTR, "FLOAT_COLOR", "FACE")
+        for mat in me.materials:
+            if mat is not None and mat.get(keys.OWNED):
+                colour_node(mat.node_tree)
+    me.attributes[COLOR_ATTR].data.foreach_set("color", color.ravel())
     # The attribute write leaves the mesh's cached bounds (and normals) as they were; setting a
     # vertex's co through RNA tags the positions changed (Mesh::tag_positions_changed), so the
     # bounds EEVEE culls the object by follow the streaks.
@@ -249,22 +266,27 @@ def update(scene, depsgraph=None, force: bool = True) -> bool:
 
 def build_streaks(scene):
     """Create (or refresh) the streak layer: collection, objects, material, the picture
-    layer's passes, compositor slot, rain-shadow map; then draw the current frame.
-    Returns the streak object. Raises RainError (before changing anything) on bad settings,
-    a missing or non-perspective camera, or a compositor tree the haze cannot go into."""
+    layer's passes, compositor slot, rain-shadow map, the lights' visibility; then draw the
+    current frame. Returns the streak object. Raises RainError (before changing anything) on
+    bad settings, a bad light, a missing or non-perspective camera, or a compositor tree the
+    haze cannot go into."""
     p = params_from_scene(scene)
     cam = cam_mod.camera_model(scene)
+    light_visibility.scene_lights(scene)   # a light with a NaN power is refused here
     node = compositor.build_haze(scene)
     lo, hi = near_region_bounds(scene, p)
     lo = np.minimum(lo, near_box(cam, p)[0])
     hi = np.maximum(hi, near_box(cam, p)[1])
     bake_shadow(scene, p, (lo, hi), parallel=True)
+    amap = map_store.load_map(scene) if p.method == "PHYSICAL" else None
+    light_visibility.prebake(scene, p, near_box(cam, p),
+                             map_light(scene, amap, p) if amap else None)
     streak_layer.forget_shared(scene, _object(scene))
     state = dict(scene.get(keys.STREAKS_STATE, {}))
     ob = _object(scene, create=True)
     set_render_flags(scene, state)
     scene[keys.STREAKS_STATE] = state
-    streak_layer.attach(scene, ob, node, (ALPHA_ATTR, EMISSION_ATTR))
+    streak_layer.attach(scene, ob, node, (ALPHA_ATTR, EMISSION_ATTR, COLOR_ATTR))
     update(scene)
     return ob
 

@@ -115,6 +115,7 @@ def test_every_setting_is_drawn_with_a_unit_and_tooltip(scene):
     drawn = {p for log in logs.values() for p in log.get("props", [])}
     s = scene.rain     # the fields shown only in the other modes
     s.extinction_model, s.map_bounds_mode, s.cloud_base_model = "LINEAR", "CUSTOM", "FIXED"
+    s.lights_from = "COLLECTION"
     other = draw_all(bpy.context)
     drawn |= {p for log in other.values() for p in log.get("props", [])}
     assert "extinction_linear" not in logs["Rain"]["props"]
@@ -157,7 +158,7 @@ def test_menus_draw_every_preset(scene):
     bpy.types.RAIN_MT_sky_presets.draw(fake, bpy.context)
     assert "rain.save_preset" in log["ops"]
     n_sky = len([f for f in os.listdir(presets_ui.BUILTIN_DIR) if f.startswith("sky_")])
-    assert log["ops"].count("rain.apply_preset") == n_sky == 10
+    assert log["ops"].count("rain.apply_preset") == n_sky == 12    # dusk and night: issue 15
 
 
 def test_buttons_that_cannot_run_say_why(scene):
@@ -445,7 +446,7 @@ def test_setup_then_remove_leaves_the_scene_as_it_was(scene):
     # the set-up changes each of these, so the comparison after Remove is not vacuous
     assert {k for k in before if after[k] != before[k]} == {
         "objects", "collections", "passes", "world", "compositor", "exposure",
-        "film_transparent", "transparent_max_bounces", "keys"}
+        "transparent_max_bounces", "keys"}
     bpy.ops.rain.map_preview()
     assert bpy.ops.rain.remove() == {"FINISHED"}
     assert scene_snapshot(scene) == before

@@ -1,0 +1,157 @@
+"""Whether a drop sees a light: shadow rays, and a lattice of visibility that spares most of them.
+
+Pure numpy; the rays are cast by the caller's ``blocked(origins, dirs, lengths) -> bool`` (the
+scene's BVHTree on the Blender side, a closed-form occluder in the tests).
+
+The estimator at a point (``exact``): a point-like light takes one ray; a light with a size
+first COARSE_RAYS rays to points spread over it (light_rays.py), and when those disagree (the
+point is in the penumbra) FULL_RAYS more, whose weighted unblocked share is the visible
+fraction. COARSE_RAYS rays that all agree are taken as the answer (fully lit or fully dark): a
+blocker that hides less of the light than the gaps between them can be missed.
+
+The lattice (``LightShadow``): nodes at integer multiples of ``spacing`` in world space hold
+``exact`` at the node, computed the first time a drop needs them and kept while the light and
+the geometry stay the same. A drop whose eight surrounding nodes are all 1 (or all 0) takes 1
+(or 0) without a ray: "no rays where the answer is known". A cell with other corners is cut by
+a shadow's edge or lies in a penumbra: its drops take the trilinear interpolation of the
+corners, or, with ``exact_edges``, ``exact`` at the drop (a ray or more per drop and frame). A
+node's value depends only on its place, so any process, any frame order and any camera give
+the same answer (a blocker thinner than the spacing that misses all eight nodes of a cell is
+missed too, as by the ambient map). A light that casts no shadow (or a scene without
+geometry) is visible everywhere.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .light_rays import is_point_like, shadow_rays
+from .lights import Light
+
+COARSE_RAYS = 16
+FULL_RAYS = 128
+#: A lattice that would grow past this many nodes starts again over the frame's drops only.
+MAX_NODES = 4_000_000
+#: The eight corners of a lattice cell, in the order of LightShadow's corner arrays.
+_OFFSETS = tuple((a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1))
+
+
+def visible_fraction(light: Light, P: np.ndarray, blocked, n: int):
+    """(fraction (N,), all rays agree (N,)) of the light seen from points P with n rays each."""
+    dirs, L, w = shadow_rays(light, P, n)
+    N, M = L.shape
+    if N == 0:
+        return np.zeros(0), np.zeros(0, bool)
+    b = np.asarray(blocked(np.repeat(P, M, axis=0), dirs.reshape(-1, 3), L.ravel()),
+                   bool).reshape(N, M)
+    tot = w.sum(axis=1)
+    frac = np.where(tot > 0, (w * ~b).sum(axis=1) / np.where(tot > 0, tot, 1.0), 1.0)
+    return frac, b.all(axis=1) | ~b.any(axis=1)
+
+
+def exact(light: Light, P: np.ndarray, blocked) -> np.ndarray:
+    """The visible fraction (N,) at points P (the estimator the module docstring describes)."""
+    P = np.asarray(P, np.float64).reshape(-1, 3)
+    if is_point_like(light):
+        return visible_fraction(light, P, blocked, 1)[0]
+    frac, agree = visible_fraction(light, P, blocked, COARSE_RAYS)
+    mixed = np.nonzero(~agree)[0]
+    if len(mixed):
+        frac[mixed] = visible_fraction(light, P[mixed], blocked, FULL_RAYS)[0]
+    return frac
+
+
+class LightShadow:
+    """One light's visibility at drops, through the lattice (see the module docstring).
+    ``counts`` tallies the drops answered by the lattice ('known': all corners agree;
+    'interpolated': a cut cell) and by rays ('exact'), and the lattice nodes computed."""
+
+    def __init__(self, light: Light, spacing: float, blocked, exact_edges: bool = False):
+        self.light, self.h, self.blocked = light, float(spacing), blocked
+        self.exact_edges = bool(exact_edges)
+        self.lo = None                 # int (3,): the lattice index of grid[0, 0, 0]
+        self.grid = np.zeros((0, 0, 0), np.float32)
+        self.counts = {"known": 0, "interpolated": 0, "exact": 0, "nodes": 0}
+
+    def __call__(self, P) -> np.ndarray:
+        P = np.asarray(P, np.float64).reshape(-1, 3)
+        if not self.light.cast_shadow or self.blocked is None or len(P) == 0:
+            return np.ones(len(P))
+        g = P / self.h
+        i0 = np.floor(g).astype(np.int64)
+        self._cover(i0.min(axis=0), i0.max(axis=0) + 1)
+        corners = self._corners(i0)                                   # (8, N)
+        lo, hi = np.minimum.reduce(corners), np.maximum.reduce(corners)
+        out = np.where(lo == 1.0, 1.0, 0.0)
+        cut = np.nonzero((lo < 1.0) & (hi > 0.0))[0]
+        if len(cut) and self.exact_edges:
+            out[cut] = exact(self.light, P[cut], self.blocked)
+            self.counts["exact"] += len(cut)
+        elif len(cut):
+            out[cut] = _trilinear(g[cut] - i0[cut], corners[:, cut])
+            self.counts["interpolated"] += len(cut)
+        self.counts["known"] += len(P) - len(cut)
+        return out
+
+    def bake(self, lo, hi, blocked=None) -> int:
+        """Compute every node not yet known in the world box lo..hi (with ``blocked``, e.g. a
+        parallel caster, instead of the shadow's own); returns how many."""
+        a = np.floor(np.asarray(lo, np.float64) / self.h).astype(np.int64)
+        b = np.floor(np.asarray(hi, np.float64) / self.h).astype(np.int64) + 1
+        if not self.light.cast_shadow or np.prod(b - a + 1) > MAX_NODES:
+            return 0
+        self._cover(a, b)
+        o = a - self.lo
+        sub = self.grid[o[0]:o[0] + b[0] - a[0] + 1, o[1]:o[1] + b[1] - a[1] + 1,
+                        o[2]:o[2] + b[2] - a[2] + 1]
+        todo = np.argwhere(np.isnan(sub))
+        if len(todo):
+            vals = exact(self.light, (todo + a) * self.h, blocked or self.blocked)
+            sub[tuple(todo.T)] = vals
+            self.counts["nodes"] += len(todo)
+        return len(todo)
+
+    def _cover(self, lo, hi) -> None:
+        """Grow the grid (unknown nodes NaN) to hold lattice indices lo..hi."""
+        if self.lo is not None:
+            old_hi = self.lo + np.array(self.grid.shape) - 1
+            if np.all(lo >= self.lo) and np.all(hi <= old_hi):
+                return
+            nlo, nhi = np.minimum(lo, self.lo), np.maximum(hi, old_hi)
+            if np.prod(nhi - nlo + 1) <= MAX_NODES:
+                grid = np.full(tuple(nhi - nlo + 1), np.nan, np.float32)
+                o = self.lo - nlo
+                grid[o[0]:o[0] + self.grid.shape[0], o[1]:o[1] + self.grid.shape[1],
+                     o[2]:o[2] + self.grid.shape[2]] = self.grid
+                self.lo, self.grid = nlo, grid
+                return
+        self.lo = lo.copy()
+        self.grid = np.full(tuple(hi - lo + 1), np.nan, np.float32)
+
+    def _corners(self, i0: np.ndarray) -> np.ndarray:
+        """(8, N) node values around each drop, computing the nodes not yet known."""
+        sy, sz = self.grid.shape[1], self.grid.shape[2]
+        r = i0 - self.lo
+        base = (r[:, 0] * sy + r[:, 1]) * sz + r[:, 2]
+        offs = np.array([(a * sy + b) * sz + c for a, b, c in _OFFSETS])
+        flat = offs[:, None] + base[None, :]
+        grid = self.grid.reshape(-1)
+        vals = grid[flat]
+        missing = np.isnan(vals)
+        if missing.any():
+            todo = np.unique(flat[missing])
+            ijk = np.stack(np.unravel_index(todo, self.grid.shape), axis=1) + self.lo
+            grid[todo] = exact(self.light, ijk * self.h, self.blocked)
+            self.counts["nodes"] += len(todo)
+            vals = grid[flat]
+        return vals
+
+
+def _trilinear(f: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Trilinear interpolation at fractions f (n, 3) in [0, 1) of corner values (8, n)."""
+    fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+    out = np.zeros(len(f))
+    for j, (a, b, c) in enumerate(_OFFSETS):
+        out += ((fx if a else 1 - fx) * (fy if b else 1 - fy) * (fz if c else 1 - fz)
+                * corners[j])
+    return out
