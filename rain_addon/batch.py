@@ -262,12 +262,16 @@ def _check_writable(folder: str, what: str) -> None:
                 pass
 
 
+#: The parts of a set-up a render draws (a map alone renders nothing).
+RENDERED_PARTS = frozenset({"sky world", "haze", "streaks"})
+
+
 def prepare(scene, args) -> None:
     """Set up and/or bake as asked (a corrupt stored map is baked again, or refused with
     --no-bake)."""
     from . import api
     from .blender.engine import checked
-    if args.setup:
+    if args.setup or set(api.rain_parts(scene)) & RENDERED_PARTS:
         checked(scene)       # refuse Workbench before the map's status and bake messages
     status = api.map_status(scene, check_geometry=True)
     if args.bake is None:

@@ -8,7 +8,7 @@ from .. import api
 from ..physics import settings_table as table
 from ..physics.errors import RainError
 from ..physics.sky import cloud_base_height, extinction_per_m, open_sky_illuminance
-from ..blender import map_preview, map_store, units
+from ..blender import engine, map_preview, map_store, units
 from ..blender.lights import lights_rain
 
 #: Koschmieder: visibility (2% contrast) = 3.912 / sigma.
@@ -140,6 +140,9 @@ class RAIN_PT_main(_RainPanel, bpy.types.Panel):
         parts = api.rain_parts(context.scene)
         layout.label(text="Set up: " + ", ".join(parts) if parts else "Rain is not set up",
                      icon="CHECKMARK" if parts else "INFO")
+        why = engine.problem(context.scene)
+        if why is not None and parts:       # an engine switched after set-up
+            layout.label(text=why, icon="ERROR")
         st = map_state(context.scene)
         icon, text = status_lines(st)[0]
         layout.label(text=text, icon=icon)

@@ -403,3 +403,20 @@ ANY_REPO = ("import bpy, importlib; importlib.import_module(next(a for a in "
 def _scripts():
     import bpy
     return bpy.utils.system_resource("SCRIPTS")
+
+
+def test_a_set_up_file_is_not_rendered_with_workbench(prepared, tmp_path):
+    """--no-setup renders the file's own set-up: with Workbench it would draw no sky, haze or
+    streaks, so the CLI refuses (exit 1, one line) before rendering anything; the same file
+    renders with Cycles (the refusal is the engine's, not the file's)."""
+    out = tmp_path / "wb_#.png"
+    r = run_cli([prepared, "--no-setup", "--no-bake", "--engine", "BLENDER_WORKBENCH",
+                 "--frames", "1", "--resolution", "16x8", "--output", out], tmp_path)
+    assert r.returncode == 1, r.stdout[-3000:] + r.stderr[-3000:]
+    err = [ln for ln in r.stderr.splitlines() if "error:" in ln]
+    assert len(err) == 1 and "Cycles or EEVEE only: Workbench" in err[0], r.stderr[-2000:]
+    assert "rendering" not in r.stdout and not list(tmp_path.glob("wb_*"))
+    ok = run_cli([prepared, "--no-setup", "--no-bake", "--engine", "CYCLES", "--samples", "1",
+                  "--frames", "1", "--resolution", "16x8", "--output", out], tmp_path)
+    assert ok.returncode == 0, ok.stdout[-3000:] + ok.stderr[-3000:]
+    assert list(tmp_path.glob("wb_*"))

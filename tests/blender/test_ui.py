@@ -441,6 +441,12 @@ def test_setup_then_remove_leaves_the_scene_as_it_was(scene):
     bpy.context.view_layer.update()
     labels = draw_all(bpy.context)["Ambient Rain"]["labels"]
     assert "Set up: sky world, map, haze, streaks" in labels and "Map fresh" in labels
+    assert not any("Cycles or EEVEE only" in t for t in labels)
+    engine = scene.render.engine
+    scene.render.engine = "BLENDER_WORKBENCH"      # switched after set-up: the panel says so
+    labels = draw_all(bpy.context)["Ambient Rain"]["labels"]
+    assert any(t.startswith("rain renders with Cycles or EEVEE only: Workbench") for t in labels)
+    scene.render.engine = engine
     assert scene.world != world
     after = scene_snapshot(scene)
     # the set-up changes each of these, so the comparison after Remove is not vacuous
