@@ -12,7 +12,9 @@ import time
 
 import numpy as np
 
+from ..log import LOG
 from ..physics import drops as drops_mod
+from ..physics.map_check import CorruptMap, check_shadow
 from ..physics.rainshadow import (NO_BLOCKER, RainShadow, RainShadowSet, column_centres,
                                   column_rays, direction_classes, grid_for_bounds)
 from . import camera as cam_mod
@@ -26,19 +28,32 @@ _SHADOW_CACHE: dict = {}
 _BAKE_COUNT = itertools.count()
 
 
+def _bake_tag(d) -> str:
+    """The stored maps' bake id ('' when there is none to trust)."""
+    info = d.get("info") if hasattr(d, "get") else None
+    return str(info.get("bake_id", "")) if hasattr(info, "get") else ""
+
+
 def clear_cache() -> None:
     _SHADOW_CACHE.clear()
 
 
 def load_shadow(scene) -> RainShadowSet | None:
-    """The scene's rain-shadow maps (kept in memory between frames until the next bake)."""
+    """The scene's rain-shadow maps (kept in memory between frames until the next bake); None
+    when there are none or the stored ones are corrupt (a warning says why; shadow_for bakes
+    them again)."""
     d = scene.get(keys.RAINSHADOW)
-    if d is None or "count" not in d:
+    if d is None:
         return None
-    tag = str(d["info"].get("bake_id", "")) if "info" in d else ""
     hit = _SHADOW_CACHE.get(scene.as_pointer())
+    tag = _bake_tag(d)
     if hit is not None and hit[0] == tag and tag:
         return hit[1]
+    try:
+        check_shadow(d)
+    except CorruptMap as e:   # a cache of the geometry: never used, baked again when needed
+        LOG.warning(f"the stored rain-shadow map is corrupt ({e.reason}): baked again")
+        return None
     sh = RainShadowSet.from_dict(d)
     _SHADOW_CACHE[scene.as_pointer()] = (tag, sh)
     return sh

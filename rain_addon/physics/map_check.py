@@ -248,6 +248,38 @@ def _check_tiling(level, ijk, dims, D: int, keys, holes: bool = False) -> None:
                 raise CorruptMap("its leaves overlap")
 
 
+# --- Rain-shadow maps ------------------------------------------------------------------------
+
+def check_shadow(d) -> None:
+    """The stored rain-shadow maps (RainShadowSet.to_dict): each field ``from_dict`` reads, of
+    its type, size and range, in bounded work; CorruptMap if they cannot be used."""
+    from .rainshadow import MAX_CELLS, MAX_CLASSES
+    if not (hasattr(d, "keys") and hasattr(d, "get")):
+        raise CorruptMap(f"it is a {type(d).__name__}, not a group of fields")
+    n = _count_of(d, "count", 1, MAX_CLASSES)
+    nb = _length(d, "bin_class")
+    if nb > 4096:
+        raise CorruptMap(f"'bin_class' has {nb:,} values: more than any bake stores")
+    _ints(d, "bin_class", nb, 0, n - 1)
+    for k in range(n):
+        m = _field(d, f"map_{k}")
+        if not (hasattr(m, "keys") and hasattr(m, "get")):
+            raise CorruptMap(f"'map_{k}' is a {type(m).__name__}, not a group of fields")
+        shape = [int(v) for v in _ints(m, "shape", 2, 1, MAX_CELLS)]
+        if shape[0] * shape[1] > MAX_CELLS:
+            raise CorruptMap(f"'map_{k}' has {shape[0]}x{shape[1]} columns, more than any bake "
+                             f"stores ({MAX_CELLS:,})")
+        _finite(m, "origin", 2)
+        sp = _field(m, "spacing")
+        if isinstance(sp, bool) or not isinstance(sp, (int, float, np.number)) \
+                or not (np.isfinite(sp) and sp > 0):
+            raise CorruptMap(f"'map_{k}' spacing {_REPR.repr(sp)} is not a positive length")
+        v = _finite(m, "direction", 3)
+        if not (abs(float(np.linalg.norm(v)) - 1.0) < 1e-6 and v[2] < 0):
+            raise CorruptMap(f"'map_{k}' direction is not a downward unit vector")
+        _finite(m, "heights", shape[0] * shape[1])
+
+
 # --- Info ----------------------------------------------------------------------------------------
 
 def check_info(info, kind: str) -> None:

@@ -329,6 +329,64 @@ def test_a_corrupt_map_is_reported_and_never_used(baked, tmp_path, mode, name, e
     assert keys.MAP not in sc and api.map_status(sc)["state"] == "missing"
 
 
+def _shadow_scene(sc):
+    """A street with a roof over part of it and streaks set up: its rain-shadow map stored."""
+    from .test_streaks import street
+    street(sc, rate=100.0)
+    sc.rain.drop_min_diameter = 1.0
+    scenes.box(sc, "roof", (-3, -7, 2.8), (3, -3, 3.0))
+    api.build_streaks(sc)
+
+
+SHADOW_CORRUPTIONS = [
+    ("count huge", _set("count", 99), ["'count'", "outside"]),
+    ("count a string", _set("count", "two"), ["'count'", "not an integer"]),
+    ("bin_class out of range", _first("bin_class", 7), ["'bin_class'", "outside"]),
+    ("map deleted", _del("map_0"), ["'map_0'", "missing"]),
+    ("heights NaN", lambda g: _first("heights", NAN)(g["map_0"]), ["'heights'", "NaN"]),
+    ("heights short", lambda g: _set("heights", np.zeros(3, np.float32))(g["map_0"]),
+     ["'heights'", "expected"]),
+    ("shape huge", lambda g: _set("shape", np.array([2**20, 2**20], np.int32))(g["map_0"]),
+     ["columns, more than"]),
+    ("direction upward", lambda g: _set("direction", np.array([0.0, 0.0, 1.0]))(g["map_0"]),
+     ["downward unit vector"]),
+    ("spacing zero", lambda g: _set("spacing", 0.0)(g["map_0"]), ["spacing", "positive"]),
+    ("not a group", None, ["is a str"]),
+]
+
+
+@pytest.mark.parametrize("name, edit, words", SHADOW_CORRUPTIONS,
+                         ids=[c[0] for c in SHADOW_CORRUPTIONS])
+def test_a_corrupt_rain_shadow_map_is_never_used_and_is_baked_again(scene, caplog, name, edit,
+                                                                    words):
+    """The rain-shadow map is a cache of the geometry: a corrupt one is not read (a warning
+    names why, bounded work) and the next frame bakes it again, giving the drops of the
+    intact map exactly."""
+    from rain_addon.blender import rain_shadow_bake, streaks
+    from rain_addon.physics.map_check import CorruptMap, check_shadow
+    _shadow_scene(scene)
+    check_shadow(scene[keys.RAINSHADOW])                 # what a bake stores passes
+    before = api.streaks_for_frame(scene, 3)
+    P = before["positions"]
+    under = (np.abs(P[:, 0]) < 3) & (P[:, 1] > -7) & (P[:, 1] < -3) & (P[:, 2] < 2.8)
+    assert len(P) > 300 and under.sum() == 0            # the map is in use
+    if edit is None:
+        _put(scene, keys.RAINSHADOW, "not a map")
+    else:
+        edit(scene[keys.RAINSHADOW])
+    with pytest.raises(CorruptMap) as e:
+        check_shadow(scene[keys.RAINSHADOW])
+    for w in words:
+        assert w in e.value.reason, (w, e.value.reason)
+    rain_shadow_bake.clear_cache()
+    assert streaks.load_shadow(scene) is None
+    assert f"rain-shadow map is corrupt ({e.value.reason})" in caplog.text
+    after = api.streaks_for_frame(scene, 3)              # baked again on the way
+    check_shadow(scene[keys.RAINSHADOW])
+    np.testing.assert_array_equal(after["positions"], before["positions"])
+    np.testing.assert_array_equal(after["E_R"], before["E_R"])
+
+
 def test_a_map_edited_in_place_is_read_again(baked, tmp_path):
     """The cache of the read map follows the stored bake: a corrupt file opened after a good one
     with the same bake record (same scene address, name and info) is not taken for it."""
