@@ -26,7 +26,8 @@ unchanged; the 'CONVENTIONAL' method and use_haze = False set sigma = 0. Depth i
 so Sigma is sigma (1/m) times unit_settings.scale_length.
 
 E_hv (the horizontal sky illuminance at the camera) is read from the stored ambient-light map
-when the camera is inside the map's box, else cast directly (sky_light.illuminance_at).
+when the camera is inside the map's box, else cast directly (blender/haze_values.py computes
+the values and writes the keyframes).
 
 Tree handling: with no compositor tree, the add-on makes its own ("Ambient Rain Compositor":
 Render Layers -> haze -> Group Output) and removal unsets and deletes it. With a user tree, the
@@ -41,15 +42,15 @@ keeps what it changes on its own nodes (blender/streak_slot.py).
 from __future__ import annotations
 
 import bpy
-import numpy as np
 
 from ..physics import haze as hz
 from ..log import LOG
 from ..physics.errors import RainError
-from . import camera, handlers, haze_record, keys, map_store, settings, streak_slot, world
+from . import camera, handlers, haze_record, keys, settings, streak_slot, world
+from .haze_values import camera_illuminance, haze_values  # noqa: F401
+from .haze_values import clear_track as _clear_track
+from .haze_values import set_values as _set_values
 from .nodes import math_node, role_node
-from .settings import params_from_scene
-from .sky_light import illuminance_at
 
 GROUP_NAME = "Ambient Rain Haze"
 TREE_NAME = "Ambient Rain Compositor"
@@ -130,118 +131,6 @@ def haze_node(scene):
 
 def _view_layer(scene, rl):
     return scene.view_layers.get(rl.layer) or scene.view_layers[0]
-
-
-# --- Values --------------------------------------------------------------------------------------
-
-def camera_illuminance(scene, positions) -> np.ndarray:
-    """E_hv (lux) at world positions (N, 3): the stored map inside its box, else cast directly
-    (one occluder for all the positions)."""
-    P = np.asarray(positions, np.float64).reshape(-1, 3)
-    E = np.empty(len(P))
-    rest = np.ones(len(P), bool)
-    amap = map_store.load_map(scene)
-    if amap is not None:
-        lo, hi = amap.bounds
-        tol = 1e-6 * float(np.max(amap.spacing))
-        inside = np.all((P >= lo - tol) & (P <= hi + tol), axis=1)
-        if inside.any():
-            E[inside] = amap.sample(P[inside])
-        rest = ~inside
-    if rest.any():
-        E[rest] = illuminance_at(scene, P[rest])
-    return E
-
-
-def haze_values(scene, track: bool = True) -> dict:
-    """The haze node's values: 'sigma' (per scene unit: sigma per metre times
-    unit_settings.scale_length), 'airlight', 'background_depth' and 'E_hv' at the current frame,
-    and for an animated camera (with track=True) 'frames' with per-frame 'airlight_track' and
-    'background_track'. Raises RainError for invalid settings or a missing camera."""
-    p = params_from_scene(scene)
-    cam = scene.camera
-    if cam is None or cam.type != "CAMERA":
-        raise RainError("the haze needs a scene camera (its position sets the airlight)")
-    scale = float(scene.unit_settings.scale_length) or 1.0
-    sigma = hz.haze_extinction(p) * scale if scene.rain.use_haze else 0.0
-    tr = camera.camera_track(scene) if track else None
-    P = camera.camera_position(scene).reshape(1, 3)
-    if tr is not None:
-        P = np.concatenate([P, tr[1]])
-    E = camera_illuminance(scene, P)
-    v = {"sigma": sigma, "airlight": float(hz.airlight(E[0])),
-         "background_depth": hz.background_threshold(cam.data.clip_end), "E_hv": float(E[0])}
-    if tr is not None:
-        v.update(frames=tr[0], airlight_track=hz.airlight(E[1:]), E_track=E[1:],
-                 background_track=hz.background_threshold(1.0) * tr[2])
-    return v
-
-
-# Per-frame values are keyframes on the node's inputs, not values set by a frame handler: in an
-# animation render (bpy 5.0.1) the compositor of frame N used the node values from before
-# render_pre of frame N, so values set in render_pre, frame_change_pre or frame_change_post
-# lagged one frame; F-curves are evaluated with the frame itself.
-_ANIMATED_INPUTS = (("Airlight", "airlight_track"), ("Background Depth", "background_track"))
-
-
-def _channelbag(tree):
-    from bpy_extras import anim_utils
-    ad = tree.animation_data
-    if ad is None or ad.action is None:
-        return None
-    return anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
-
-
-def _write_track(tree, node, frames, values) -> None:
-    sock = node.inputs[values[0]]
-    path = sock.path_from_id("default_value")
-    if tree.animation_data is None or tree.animation_data.action is None:
-        node["created_action"] = True
-    cb = _channelbag(tree)
-    fc = cb.fcurves.find(path) if cb is not None else None
-    if fc is None:
-        sock.keyframe_insert("default_value", frame=float(frames[0]))
-        fc = _channelbag(tree).fcurves.find(path)
-    kp = fc.keyframe_points
-    kp.clear()
-    kp.add(len(frames))
-    kp.foreach_set("co", np.column_stack([frames, values[1]]).astype(np.float32).ravel())
-    kp.foreach_set("interpolation", np.ones(len(frames), np.int32))  # LINEAR (subframes)
-    fc.update()
-
-
-def _clear_track(tree, node) -> None:
-    cb = _channelbag(tree)
-    if cb is None:
-        return
-    for name, _ in _ANIMATED_INPUTS:
-        fc = cb.fcurves.find(node.inputs[name].path_from_id("default_value"))
-        if fc is not None:
-            cb.fcurves.remove(fc)
-    if node.get("created_action") and len(cb.fcurves) == 0:
-        action = tree.animation_data.action
-        tree.animation_data_clear()
-        if action.users == 0:
-            bpy.data.actions.remove(action)
-        node["created_action"] = False
-
-
-def _set_values(node, v: dict) -> None:
-    tree = node.id_data
-    node.inputs["Sigma"].default_value = v["sigma"]
-    node["E_hv"] = v["E_hv"]
-    if "frames" in v:
-        for name, key in _ANIMATED_INPUTS:
-            _write_track(tree, node, v["frames"], (name, v[key]))
-        node["E_hv_track"] = [float(e) for e in v["E_track"]]
-        node["track_frames"] = [int(f) for f in v["frames"]]
-    elif "track" not in v:
-        _clear_track(tree, node)
-        for key in ("E_hv_track", "track_frames"):
-            if key in node:
-                del node[key]
-    node.inputs["Airlight"].default_value = v["airlight"]
-    node.inputs["Background Depth"].default_value = v["background_depth"]
 
 
 def update_haze(scene, track: bool = True) -> bool:
