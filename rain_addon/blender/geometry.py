@@ -216,24 +216,21 @@ class Occluder:
 
     def candidate_distances(self, P_local: np.ndarray, D: np.ndarray) -> np.ndarray:
         """(N, M) ray lengths to leave the geometry's box, or 0 where the ray misses the box
-        and no cast is needed (the answer is known: the sky is visible)."""
+        and no cast is needed (the answer is known: the sky is visible). Slabs per axis; a
+        zero direction component is taken as +1e-300, so that axis's slab is entered and left
+        far away (inside it) or never (outside)."""
         lo = self.lo - self.origin - 2 * self.eps
         hi = self.hi - self.origin + 2 * self.eps
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / D  # (M, 3), inf where a component is 0
-            t1 = (lo[None, None, :] - P_local[:, None, :]) * inv[None, :, :]
-            t2 = (hi[None, None, :] - P_local[:, None, :]) * inv[None, :, :]
-        t1 = np.nan_to_num(t1, nan=-np.inf)
-        t2 = np.nan_to_num(t2, nan=np.inf)
-        tmin = np.minimum(t1, t2)
-        tmax = np.maximum(t1, t2)
-        # A zero direction component with the origin outside that slab: never inside it.
-        zero = D[None, :, :] == 0
-        outside = (P_local[:, None, :] < lo) | (P_local[:, None, :] > hi)
-        tmin = np.where(zero & outside, np.inf, np.where(zero, -np.inf, tmin))
-        tmax = np.where(zero & outside, -np.inf, np.where(zero, np.inf, tmax))
-        t_enter = np.maximum(tmin.max(axis=2), 0.0)
-        t_exit = tmax.min(axis=2)
+        D = np.where(D == 0.0, 1e-300, D)
+        inv = 1.0 / D
+        near, far = np.where(D > 0, lo, hi), np.where(D > 0, hi, lo)
+        t_enter = np.zeros((len(P_local), len(D)))
+        t_exit = np.full((len(P_local), len(D)), np.inf)
+        with np.errstate(over="ignore", invalid="ignore"):
+            for k in range(3):
+                x = P_local[:, k, None]
+                np.maximum(t_enter, (near[None, :, k] - x) * inv[None, :, k], out=t_enter)
+                np.minimum(t_exit, (far[None, :, k] - x) * inv[None, :, k], out=t_exit)
         return np.where(t_exit > t_enter, t_exit, 0.0)
 
     def visibility_chunks(self, points, dirs, workers=None, chunk_rays=60_000, max_dist=None):
