@@ -563,6 +563,56 @@ def test_frames_3_4_alone_equal_1_to_4_in_other_processes(scene, tmp_path):
     np.testing.assert_array_equal(pix[0], pix[1])
 
 
+ORDER_SCRIPT = textwrap.dedent("""
+    import os, sys, tempfile
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp())
+    sys.path.insert(0, {root!r})
+    import bpy, numpy as np
+    import rain_addon
+    rain_addon.register()
+    from rain_addon.blender import streaks
+    bpy.ops.wm.open_mainfile(filepath={blend!r})
+    sc = bpy.context.scene
+    for f in {frames!r}:
+        sc.frame_set(f)
+    me = streaks._object(sc).data
+    out = {{}}
+    for name, width in ((streaks.EMISSION_ATTR, 1), (streaks.ALPHA_ATTR, 1), ("position", 12)):
+        a = np.empty(len(me.polygons) * width, np.float32)
+        key = "value" if width == 1 else "vector"
+        me.attributes[name].data.foreach_get(key, a)
+        out[name] = a
+    np.savez({npz!r}, **out)
+""")
+
+
+def test_a_frame_is_the_same_whatever_frames_the_worker_drew_before(scene, tmp_path):
+    """Issue 14: whatever a worker keeps between frames (the map read once, its lookup
+    lattice, the exact evaluator's occluder, any cache of exact answers), frame 9 drawn after
+    frame 5 is frame 9 drawn alone, bit for bit, with drops in the map's hard cells (lit by
+    direct casts) in both frames."""
+    street(scene, res=(64, 48), lens=300.0, rate=100.0)
+    box(scene, "roof", (-0.05, -7.5, 1.7), (0.05, -6.0, 1.8))
+    api.bake_ambient_map(scene)
+    api.build_streaks(scene)
+    m = api.ambient_map(scene)
+    P5, P9 = (api.streaks_for_frame(scene, f)["positions"] for f in (5, 9))
+    assert m.exact is not None and m.hard(P5).sum() > 5 and m.hard(P9).sum() > 5
+    blend = str(tmp_path / "order.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    res = []
+    for frames in ((5, 9), (9,)):
+        npz = str(tmp_path / f"order{len(frames)}.npz")
+        code = ORDER_SCRIPT.format(root=ROOT, blend=blend, frames=frames, npz=npz)
+        subprocess.run([sys.executable, "-c", code], check=True, env=dict(os.environ),
+                       timeout=300, capture_output=True)
+        res.append(np.load(npz))
+    e = res[0][streaks.EMISSION_ATTR]
+    assert (e > 0).sum() > 10
+    for k in res[0].files:
+        np.testing.assert_array_equal(res[0][k], res[1][k], err_msg=k)
+
+
 def test_operators(scene):
     street(scene, res=(640, 360))
     assert bpy.ops.rain.build_streaks() == {"FINISHED"}
