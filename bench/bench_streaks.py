@@ -3,6 +3,7 @@ memory over a 250-frame animation.
 
     .venv/bin/python -m bench.bench_streaks [--frames 250] [--repeats 15] [--res 3840 2160]
                                                [--rate 100] [--lens 50] [--wind 0 0]
+                                               [--exact-repeats 3] [--exact-spacing 1.0]
 
 Scene: a ground plane and a few roofs (rain shadow), a 50 mm camera at 3840x2160, 100 mm/h
 (more than 100k resolvable drops, so the default drop budget of 100,000 caps the layer), a
@@ -14,7 +15,18 @@ two face attributes), and frame_set() as a whole (all add-on handlers). Target: 
 upload <= 30 ms. Then what keeping the mesh's bounds right costs (the positions tag, and the
 evaluation that recomputes them). Then steps through --frames
 frames and prints the process RSS (VmRSS from /proc/self/status) at the start and end and its
-peak in between: the layer should not grow. Nothing is asserted.
+peak in between: the layer should not grow.
+
+Then (``--exact-repeats``, 0 skips it) Exact Near Walls (issue 14, target 4: a frame with
+the exact answers <= 1.5x the same frame without them): the same scene with two buildings
+along the street, an adaptive map of the camera's near region baked with Exact Near Walls on
+at ``--exact-spacing`` (1 m: the default 0.5 m bakes 4x longer for the same share of drops in
+hard cells), then per round the same frame's streaks (streaks.update: cells through upload)
+with the map's exact evaluator attached and detached (what Exact Near Walls off does to a
+frame's light: the interpolant in the hard cells), in alternating order; medians, wall time
+(the exact answers cast in fork workers). Prints the drops in hard cells, the ratio, the cost
+per hard drop and the error the interpolant makes against the exact answers of the frame.
+Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -131,6 +143,10 @@ def main(argv=None) -> None:
     ap.add_argument("--rate", type=float, default=100.0, help="rain rate, mm/h")
     ap.add_argument("--lens", type=float, default=50.0, help="focal length, mm")
     ap.add_argument("--wind", type=float, nargs=2, default=(0.0, 0.0), help="m/s")
+    ap.add_argument("--exact-repeats", type=int, default=3,
+                    help="rounds of the Exact Near Walls comparison (0: skip it)")
+    ap.add_argument("--exact-spacing", type=float, default=1.0,
+                    help="lattice spacing (m) of that comparison's map")
     a = ap.parse_args(argv)
     rain_addon.register()
     sc = build_scene(tuple(a.res), a.rate, a.lens, tuple(a.wind))
@@ -177,7 +193,62 @@ def main(argv=None) -> None:
     print(f"animation: {a.frames} frames in {el:.1f} s ({el / a.frames * 1e3:.1f} ms/frame); "
           f"RSS start {r0:.1f} MB, end {rss_mb():.1f} MB")
     print("RSS MB by frame: " + "  ".join(trace))
+    if a.exact_repeats > 0:
+        exact_cost(tuple(a.res), a.rate, a.exact_spacing, a.exact_repeats)
     rain_addon.unregister()
+
+
+def exact_cost(res, rate: float, spacing: float, repeats: int) -> None:
+    """Issue 14, target 4: one frame's streaks with and without the exact answers."""
+    from tests.blender.scenes import box
+    sc = build_scene(res, rate)
+    box(sc, "building_left", (-9.0, -4.0, 0.0), (-4.0, 30.0, 8.0))
+    box(sc, "building_right", (3.5, -4.0, 0.0), (8.0, 30.0, 6.0))
+    sc.rain.map_mode, sc.rain.map_exact, sc.rain.lattice_spacing = "ADAPTIVE", True, spacing
+    t0 = time.perf_counter()
+    api.bake_ambient_map(sc, progress=lambda f, m: None)
+    bake_s = time.perf_counter() - t0
+    api.build_streaks(sc)
+    amap = map_store.load_map(sc)
+    info = amap.info
+    print(f"exact near walls: adaptive map at {spacing:g} m baked in {bake_s:.1f} s "
+          f"({info['hard_leaves']:,} hard leaves of {info['leaves']:,}; "
+          f"{info['directions']} directions)")
+    exact = amap.exact
+    seen = {}
+
+    def recording(P):
+        E = exact(P)
+        seen["P"], seen["E"] = np.array(P), np.array(E)
+        return E
+    rows = {"on": [], "off": []}
+    light = {"on": [], "off": []}
+    for i in range(repeats):
+        amap.attach_exact(None)
+        sc.frame_set(10 + i)
+        for mode in (("on", "off") if i % 2 == 0 else ("off", "on")):
+            amap.attach_exact(recording if mode == "on" else None)
+            t0 = time.perf_counter()
+            streaks.update(sc)
+            rows[mode].append(time.perf_counter() - t0)
+            light[mode].append(streaks.LAST_TIMINGS["light"])
+    amap.attach_exact(exact)
+    n, nh = streaks.LAST_TIMINGS["count"], len(seen["P"])
+    on, off = np.median(rows["on"]) * 1e3, np.median(rows["off"]) * 1e3
+    print(f"  frame {9 + repeats}: {n:,} drops, {nh:,} in hard cells ({nh / n:.0%}); "
+          f"{repeats} rounds, medians, wall ms (load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores)")
+    print(f"  streaks (cells..upload) with the exact answers {on:9.1f}  (light "
+          f"{np.median(light['on']) * 1e3:.1f})")
+    print(f"  streaks (cells..upload) without them        {off:9.1f}  (light "
+          f"{np.median(light['off']) * 1e3:.1f})")
+    print(f"  ratio {on / off:.1f}x (target <= 1.5x); "
+          f"{(on - off) / max(nh, 1):.3f} ms per hard drop")
+    Ei = amap.sample(seen["P"], exact=False)
+    d = (Ei - seen["E"]) / max(float(seen["E"].max()), 1e-12)
+    print(f"  the interpolant against the exact answers at those drops (of the frame's largest "
+          f"E): RMS {np.sqrt(np.mean(d ** 2)):.2%}, p99 {np.quantile(np.abs(d), 0.99):.2%}, "
+          f"max {np.abs(d).max():.2%}")
 
 
 if __name__ == "__main__":
