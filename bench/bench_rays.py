@@ -20,9 +20,9 @@ interleaved (a, b, c, d, a, b, ...) and the table gives medians of the process's
 - ceiling: one ``bvh.ray_cast(o, d, length)`` per ray in a tight loop over prebuilt
   ``Vector`` objects and lengths (no flags, no stepping): what BVHTree costs from Python.
 - compiled: a C ray caster built here with gcc -O3 into a temporary folder (a median-split
-  BVH of up to 4 triangles per leaf, near child first, double-precision Moller-Trumbore, closest hit in
-  [eps, length]), called once through ctypes for all rays: a reference point for what the
-  rays cost without Python, not an option of the add-on (no compiler is needed there).
+  BVH of up to 4 triangles per leaf, near child first, double-precision Moller-Trumbore,
+  closest hit in [eps, length]), called once through ctypes for all rays: a reference point
+  for what the rays cost without Python, not an option of the add-on (no compiler is needed there).
 
 It also prints how many rays the methods disagree on (blocked or not): float32 BVHTree against
 float64 C, so a few grazing rays along a wall may differ. Nothing is asserted.
@@ -51,9 +51,9 @@ from rain_addon.blender.settings import params_from_scene  # noqa: E402
 from rain_addon.physics.directions import overcast_directions  # noqa: E402
 from tests.blender.city import build_city, street_points  # noqa: E402
 
-C_SOURCE = r"""/* Reference ray caster for bench/bench_rays.py (never used by the add-on): a median-split BVH
- * over triangles, closest hit within [eps, tmax] per ray (Moller-Trumbore, double precision),
- * so "blocked" means what Occluder.visibility means: a hit beyond eps within the ray's length.
+C_SOURCE = r"""/* Reference ray caster for bench/bench_rays.py (never used by the add-on): a
+ * median-split BVH over triangles, closest hit within [eps, tmax] per ray (Moller-Trumbore,
+ * double precision), so "blocked" means what Occluder.visibility means: a hit beyond eps within the ray's length.
  * Built at bench time with gcc -O3 into a temporary folder. */
 #include <stdlib.h>
 #include <math.h>
@@ -68,7 +68,10 @@ static void bounds(int s, int n, double lo[3], double hi[3]) {
     for (int i = s; i < s + n; i++)
         for (int v = 0; v < 3; v++) {
             const double *p = gV + 3 * gT[3 * gIdx[i] + v];
-            for (int k = 0; k < 3; k++) { if (p[k] < lo[k]) lo[k] = p[k]; if (p[k] > hi[k]) hi[k] = p[k]; }
+            for (int k = 0; k < 3; k++) {
+                if (p[k] < lo[k]) lo[k] = p[k];
+                if (p[k] > hi[k]) hi[k] = p[k];
+            }
         }
 }
 
@@ -123,14 +126,18 @@ static double cast(const double o[3], const double d[3], double tmax, double eps
             const long *t = gT + 3 * gIdx[i];
             const double *a = gV + 3 * t[0], *b = gV + 3 * t[1], *c = gV + 3 * t[2];
             double e1[3], e2[3], p[3], q[3], s[3];
-            for (int k = 0; k < 3; k++) { e1[k] = b[k] - a[k]; e2[k] = c[k] - a[k]; s[k] = o[k] - a[k]; }
-            p[0] = d[1] * e2[2] - d[2] * e2[1]; p[1] = d[2] * e2[0] - d[0] * e2[2]; p[2] = d[0] * e2[1] - d[1] * e2[0];
+            for (int k = 0; k < 3; k++) {
+                e1[k] = b[k] - a[k]; e2[k] = c[k] - a[k]; s[k] = o[k] - a[k];
+            }
+            p[0] = d[1] * e2[2] - d[2] * e2[1]; p[1] = d[2] * e2[0] - d[0] * e2[2];
+            p[2] = d[0] * e2[1] - d[1] * e2[0];
             double det = e1[0] * p[0] + e1[1] * p[1] + e1[2] * p[2];
             if (fabs(det) < 1e-300) continue;
             double f = 1.0 / det;
             double u = f * (s[0] * p[0] + s[1] * p[1] + s[2] * p[2]);
             if (u < 0.0 || u > 1.0) continue;
-            q[0] = s[1] * e1[2] - s[2] * e1[1]; q[1] = s[2] * e1[0] - s[0] * e1[2]; q[2] = s[0] * e1[1] - s[1] * e1[0];
+            q[0] = s[1] * e1[2] - s[2] * e1[1]; q[1] = s[2] * e1[0] - s[0] * e1[2];
+            q[2] = s[0] * e1[1] - s[1] * e1[0];
             double v = f * (d[0] * q[0] + d[1] * q[1] + d[2] * q[2]);
             if (v < 0.0 || u + v > 1.0) continue;
             double tt = f * (e2[0] * q[0] + e2[1] * q[1] + e2[2] * q[2]);
@@ -155,7 +162,8 @@ int rays_build(const double *V, const long *T, int nt) {
     for (int i = 0; i < nt; i++) {
         gIdx[i] = i;
         for (int k = 0; k < 3; k++)
-            gC[3 * i + k] = (V[3 * T[3 * i] + k] + V[3 * T[3 * i + 1] + k] + V[3 * T[3 * i + 2] + k]) / 3.0;
+            gC[3 * i + k] = (V[3 * T[3 * i] + k] + V[3 * T[3 * i + 1] + k]
+                             + V[3 * T[3 * i + 2] + k]) / 3.0;
     }
     if (nt) build(0, nt);
     return gNodes;
@@ -193,10 +201,11 @@ def compiled_caster(V_local: np.ndarray, T: np.ndarray):
     keep = (np.ascontiguousarray(V_local, np.float64), np.ascontiguousarray(T, np.int64))
     so.rays_build(keep[0], keep[1], len(T))
 
-    def cast(O, D, L, eps):
-        n = len(O)
+    def cast(origins, D, L, eps):
+        n = len(origins)
         b, k = np.zeros(n, np.uint8), np.zeros(n, np.uint8)
-        so.rays_cast(n, np.ascontiguousarray(O, np.float64), np.ascontiguousarray(D, np.float64),
+        so.rays_cast(n, np.ascontiguousarray(origins, np.float64),
+                     np.ascontiguousarray(D, np.float64),
                      np.ascontiguousarray(L, np.float64), float(eps), b, k)
         _ = keep
         return b.astype(bool), k.astype(bool)
@@ -254,7 +263,7 @@ def main(argv=None) -> None:
     rays = [(pv[i], dv[j], L) for i, j, L in zip(ii.tolist(), jj.tolist(),
                                                   dist[ii, jj].tolist())]
     cast_c = compiled_caster(V - occ.origin, T)
-    O, D, L = Pl[ii], dirs[jj], dist[ii, jj]
+    origins, D, L = Pl[ii], dirs[jj], dist[ii, jj]
     out = {}
 
     def visibility():
@@ -291,7 +300,7 @@ def main(argv=None) -> None:
         return n_rays
 
     def compiled():
-        out["c"] = cast_c(O, D, L, occ.eps)
+        out["c"] = cast_c(origins, D, L, occ.eps)
         return n_rays
 
     methods = {"visibility (Occluder.visibility, workers=1)": visibility,

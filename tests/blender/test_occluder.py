@@ -63,7 +63,8 @@ def test_flags_match_a_ray_box_reference(scene, workers):
     over)."""
     occ, lo, hi = _box_occluder()
     rng = np.random.default_rng(3)
-    P = np.concatenate([rng.uniform((0, -2, -1), (4, 3, 5), (300, 3)), [[2.0, 0.5, 4.0], [1.0, 0.5, 2.0]]])
+    P = np.concatenate([rng.uniform((0, -2, -1), (4, 3, 5), (300, 3)),
+                        [[2.0, 0.5, 4.0], [1.0, 0.5, 2.0]]])
     D = rng.normal(size=(96, 3))
     D /= np.linalg.norm(D, axis=1)[:, None]
     blocked, back = occ.visibility(P, D, workers=workers)
