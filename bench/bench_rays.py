@@ -53,7 +53,8 @@ from tests.blender.city import build_city, street_points  # noqa: E402
 
 C_SOURCE = r"""/* Reference ray caster for bench/bench_rays.py (never used by the add-on): a
  * median-split BVH over triangles, closest hit within [eps, tmax] per ray (Moller-Trumbore,
- * double precision), so "blocked" means what Occluder.visibility means: a hit beyond eps within the ray's length.
+ * double precision), so "blocked" means what Occluder.visibility means: a hit beyond eps
+ * within the ray's length.
  * Built at bench time with gcc -O3 into a temporary folder. */
 #include <stdlib.h>
 #include <math.h>
