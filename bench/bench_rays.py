@@ -267,19 +267,20 @@ def main(argv=None) -> None:
     origins, D, L = Pl[ii], dirs[jj], dist[ii, jj]
     out = {}
 
-    def visibility():
+    def visibility(key="vis"):
         n0 = occ.rays_cast
-        out["vis"] = occ.visibility(P, dirs, workers=1)
+        out[key] = occ.visibility(P, dirs, workers=1)
         return occ.rays_cast - n0
 
-    def visibility_before():
-        occ.candidate_distances = lambda P_, D_: box_test_before(occ, P_, D_)
-        try:
-            n0 = occ.rays_cast
-            out["before"] = occ.visibility(P, dirs, workers=1)
-            return occ.rays_cast - n0
-        finally:
-            del occ.candidate_distances
+    def before(f, key):
+        """``f`` with the box test as it was before issue 14."""
+        def run():
+            occ.candidate_distances = lambda P_, D_: box_test_before(occ, P_, D_)
+            try:
+                return f(key)
+            finally:
+                del occ.candidate_distances
+        return run
 
     def box_test():
         occ.candidate_distances(Pl, dirs)
@@ -289,9 +290,9 @@ def main(argv=None) -> None:
         box_test_before(occ, Pl, dirs)
         return n_rays
 
-    def bake():
+    def bake(key="bake"):
         n0 = occ.rays_cast
-        evaluate(occ, P, dirs, p, workers=1)
+        out[key] = evaluate(occ, P, dirs, p, workers=1)[0]
         return occ.rays_cast - n0
 
     def ceiling():
@@ -305,10 +306,11 @@ def main(argv=None) -> None:
         return n_rays
 
     methods = {"visibility (Occluder.visibility, workers=1)": visibility,
-               "  the same with the box test before issue 14": visibility_before,
+               "  visibility, box test before issue 14": before(visibility, "vis before"),
                "  of which the box test": box_test,
                "  of which the box test before issue 14": box_test_old,
                "bake's cast (bake_paced.evaluate, workers=1)": bake,
+               "  bake's cast, box test before issue 14": before(bake, "bake before"),
                "ceiling (bvh.ray_cast, tight loop)": ceiling}
     if cast_c is not None:
         methods["compiled (C BVH, gcc -O3, one call)"] = compiled
@@ -334,8 +336,9 @@ def main(argv=None) -> None:
         r = counts[k] / t
         print(f"{k:<48}{counts[k]:>10,}{t:>8.3f}{np.median(walls[k]):>8.3f}{r / 1e6:>10.3f}"
               f"{r / ceil:>11.2f}x")
-    same = all(np.array_equal(x, y) for x, y in zip(out["vis"], out["before"]))
-    print(f"visibility's flags the same with either box test: {same}")
+    same = all(np.array_equal(x, y) for x, y in zip(out["vis"], out["vis before"]))
+    same &= bool(np.array_equal(out["bake"], out["bake before"]))
+    print(f"visibility's flags and the bake's E the same with either box test: {same}")
     if cast_c is not None:
         b = out["vis"][0][ii, jj]
         bk = out["vis"][1][ii, jj]
