@@ -4,6 +4,7 @@ memory over a 250-frame animation.
     .venv/bin/python -m bench.bench_streaks [--frames 250] [--repeats 15] [--res 3840 2160]
                                                [--rate 100] [--lens 50] [--wind 0 0]
                                                [--exact-repeats 3] [--exact-spacing 1.0]
+                                               [--exact-options]
 
 Scene: a ground plane and a few roofs (rain shadow), a 50 mm camera at 3840x2160, 100 mm/h
 (more than 100k resolvable drops, so the default drop budget of 100,000 caps the layer), a
@@ -26,6 +27,7 @@ with the map's exact evaluator attached and detached (what Exact Near Walls off 
 frame's light: the interpolant in the hard cells), in alternating order; medians, wall time
 (the exact answers cast in fork workers). Prints the drops in hard cells, the ratio, the cost
 per hard drop and the error the interpolant makes against the exact answers of the frame.
+With ``--exact-options``, cheaper ways to those answers against them (exact_options).
 Nothing is asserted.
 """
 
@@ -147,6 +149,9 @@ def main(argv=None) -> None:
                     help="rounds of the Exact Near Walls comparison (0: skip it)")
     ap.add_argument("--exact-spacing", type=float, default=1.0,
                     help="lattice spacing (m) of that comparison's map")
+    ap.add_argument("--exact-options", action="store_true",
+                    help="also measure cheaper ways to the exact answers (a cache, fewer "
+                         "directions, faint drops) against them")
     a = ap.parse_args(argv)
     rain_addon.register()
     sc = build_scene(tuple(a.res), a.rate, a.lens, tuple(a.wind))
@@ -194,11 +199,11 @@ def main(argv=None) -> None:
           f"RSS start {r0:.1f} MB, end {rss_mb():.1f} MB")
     print("RSS MB by frame: " + "  ".join(trace))
     if a.exact_repeats > 0:
-        exact_cost(tuple(a.res), a.rate, a.exact_spacing, a.exact_repeats)
+        exact_cost(tuple(a.res), a.rate, a.exact_spacing, a.exact_repeats, a.exact_options)
     rain_addon.unregister()
 
 
-def exact_cost(res, rate: float, spacing: float, repeats: int) -> None:
+def exact_cost(res, rate: float, spacing: float, repeats: int, options: bool = False) -> None:
     """Issue 14, target 4: one frame's streaks with and without the exact answers."""
     from tests.blender.scenes import box
     sc = build_scene(res, rate)
@@ -222,33 +227,94 @@ def exact_cost(res, rate: float, spacing: float, repeats: int) -> None:
         seen["P"], seen["E"] = np.array(P), np.array(E)
         return E
     rows = {"on": [], "off": []}
+    cpus = {"on": [], "off": []}
     light = {"on": [], "off": []}
     for i in range(repeats):
         amap.attach_exact(None)
         sc.frame_set(10 + i)
         for mode in (("on", "off") if i % 2 == 0 else ("off", "on")):
             amap.attach_exact(recording if mode == "on" else None)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), _cpu()
             streaks.update(sc)
             rows[mode].append(time.perf_counter() - t0)
+            cpus[mode].append(_cpu() - c0)
             light[mode].append(streaks.LAST_TIMINGS["light"])
     amap.attach_exact(exact)
     n, nh = streaks.LAST_TIMINGS["count"], len(seen["P"])
     on, off = np.median(rows["on"]) * 1e3, np.median(rows["off"]) * 1e3
+    c_on, c_off = np.median(cpus["on"]) * 1e3, np.median(cpus["off"]) * 1e3
     print(f"  frame {9 + repeats}: {n:,} drops, {nh:,} in hard cells ({nh / n:.0%}); "
-          f"{repeats} rounds, medians, wall ms (load average {os.getloadavg()[0]:.1f} on "
-          f"{os.cpu_count()} cores)")
-    print(f"  streaks (cells..upload) with the exact answers {on:9.1f}  (light "
-          f"{np.median(light['on']) * 1e3:.1f})")
-    print(f"  streaks (cells..upload) without them        {off:9.1f}  (light "
-          f"{np.median(light['off']) * 1e3:.1f})")
-    print(f"  ratio {on / off:.1f}x (target <= 1.5x); "
-          f"{(on - off) / max(nh, 1):.3f} ms per hard drop")
+          f"{repeats} rounds, medians, ms of wall time and of CPU time (this process and its "
+          f"fork workers; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+    print(f"  streaks (cells..upload) with the exact answers {on:9.1f} wall {c_on:9.1f} CPU "
+          f"(light {np.median(light['on']) * 1e3:.1f} wall)")
+    print(f"  streaks (cells..upload) without them         {off:9.1f} wall {c_off:9.1f} CPU "
+          f"(light {np.median(light['off']) * 1e3:.1f} wall)")
+    print(f"  ratio {on / off:.1f}x wall, {c_on / c_off:.1f}x CPU (target <= 1.5x); per hard "
+          f"drop {(on - off) / max(nh, 1):.3f} ms wall, {(c_on - c_off) / max(nh, 1):.3f} ms CPU")
     Ei = amap.sample(seen["P"], exact=False)
     d = (Ei - seen["E"]) / max(float(seen["E"].max()), 1e-12)
     print(f"  the interpolant against the exact answers at those drops (of the frame's largest "
-          f"E): RMS {np.sqrt(np.mean(d ** 2)):.2%}, p99 {np.quantile(np.abs(d), 0.99):.2%}, "
-          f"max {np.abs(d).max():.2%}")
+          f"E): {_errors(d)}")
+    if options:
+        exact_options(sc, amap, exact, seen["P"], seen["E"], 9 + repeats)
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and of its children that have been waited for (the fork
+    workers of the casts are joined before the casts return)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def _errors(d) -> str:
+    return (f"RMS {np.sqrt(np.mean(d ** 2)):.2%}, p99 {np.quantile(np.abs(d), 0.99):.2%}, "
+            f"max {np.abs(d).max():.2%}")
+
+
+def exact_options(sc, amap, exact, P, E, frame, sample: int = 2000) -> None:
+    """Ways to make the exact answers cheaper, each against the exact answers E at the hard
+    drops P of ``frame`` (errors as fractions of the frame's largest E): a per-shot cache
+    keyed by the position quantised to q (its value the exact answer at the cell's centre:
+    the error, and how many of the next frame's hard drops would find their key), fewer
+    directions (``sample`` of the drops: time and error), and how faint the hard drops are
+    (opacity: what skipping the faint ones could save)."""
+    import dataclasses
+    import json
+    from rain_addon.blender.bake_paced import evaluate
+    from rain_addon.blender.settings import params_from_scene
+    from rain_addon.blender.sky_light import occluder
+    from rain_addon.physics.directions import overcast_directions
+    Emax = max(float(E.max()), 1e-12)
+    amap.attach_exact(None)
+    nxt = api.streaks_for_frame(sc, frame + 1)
+    Pn = nxt["positions"][amap.hard(nxt["positions"])]
+    here = api.streaks_for_frame(sc, frame)
+    alpha = here["opacity"][amap.hard(here["positions"])]
+    amap.attach_exact(exact)
+    print("  options against those exact answers:")
+    for q in (0.05, 0.1, 0.2):
+        K = np.floor(P / q)
+        Ec = exact((K + 0.5) * q)
+        keys = {tuple(k) for k in K.astype(np.int64).tolist()}
+        kn = np.floor(Pn / q).astype(np.int64).tolist()
+        found = np.mean([tuple(k) in keys for k in kn])
+        print(f"    cache at q = {q:g} m: {len(keys):,} keys for {len(P):,} drops, "
+              f"{found:.0%} of frame {frame + 1}'s hard drops find theirs; "
+              f"{_errors((Ec - E) / Emax)}")
+    p = params_from_scene(sc)
+    p = dataclasses.replace(p, **json.loads(amap.info.get("map_params", "{}")))
+    occ = occluder(sc)
+    s = np.random.default_rng(0).choice(len(P), min(sample, len(P)), replace=False)
+    for n in (int(amap.info["directions"]), 192, 96, 48):
+        t0 = time.perf_counter()
+        En = evaluate(occ, P[s], overcast_directions(n, p.seed), p)[0]
+        dt = time.perf_counter() - t0
+        print(f"    {n:4d} directions: {dt / len(s) * 1e3:.3f} ms per drop (wall); "
+              f"{_errors((En - E[s]) / Emax)}")
+    q = np.quantile(alpha, [0.0, 0.1, 0.5, 0.9, 1.0])
+    print(f"    opacity of the hard drops: min {q[0]:.4f}, 10% {q[1]:.4f}, median {q[2]:.4f}, "
+          f"90% {q[3]:.4f}, max {q[4]:.4f}")
 
 
 if __name__ == "__main__":
