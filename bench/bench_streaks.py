@@ -216,8 +216,9 @@ def exact_cost(res, rate: float, spacing: float, repeats: int, options: bool = F
     api.build_streaks(sc)
     amap = map_store.load_map(sc)
     info = amap.info
+    vol = float(np.prod(amap.leaf_sizes()[amap.leaf_hard], axis=1).sum())
     print(f"exact near walls: adaptive map at {spacing:g} m baked in {bake_s:.1f} s "
-          f"({info['hard_leaves']:,} hard leaves of {info['leaves']:,}; "
+          f"({info['hard_leaves']:,} hard leaves of {info['leaves']:,}, {vol:,.0f} m^3; "
           f"{info['directions']} directions)")
     exact = amap.exact
     seen = {}
@@ -312,6 +313,12 @@ def exact_options(sc, amap, exact, P, E, frame, sample: int = 2000) -> None:
         dt = time.perf_counter() - t0
         print(f"    {n:4d} directions: {dt / len(s) * 1e3:.3f} ms per drop (wall); "
               f"{_errors((En - E[s]) / Emax)}")
+    # For scale: the exact answer and the interpolant against a dense reference.
+    r = s[:500]
+    Er = evaluate(occ, P[r], overcast_directions(4096, 12345), p)[0]
+    Ei = amap.sample(P[r], exact=False)
+    print(f"    against 4096 directions (seed 12345) at {len(r)} of them: the exact answer "
+          f"{_errors((E[r] - Er) / Emax)}; the interpolant {_errors((Ei - Er) / Emax)}")
     q = np.quantile(alpha, [0.0, 0.1, 0.5, 0.9, 1.0])
     print(f"    opacity of the hard drops: min {q[0]:.4f}, 10% {q[1]:.4f}, median {q[2]:.4f}, "
           f"90% {q[3]:.4f}, max {q[4]:.4f}")
