@@ -197,6 +197,13 @@ MUTANTS: tuple[Mutant, ...] = (
            "return (ob.name, ob.type, is_instance)",
            _in("tests/blender/test_instances.py",
                "test_geometry_nodes_instances_of_several_meshes_are_the_realized_geometry")),
+    Mutant("box-test-zero-component", "the casting loop's box test divides by a zero direction "
+           "component (issue 14's per-axis slabs without their guard)",
+           "rain_addon/blender/geometry.py",
+           "D = np.where(D == 0.0, 1e-300, D)",
+           "D = D + 0.0",
+           _in("tests/blender/test_occluder.py",
+               "test_box_test_lengths_match_the_slab_reference")),
     Mutant("outside-lit-by-the-edge", "streaks outside the map take the map's edge value",
            "rain_addon/blender/sky_light.py",
            "        if out.any():\n            E[out] = _direct(",
