@@ -3,7 +3,7 @@ memory over a 250-frame animation.
 
     .venv/bin/python -m bench.bench_streaks [--frames 250] [--repeats 15] [--res 3840 2160]
                                                [--rate 100] [--lens 50] [--wind 0 0]
-                                               [--exact-repeats 3] [--exact-spacing 1.0]
+                                               [--exact-repeats 0] [--exact-spacing 1.0]
                                                [--exact-options]
 
 Scene: a ground plane and a few roofs (rain shadow), a 50 mm camera at 3840x2160, 100 mm/h
@@ -18,14 +18,14 @@ evaluation that recomputes them). Then steps through --frames
 frames and prints the process RSS (VmRSS from /proc/self/status) at the start and end and its
 peak in between: the layer should not grow.
 
-Then (``--exact-repeats``, 0 skips it) Exact Near Walls (issue 14, target 4: a frame with
-the exact answers <= 1.5x the same frame without them): the same scene with two buildings
+Then, with ``--exact-repeats N`` (N > 0; 3 for the report), Exact Near Walls (issue 14,
+target 4: a frame with the exact answers <= 1.5x the same frame without them): the same scene with two buildings
 along the street, an adaptive map of the camera's near region baked with Exact Near Walls on
 at ``--exact-spacing`` (1 m: the default 0.5 m bakes 4x longer for the same share of drops in
 hard cells), then per round the same frame's streaks (streaks.update: cells through upload)
 with the map's exact evaluator attached and detached (what Exact Near Walls off does to a
-frame's light: the interpolant in the hard cells), in alternating order; medians, wall time
-(the exact answers cast in fork workers). Prints the drops in hard cells, the ratio, the cost
+frame's light: the interpolant in the hard cells), in alternating order; medians of the wall
+time and of the CPU time of the process and its fork workers (the exact answers cast there). Prints the drops in hard cells, the ratio, the cost
 per hard drop and the error the interpolant makes against the exact answers of the frame.
 With ``--exact-options``, cheaper ways to those answers against them (exact_options).
 Nothing is asserted.
@@ -145,8 +145,9 @@ def main(argv=None) -> None:
     ap.add_argument("--rate", type=float, default=100.0, help="rain rate, mm/h")
     ap.add_argument("--lens", type=float, default=50.0, help="focal length, mm")
     ap.add_argument("--wind", type=float, nargs=2, default=(0.0, 0.0), help="m/s")
-    ap.add_argument("--exact-repeats", type=int, default=3,
-                    help="rounds of the Exact Near Walls comparison (0: skip it)")
+    ap.add_argument("--exact-repeats", type=int, default=0,
+                    help="rounds of the Exact Near Walls comparison (0, the default: skip it; "
+                         "bench.report reads this command's last lines)")
     ap.add_argument("--exact-spacing", type=float, default=1.0,
                     help="lattice spacing (m) of that comparison's map")
     ap.add_argument("--exact-options", action="store_true",
