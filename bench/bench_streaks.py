@@ -19,15 +19,16 @@ frames and prints the process RSS (VmRSS from /proc/self/status) at the start an
 peak in between: the layer should not grow.
 
 Then, with ``--exact-repeats N`` (N > 0; 3 for the report), Exact Near Walls (issue 14,
-target 4: a frame with the exact answers <= 1.5x the same frame without them): the same scene with two buildings
-along the street, an adaptive map of the camera's near region baked with Exact Near Walls on
-at ``--exact-spacing`` (1 m: the default 0.5 m bakes 4x longer for the same share of drops in
-hard cells), then per round the same frame's streaks (streaks.update: cells through upload)
-with the map's exact evaluator attached and detached (what Exact Near Walls off does to a
-frame's light: the interpolant in the hard cells), in alternating order; medians of the wall
-time and of the CPU time of the process and its fork workers (the exact answers cast there). Prints the drops in hard cells, the ratio, the cost
-per hard drop and the error the interpolant makes against the exact answers of the frame.
-With ``--exact-options``, cheaper ways to those answers against them (exact_options).
+target 4: a frame with the exact answers <= 1.5x the same frame without them): the same scene
+with two buildings along the street, an adaptive map of the camera's near region baked with
+Exact Near Walls on at ``--exact-spacing`` (1 m: the default 0.5 m bakes 4x longer for the
+same share of drops in hard cells), then per round the same frame's streaks (streaks.update:
+cells through upload) with the map's exact evaluator attached and detached (what Exact Near
+Walls off does to a frame's light: the interpolant in the hard cells), in alternating order;
+medians of the wall time and of the CPU time of the process and its fork workers (the exact
+answers are cast there). Prints the drops in hard cells, the ratio, the cost per hard drop
+and the error the interpolant makes against the exact answers of the frame. With
+``--exact-options``, cheaper ways to those answers against them (exact_options).
 Nothing is asserted.
 """
 
