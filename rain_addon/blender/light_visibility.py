@@ -19,7 +19,9 @@ import numpy as np
 from ..physics.drop_lighting import skipped, unoccluded
 from ..physics.light_shadow import MAX_NODES, LightShadow, exact
 from ..physics.lights import LUMA
-from .geometry import GEOMETRY_TYPES, Occluder, _worker_count, is_own, scene_triangles
+from . import units
+from .geometry import (GEOMETRY_TYPES, Occluder, _worker_count, is_own, scene_depsgraph,
+                       scene_triangles)
 from .lights import light_digest, scene_lights
 
 #: m: a shadow ray stops this short of its point on the light (a light on a wall, a shop
@@ -39,8 +41,9 @@ def clear_cache() -> None:
 
 
 def geometry_token(scene, depsgraph) -> str:
-    """A cheap hash of where the shadow-casting geometry is (names, data and world matrices)."""
-    h = hashlib.sha1()
+    """A cheap hash of where the shadow-casting geometry is (names, data and world matrices,
+    and the unit scale that turns them into the occluder's metres)."""
+    h = hashlib.sha1(repr(units.scale(scene)).encode())
     for inst in depsgraph.object_instances:
         ob = inst.object
         if ob.type not in GEOMETRY_TYPES:
@@ -113,10 +116,8 @@ def _box_exit(occ: Occluder, O, D) -> np.ndarray:
 def for_frame(scene, p, depsgraph=None):
     """(lights, visibility) for this frame: the lights that light the rain and
     ``visibility(i, points) -> fractions`` through each light's cached lattice."""
-    import bpy
-
     if depsgraph is None:
-        depsgraph = bpy.context.evaluated_depsgraph_get()
+        depsgraph = scene_depsgraph(scene)
     lights = scene_lights(scene, depsgraph)
     if not lights:
         return [], None

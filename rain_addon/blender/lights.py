@@ -20,9 +20,9 @@ import bpy
 import numpy as np
 
 from ..physics.errors import RainError
-from ..physics.lights import Light, blackbody_rgb
-from . import keys
-from .geometry import _render_hidden_objects
+from ..physics.lights import Light, blackbody_rgb, in_metres
+from . import keys, units
+from .geometry import _render_hidden_objects, scene_depsgraph
 
 
 def lights_rain(data) -> bool:
@@ -44,7 +44,8 @@ def _allowed(scene):
 
 
 def light_from_blender(name: str, data, matrix) -> Light:
-    """A physics Light from a Blender light datablock and its world matrix (4x4)."""
+    """A physics Light from a Blender light datablock and its world matrix (4x4), in scene
+    units."""
     M = np.asarray(matrix, np.float64).reshape(4, 4)
     color = np.asarray(data.color, np.float64)
     if getattr(data, "use_temperature", False):
@@ -71,13 +72,15 @@ def light_from_blender(name: str, data, matrix) -> Light:
 
 
 def scene_lights(scene, depsgraph=None) -> list[Light]:
-    """The lights that light the rain in the evaluated scene, sorted by name (RainError naming
-    the light when one has a NaN or negative power, colour or size)."""
+    """The lights that light the rain in the evaluated scene, in metres (lights.in_metres: as
+    Cycles renders them at the scene's unit scale), sorted by name (RainError naming the light
+    when one has a NaN or negative power, colour or size)."""
     if not scene.rain.use_lights:
         return []
     if depsgraph is None:
-        depsgraph = bpy.context.evaluated_depsgraph_get()
+        depsgraph = scene_depsgraph(scene)     # this scene's, not the context's
     hidden = _render_hidden_objects(scene)
+    s = units.scale(scene)
     allowed = _allowed(scene)
     out = []
     for inst in depsgraph.object_instances:
@@ -93,7 +96,7 @@ def scene_lights(scene, depsgraph=None) -> list[Light]:
         if not lights_rain(ob.data.original):
             continue
         name = orig.name if not inst.is_instance else f"{src.name}/{orig.name}"
-        out.append(light_from_blender(name, ob.data, inst.matrix_world))
+        out.append(in_metres(light_from_blender(name, ob.data, inst.matrix_world), s))
     out.sort(key=lambda lt: (lt.name, lt.position))
     return out
 

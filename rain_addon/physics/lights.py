@@ -1,7 +1,8 @@
 """The scene's own lights at a drop: Blender's point, spot, area and sun lights (pure numpy).
 
-Units. A light's ``power`` is Blender's: watts for point, spot and area lights, W/m^2 for a
-sun, already times 2^exposure; ``color`` is linear Rec.709 (times the blackbody colour when
+Units. Lengths are metres (``in_metres`` reads a light of a scene in other units). A light's
+``power`` is Blender's: watts for point, spot and area lights, W/m^2 for a sun, already times
+2^exposure; ``color`` is linear Rec.709 (times the blackbody colour when
 the light uses a temperature). ``illuminance`` gives Blender irradiance in W/m^2; times
 photometry.LUMINOUS_EFFICACY (110 lm/W, the one scale of the world and the map) it is lux.
 
@@ -116,6 +117,38 @@ def validate(light: Light) -> None:
         raise RainError(f"{who}: its transform is not finite")
     if light.kind in ("SPOT", "SUN") and not abs(np.linalg.det(M)) > 1e-300:
         raise RainError(f"{who}: its transform is singular (a zero scale)")
+
+
+# --- Scene units ------------------------------------------------------------------------------
+
+def in_metres(light: Light, s: float) -> Light:
+    """A light read in scene units of ``s`` metres each, in metres, lighting as Cycles renders
+    it in that scene.
+
+    Cycles computes in scene units: a point light of P W lights a surface d units away with
+    P / (4 pi d^2) W/m^2 whatever a unit is, and a sun's strength and the world's radiance do
+    not depend on the unit. So its position, radius and sizes are s times theirs in metres
+    (the axes, the object's rotation and scale, stay), and where a model's illuminance is a
+    power over an area (point and spot lights but those with Normalize off and a radius, area
+    lights with Normalize on or no size) the power is s^2 times Blender's: E = s^2 P / (4 pi (s d)^2) is what Cycles gives.
+    Where it is not (a sun; Normalize off: E = P r^2 / (d^2 + r^2), an area's radiance P / pi,
+    ratios of lengths) the power stays. A pixel of a lit surface and a drop next to it then
+    keep one scale, the picture's, in a scene of any unit."""
+    if s == 1.0:
+        return light
+    power = light.power * s * s if _power_per_area(light) else light.power
+    return dataclasses.replace(light, position=tuple(float(x) * s for x in light.position),
+                               radius=light.radius * s, size=light.size * s,
+                               size_y=light.size_y * s, power=power)
+
+
+def _power_per_area(light: Light) -> bool:
+    """Whether the light's illuminance is its power over an area (it scales as 1 / length^2)."""
+    if light.kind == "SUN":
+        return False
+    if light.kind == "AREA":
+        return light.normalize or area_frame(light)[6] == 0.0
+    return light.normalize or light.radius == 0.0
 
 
 # --- Unoccluded illuminance -------------------------------------------------------------------

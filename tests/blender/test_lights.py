@@ -17,6 +17,7 @@ from rain_addon.blender import light_visibility, streaks
 from rain_addon.blender.camera import camera_model
 from rain_addon.blender.geometry import Occluder, scene_triangles
 from rain_addon.physics.drop_phase import phase
+from rain_addon.physics import lights as lights_model
 from rain_addon.physics.errors import RainError
 from rain_addon.physics.lights import LUMA, blackbody_rgb
 from rain_addon.physics.photometry import LUMINOUS_EFFICACY
@@ -235,6 +236,106 @@ def test_temperature_colour_matches_cycles(scene, tmp_path):
     px = render_exr(scene, tmp_path / "t.exr")[..., :3].reshape(-1, 3).mean(axis=0)
     want = blackbody_rgb(2700.0)
     np.testing.assert_allclose(px / px.max(), want / want.max(), atol=0.01)
+
+
+# --- Scene units -------------------------------------------------------------------------------
+
+def _unit_lamps(scene, k: float):
+    """Lamps of the street of test_units.street in metres times k scene units: a spot over the
+    arcade's roof (which shadows the rain under it), a window on the building, a point light
+    with Normalize off and a sun. The lights whose Cycles falloff is in scene units (power over
+    an area) get k^2 times the power, so the picture is the metre street's."""
+    lamp(scene, "SPOT", (1.0 * k, -4.0 * k, 3.5 * k), name="Spot", energy=900.0 * k * k,
+         shadow_soft_size=0.15 * k, spot_size=math.radians(100), spot_blend=0.3)
+    w = lamp(scene, "AREA", (1.95 * k, -2.0 * k, 1.5 * k), name="Window", energy=300.0 * k * k,
+             shape="RECTANGLE", size=2.0 * k, size_y=1.5 * k, color=(1.0, 0.8, 0.5))
+    w.rotation_euler = (0.0, math.pi / 2, 0.0)          # emits along -x, into the street
+    lamp(scene, "POINT", (-1.5 * k, -3.0 * k, 2.5 * k), name="Lantern", energy=30.0,
+         shadow_soft_size=0.3 * k, normalize=False, color=(1.0, 0.6, 0.3))
+    sun = lamp(scene, "SUN", (0.0, 0.0, 20.0 * k), name="Sun", energy=0.05)
+    sun.rotation_euler = (0.4, 0.2, 0.0)
+
+
+def test_a_centimetre_scene_lights_the_rain_as_the_metre_scene(scene):
+    """Scale 0.01, the street and its lamps 100 times larger in scene units and the lamps whose
+    falloff Cycles computes in scene units 10^4 times brighter (what makes Cycles' picture the
+    metre street's): the lights in metres, the same drops lit the same, shadows included.
+    Tolerance: float32 coordinates at both scales (test_units: 1e-5)."""
+    from .test_units import street as unit_street
+    unit_street(scene, 1.0, res=(480, 360))
+    B = bpy.data.scenes.new("cm")
+    unit_street(B, 100.0, res=(480, 360))
+    for sc, k in ((scene, 1.0), (B, 100.0)):
+        sc.rain.rain_rate, sc.rain.light_threshold = 50.0, 0.0
+        _unit_lamps(sc, k)
+    a, b = api.scene_lights(scene), api.scene_lights(B)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(y.position, x.position, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(y.axes, x.axes, rtol=1e-6, atol=1e-6)
+        assert (y.power, y.radius) == pytest.approx((x.power, x.radius), rel=1e-6), x.name
+    api.build_streaks(scene)
+    api.build_streaks(B)
+    d, e = api.streaks_for_frame(scene, 1), api.streaks_for_frame(B, 1)
+    np.testing.assert_array_equal(d["ids"], e["ids"])
+    assert d["light_pairs"] == e["light_pairs"] > 2 * len(d["ids"]) > 100
+    for key in ("E_R_lights", "I_lights", "emission"):
+        np.testing.assert_allclose(e[key], d[key], rtol=1e-5, atol=1e-9, err_msg=key)
+    for sc in (scene, B):                             # the drops read the lattice
+        assert light_visibility.frame_stats(sc)["known"] > 0
+
+
+def _probe_scene(scene, k: float):
+    """A tiny white diffuse probe facing up at (1, 2, 0.5) m, seen from above by an
+    orthographic camera, in metres times k scene units; a point light (radius 0) and a square
+    area light (Normalize on) of k^2 times their metre powers; black world, direct light."""
+    scene.unit_settings.scale_length = 1.0 / k
+    c = np.array([1.0, 2.0, 0.5])
+    plane(scene, "probe", tuple((c[:2] - 0.01) * k), tuple((c[:2] + 0.01) * k), c[2] * k)
+    mat = bpy.data.materials.new("white")
+    nt = mat.node_tree
+    nt.nodes.clear()
+    dif, out = nt.nodes.new("ShaderNodeBsdfDiffuse"), nt.nodes.new("ShaderNodeOutputMaterial")
+    dif.inputs["Color"].default_value = (1, 1, 1, 1)
+    nt.links.new(dif.outputs[0], out.inputs[0])
+    scene.objects["probe"].data.materials.append(mat)
+    cam = camera(scene, location=tuple((c + (0.0, 0.0, 0.3)) * k), rotation=(0, 0, 0))
+    cam.data.type, cam.data.ortho_scale = "ORTHO", 0.01 * k
+    cam.data.clip_start, cam.data.clip_end = 0.01 * k, 10.0 * k
+    lamp(scene, "POINT", tuple((c + (0.6, -0.4, 1.5)) * k), name="Point", energy=1000.0 * k * k,
+         shadow_soft_size=0.0)
+    sq = lamp(scene, "AREA", tuple((c + (-0.3, 0.2, 0.8)) * k), name="Square",
+              energy=200.0 * k * k, shape="SQUARE", size=0.5 * k)
+    sq.rotation_euler = (0.3, 0.0, 0.0)
+    scene.world = None
+    scene.render.engine, scene.cycles.device = "CYCLES", "CPU"
+    scene.cycles.samples, scene.cycles.seed, scene.cycles.max_bounces = 256, 0, 0
+    scene.cycles.light_sampling_threshold = 0.0        # faint lights are not cut
+    scene.cycles.use_denoising = scene.cycles.use_adaptive_sampling = False
+    scene.render.resolution_x = scene.render.resolution_y = 4
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    return c
+
+
+def test_cycles_lights_a_probe_as_the_rain_is_lit_at_any_scale(scene, tmp_path):
+    """What Cycles renders on a diffuse probe (irradiance = pi x its radiance) is what the
+    lights send a drop at the probe's place, in a metre and in a centimetre scene (Cycles'
+    falloff is in scene units: the centimetre lamps need 10^4 times the power, and with it give
+    the metre street's picture). Tolerance 1%: the area light's sampling noise at 256 samples x
+    16 px (the point light alone is exact)."""
+    got = {}
+    for k in (1.0, 100.0):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        sc = bpy.context.scene
+        c = _probe_scene(sc, k)
+        cycles = math.pi * render_exr(sc, tmp_path / f"k{k:g}.exr")[..., 0].mean()
+        ours = 0.0
+        for light in api.scene_lights(sc):                   # in metres
+            E, w = lights_model.illuminance(light, c[None])
+            ours += E[0] * w[0][2]                            # on the probe's plane (+z)
+        got[k] = (cycles, ours)
+        assert ours == pytest.approx(cycles, rel=0.01), k
+    assert got[100.0][0] == pytest.approx(got[1.0][0], rel=0.01)
 
 
 # --- Determinism -----------------------------------------------------------------------------

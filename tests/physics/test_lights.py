@@ -246,3 +246,58 @@ def test_blackbody_on_the_planckian_locus():
     assert float(lt.LUMA @ rgb) == pytest.approx(1.0)
     r6, r2 = lt.blackbody_rgb(6500.0), lt.blackbody_rgb(2000.0)
     assert abs(r6[0] - r6[2]) < 0.1 and r2[0] > 2 * r2[2]           # white, and orange
+
+
+# --- Scene units --------------------------------------------------------------------------------
+
+def _scene_unit_lights():
+    """Lights in scene units: one of each model whose power scales with the unit, and those
+    whose does not (Normalize off with a size, a sun)."""
+    tilt = tuple(rot_x(0.3).ravel())
+    return [light("POINT", (1.0, 2.0, 3.0), power=500.0),
+            light("POINT", (1.0, 2.0, 3.0), power=500.0, radius=0.4),
+            light("POINT", (1.0, 2.0, 3.0), power=50.0, radius=0.4, normalize=False),
+            light("POINT", (1.0, 2.0, 3.0), power=50.0, radius=0.4, soft_falloff=False),
+            light("SPOT", (0.5, 1.0, 4.0), tilt, power=900.0, radius=0.1, spot_blend=0.3,
+                  spot_size=math.radians(100)),
+            light("AREA", (0.0, 0.0, 2.0), tilt, power=100.0, shape="RECTANGLE", size=2.0,
+                  size_y=0.5),
+            light("AREA", (0.0, 0.0, 2.0), power=100.0, shape="DISK", size=1.0,
+                  spread=math.radians(60)),
+            light("AREA", (0.0, 0.0, 2.0), power=100.0, size=1.0, spread=0.0),
+            light("AREA", (0.0, 0.0, 2.0), power=10.0, shape="ELLIPSE", size=1.2, size_y=0.4,
+                  normalize=False),
+            light("AREA", (0.0, 0.0, 2.0), power=100.0, size=0.0),
+            light("SUN", (0.0, 0.0, 9.0), tilt, power=3.0)]
+
+
+@pytest.mark.parametrize("s", [0.01, 0.3048, 1000.0])
+def test_in_metres_lights_as_cycles_does_in_scene_units(s):
+    # Cycles computes a light in scene units with these same models: the light read in metres
+    # at the points in metres must give what the models give in scene units, E and w.
+    P = np.array([(0.3, 0.2, 1.0), (1.2, 0.1, 1.7), (0.2, 0.3, 0.4), (-2.0, 1.0, -3.0)])
+    for L in _scene_unit_lights():
+        E, w = lt.illuminance(L, P)
+        assert E.max() > 0.0, L
+        M = lt.in_metres(L, s)
+        Em, wm = lt.illuminance(M, P * s)
+        # float32 in the polygon formula (1e-6) and rounding of s * x
+        np.testing.assert_allclose(Em, E, rtol=1e-5, err_msg=str(L))
+        np.testing.assert_allclose(wm, w, atol=1e-5, err_msg=str(L))
+
+
+def test_a_lamp_of_a_centimetre_scene_in_metres():
+    # 1000 W 300 cm above the origin of a scene of 1 cm units: at 3 m, and what Cycles renders,
+    # 1000 / (4 pi 300^2) W/m^2 (its falloff is in scene units), so the power in metres is
+    # 1000 x 0.01^2; the sun's strength and an unnormalized light's power stay.
+    M = lt.in_metres(light("POINT", (0.0, 0.0, 300.0), power=1000.0, radius=10.0), 0.01)
+    assert M.position == pytest.approx((0.0, 0.0, 3.0)) and M.radius == pytest.approx(0.1)
+    assert M.power == pytest.approx(0.1)
+    assert lt.illuminance(M, np.zeros((1, 3)))[0][0] == pytest.approx(
+        1000.0 / (4 * math.pi * (300.0 ** 2 + 10.0 ** 2)))
+    assert lt.in_metres(light("SUN", power=3.0), 0.01).power == 3.0
+    assert lt.in_metres(light("POINT", power=3.0, radius=1.0, normalize=False), 0.01).power == 3.0
+    sq = lt.in_metres(light("AREA", size=2.0, size_y=3.0, axes=tuple(2 * np.eye(3).ravel())),
+                      0.01)
+    assert (sq.size, sq.size_y) == pytest.approx((0.02, 0.03))
+    np.testing.assert_array_equal(sq.axes, 2 * np.eye(3).ravel())       # the object's scale
