@@ -16,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import math
 
-import bpy
 import numpy as np
 
 from ..physics.errors import RainError
