@@ -22,7 +22,7 @@ from rain_addon.physics.errors import RainError
 from rain_addon.physics.lights import LUMA, blackbody_rgb
 from rain_addon.physics.photometry import LUMINOUS_EFFICACY
 
-from .scenes import box, camera, plane, render_exr, scene_snapshot
+from .scenes import box, camera, mesh_object, plane, render_exr, scene_snapshot
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -236,6 +236,78 @@ def test_temperature_colour_matches_cycles(scene, tmp_path):
     px = render_exr(scene, tmp_path / "t.exr")[..., :3].reshape(-1, 3).mean(axis=0)
     want = blackbody_rgb(2700.0)
     np.testing.assert_allclose(px / px.max(), want / want.max(), atol=0.01)
+
+
+# --- The final picture: a sodium lamp's rain is orange, the sky's grey -----------------------
+
+SODIUM = (1.0, 0.45, 0.05)
+
+
+def _composite_difference(engine: str, tmp_path, sodium: bool) -> np.ndarray:
+    """(H, W, 3): the final composite (sky world, haze, streaks) less the same render without
+    the streaks, for rain lit by the sky alone or under a sodium-coloured lamp in a dim sky.
+    The ground is hidden from the camera; the camera sees a black wall 30 m away through the
+    haze, grey and without noise, so that the streaks stand out."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sc = bpy.context.scene
+    plane(sc, "ground", (-40, -40), (40, 40), 0.0).visible_camera = False
+    wall = mesh_object(sc, "wall", [(-20, 24, -20), (20, 24, -20), (20, 24, 20), (-20, 24, 20)],
+                       [(0, 1, 2, 3)])
+    black = bpy.data.materials.new("black")
+    black.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (0, 0, 0, 1)
+    black.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0
+    wall.data.materials.append(black)
+    camera(sc, location=(0, -6, 1.6), lens=300.0)      # a long lens: streaks many pixels long
+    r = sc.render
+    r.resolution_x, r.resolution_y, r.resolution_percentage = 96, 54, 100
+    r.image_settings.file_format, r.image_settings.color_depth = "OPEN_EXR", "32"
+    r.filter_size = sc.cycles.filter_width = 0.01
+    sc.rain.rain_rate, sc.rain.drop_budget = 100.0, 20_000
+    if sodium:
+        sc.rain.sky_illuminance = 10.0
+        ob = lamp(sc, location=(0.0, 0.0, 2.5), energy=2000.0, color=SODIUM,
+                  shadow_soft_size=0.0)
+    r.engine = engine
+    sc.cycles.device, sc.cycles.samples, sc.cycles.seed = "CPU", 4, 0
+    sc.cycles.use_denoising = False
+    sc.eevee.taa_render_samples = 2
+    api.setup_sky_world(sc)
+    api.build_streaks(sc)
+    out = render_exr(sc, tmp_path / f"{engine}_{sodium}.exr")[..., :3]
+    streaks._object(sc).hide_render = True
+    bg = render_exr(sc, tmp_path / f"{engine}_{sodium}_bg.exr")[..., :3]
+    assert np.ptp(bg, axis=2).max() < 1e-6            # the background is grey
+    c = np.array(ob.data.color, np.float64) if sodium else np.ones(3)
+    return out.astype(np.float64) - bg, c, float(out.max())
+
+
+@pytest.mark.parametrize("engine", ["CYCLES", "BLENDER_EEVEE"])
+def test_a_sodium_lamps_rain_is_orange_and_the_skys_grey_in_the_picture(engine, addon,
+                                                                      tmp_path):
+    """Each streak pixel of the final picture is out = (1 - a) B + a (k E_sky / 110 + I c),
+    B the grey hazed background, a the coverage and c the lamp's colour (streak_slot.py): so
+    out - B = grey + (a I) c, and the differences of its channels go as c's, exactly, whatever
+    a and B are: (D_g - D_b) / (D_r - D_b) = (c_g - c_b) / (c_r - c_b). Under the sky alone
+    they are zero (grey). Tolerance: the float precision of the picture (float32 in Cycles,
+    EEVEE's half-float buffers: 2^-11 relative) on the brightest pixel, over the pixel's
+    difference, times 4 (four values enter the ratio)."""
+    eps = 2e-6 if engine == "CYCLES" else 2.0 ** -11
+    D, c, top = _composite_difference(engine, tmp_path, sodium=True)
+    span = D[..., 0] - D[..., 2]
+    lit = span > 0.2 * span.max()
+    assert lit.sum() >= 5 and span.max() > 100 * eps * top
+    ratio = (D[..., 1] - D[..., 2])[lit] / span[lit]
+    tol = 4 * eps * top / span[lit]
+    want = (c[1] - c[2]) / (c[0] - c[2])
+    assert np.all(np.abs(ratio - want) <= tol), (ratio, want, tol)
+    assert np.all((D[..., 0] > D[..., 1])[lit] & (D[..., 1] > D[..., 2])[lit])   # orange
+    # The channels themselves: the lamp's colour, but for the dim sky's grey part (10 lux
+    # against the lamp's ~10^4 lux at the drops: under 1e-3 of each ratio).
+    np.testing.assert_allclose(np.median(D[lit] / D[lit][:, :1], axis=0), c / c[0], atol=3e-3)
+    D, _, top = _composite_difference(engine, tmp_path, sodium=False)
+    rain = np.abs(D).max(axis=2) > 0.1 * np.abs(D).max()
+    assert rain.sum() >= 5 and np.abs(D).max() > 100 * eps * top
+    np.testing.assert_allclose(np.ptp(D, axis=2)[rain], 0.0, atol=4 * eps * top)   # grey
 
 
 # --- Scene units -------------------------------------------------------------------------------
