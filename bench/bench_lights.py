@@ -132,6 +132,33 @@ def cases():
         ("spot scaled (2, 1, 1), 25 deg off axis in x", lambda sc: cy.add_light(
             sc, "SPOT", (0, 0, 3), scale=(2, 1, 1), energy=1000, spot_size=R(60),
             spot_blend=0.2, shadow_soft_size=0), (2.0 * math.tan(R(25)), 0.0, 1.0)),
+    ] + centimetre_cases()
+
+
+#: Scene units per metre of the centimetre cases (unit scale 1 / CM).
+CM = 100.0
+
+
+def centimetre_cases():
+    """Cases of the list in a scene of 1 cm units (scale 0.01): coordinates and sizes times
+    100, and the power of the lights whose falloff Cycles computes in scene units times 10^4
+    (what gives the metre scene's picture). The point is in scene units; ``ours`` reads the
+    lights in metres."""
+    k, k2 = CM, CM * CM
+    edge = lambda sc: cy.box(sc, "edge", (-2 * k, -2 * k, 1.9 * k), (0.0, 2 * k, 2.0 * k))  # noqa
+    return [
+        ("cm scene: point r 0.25, soft falloff, 0.6 m", lambda sc: cy.add_light(
+            sc, "POINT", (0, 0, 3 * k), energy=1000 * k2, shadow_soft_size=0.25 * k),
+            (0.2 * k, 0.0, 2.45 * k)),
+        ("cm scene: spot r 0.1 behind an edge (penumbra)", lambda sc: (edge(sc), cy.add_light(
+            sc, "SPOT", (0, 0, 3 * k), energy=1000 * k2, spot_size=R(120), spot_blend=0.1,
+            shadow_soft_size=0.1 * k)), (0.05 * k, 0.0, 0.9 * k)),
+        ("cm scene: square 1 m, 0.1 m below, off centre", lambda sc: cy.add_light(
+            sc, "AREA", (0, 0, k), energy=100 * k2, shape="SQUARE", size=k),
+            (0.3 * k, 0.1 * k, 0.9 * k)),
+        ("cm scene: point, Normalize off, r 0.3 (power as in metres)", lambda sc: cy.add_light(
+            sc, "POINT", (0, 0, 3 * k), energy=100, shadow_soft_size=0.3 * k, normalize=False),
+            (0.0, 0.5 * k, 1.0 * k)),
     ]
 
 
@@ -142,7 +169,7 @@ def ours(sc, point, exact_edges: bool):
     dg = bpy.context.evaluated_depsgraph_get()
     lights, vis = light_visibility.for_frame(sc, params_from_scene(sc), dg)
     assert len(lights) == 1
-    P = np.asarray(point, float)[None]
+    P = np.asarray(point, float)[None] * sc.unit_settings.scale_length     # metres
     E, w = lt.illuminance(lights[0], P)
     V = vis(0, P)[0] if vis is not None else 1.0
     rgb = np.asarray(lights[0].color)
@@ -167,6 +194,8 @@ def run_probes(samples: int) -> None:
     worst = {False: 0.0, True: 0.0}
     for name, build, point in cases():
         sc = cy.empty_scene(samples)
+        if name.startswith("cm scene"):
+            sc.unit_settings.scale_length = 1.0 / CM   # length settings: their metre defaults
         build(sc)
         got = {mode: ours(sc, point, mode) for mode in (False, True)}
         ref = cy.probe_irradiance(sc, point, got[True][2])

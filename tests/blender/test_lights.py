@@ -162,6 +162,50 @@ def test_without_lights_the_streaks_are_white_and_unchanged(scene):
     assert np.all(c == 1.0)                 # exactly white: the same pixels as before
 
 
+def _mesh_arrays(scene) -> dict:
+    me = streaks._object(scene).data
+    out = {}
+    for name, field, width in ((streaks.ALPHA_ATTR, "value", 1),
+                               (streaks.EMISSION_ATTR, "value", 1),
+                               (streaks.COLOR_ATTR, "color", 4), ("position", "vector", 3)):
+        a = np.empty(len(me.attributes[name].data) * width, np.float32)
+        me.attributes[name].data.foreach_get(field, a)
+        out[name] = a
+    return out
+
+
+def test_the_day_street_without_lights_is_the_streaks_without_the_feature(scene):
+    """The demo's street by day (no lights): with Scene Lights on, with it off, and with a lamp
+    whose Lights Rain switch is off, the same drops and the same streak mesh bit for bit (the
+    emission, alpha, colour and positions the render reads), and the emission the paper's
+    k E_R of the sky alone in white: the pixels of before the lights."""
+    from rain_addon.demo import street as demo_street
+    demo_street.build_street_scene(scene, detail=0.25)
+    scene.rain.rain_rate, scene.rain.drop_budget = 50.0, 20_000     # 640 x 360 by default
+    api.build_streaks(scene)
+    runs = {}
+    for case in ("on", "off", "lamp not lighting the rain"):
+        if case == "off":
+            scene.rain.use_lights = False
+        if case.startswith("lamp"):
+            scene.rain.use_lights = True
+            api.set_lights_rain(lamp(scene, location=(1.0, 4.0, 3.0), energy=2000.0), False)
+        d = api.streaks_for_frame(scene, 3)
+        scene.frame_set(3)
+        runs[case] = (d, _mesh_arrays(scene))
+    d0, m0 = runs["on"]
+    assert len(d0["ids"]) > 100 and d0["light_pairs"] == 0
+    for case, (d, m) in runs.items():
+        for k in ("ids", "positions", "E_R", "opacity", "emission", "widths"):
+            np.testing.assert_array_equal(d[k], d0[k], err_msg=f"{case}: {k}")
+        for k in m0:
+            np.testing.assert_array_equal(m[k], m0[k], err_msg=f"{case}: mesh {k}")
+    k = float(scene.rain.drop_k)
+    np.testing.assert_array_equal(d0["E_R"], d0["E_R_sky"])
+    np.testing.assert_array_equal(d0["emission"], np.repeat(k * d0["E_R"][:, None], 3, 1))
+    assert np.all(m0[streaks.COLOR_ATTR] == 1.0)
+
+
 def _segment_blocked(occ, P, target):
     from mathutils import Vector
     out = []
