@@ -243,9 +243,11 @@ def run_phase(samples: int) -> None:
 def night_street(res=(1920, 1080), rate: float = 100.0, n_lights: int = 10):
     """A street (ground, two rows of blocks, lamp posts) at night: spot street lamps on both
     sides (5 m, 100 deg cones, radius 0.1 m, 2700 K), a few warm point lanterns and one shop
-    window (an area light); 100 mm/h; a synthetic sky map (0.5 lux of skyglow)."""
+    window (an area light); 100 mm/h; a synthetic sky map (0.5 lux of skyglow) over the whole
+    near region."""
     from bench.bench_streaks import build_scene
     from rain_addon.blender import map_store
+    from rain_addon.physics.ambient_map import AmbientMap
     sc = build_scene(res, rate=rate)
     for ob in list(sc.objects):
         if ob.name.startswith("roof"):
@@ -270,8 +272,11 @@ def night_street(res=(1920, 1080), rate: float = 100.0, n_lights: int = 10):
                               spot_size=R(100), spot_blend=0.3, shadow_soft_size=0.1,
                               use_temperature=True, temperature=2700.0)
         kinds.append(ob.data.type)
-    amap = map_store.load_map(sc)
-    amap.E[:] = 0.5
+    # 0.5 lux of skyglow over a box that holds the whole near region (no drop needs direct
+    # sky rays, which would weigh on the frame without lights as much as with them).
+    shape = (61, 141, 31)
+    amap = AmbientMap(origin=np.array([-30.0, -20.0, -1.0]), spacing=np.ones(3),
+                      E=np.full(shape, 0.5), valid=np.ones(shape, bool))
     map_store.store_map(sc, amap)
     return sc, kinds
 

@@ -128,15 +128,15 @@ def for_frame(scene, p, depsgraph=None):
         entry = _entry(scene, token, spacing)
         _CACHE[scene.as_pointer()] = entry
     shadows = {}
-    for light in lights:
-        key = light_digest(light)
+    keys = [light_digest(light) for light in lights]
+    for light, key in zip(lights, keys):
         sh = entry["shadows"].get(key)
         if sh is None:
             sh = LightShadow(light, spacing, entry["blocked"])
         sh.exact_edges = bool(p.light_exact)
         shadows[key] = sh
     entry["shadows"] = shadows
-    order = [shadows[light_digest(lt)] for lt in lights]
+    order = [shadows[key] for key in keys]
 
     def visibility(i, P):
         return order[i](P)

@@ -26,7 +26,7 @@ import dataclasses
 import numpy as np
 
 from .drop_phase import phase
-from .lights import LUMA, Light, illuminance
+from .lights import LUMA, Light, illuminance_rows
 from .photometry import LUMINOUS_EFFICACY
 
 
@@ -53,15 +53,15 @@ def _unoccluded(lights, P: np.ndarray, view):
     """unoccluded, and with the unit directions ``view`` (3, N) from the points to the camera
     the cosines (N, L) of the scattering angles (each light's direction of travel against the
     view; None without)."""
-    E = np.zeros((len(P), len(lights)))
-    C = None if view is None else np.zeros((len(P), len(lights)))
+    PT = np.ascontiguousarray(np.asarray(P, np.float64).reshape(-1, 3).T)
+    E = np.empty((len(lights), PT.shape[1]))            # rows per light, (N, L) views out
+    C = None if view is None else np.empty(E.shape)
     for i, light in enumerate(lights):
-        e, w = illuminance(light, P)
-        E[:, i] = LUMINOUS_EFFICACY * e
+        e, w = illuminance_rows(light, PT)
+        np.multiply(e, LUMINOUS_EFFICACY, out=E[i])
         if view is not None:
-            wt = w.T
-            C[:, i] = -(wt[0] * view[0] + wt[1] * view[1] + wt[2] * view[2])
-    return E, C
+            C[i] = -(w[0] * view[0] + w[1] * view[1] + w[2] * view[2])
+    return E.T, (None if C is None else C.T)
 
 
 def skipped(E: np.ndarray, E_sky: np.ndarray, threshold: float) -> np.ndarray:

@@ -14,8 +14,8 @@ import math
 
 import numpy as np
 
-from .lights import (Light, _area, _default_dirs, _point, area_frame, illuminance,
-                     spread_factor, sunflower, surface_samples)
+from .area_lights import _area, area_frame, spread_factor, sunflower, surface_samples
+from .lights import Light, _default_dirs, _point, illuminance
 
 
 def is_point_like(light: Light) -> bool:

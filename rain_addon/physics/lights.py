@@ -39,18 +39,15 @@ import math
 
 import numpy as np
 
+from .area_lights import (FAR_FIELD, POLYGON_EDGES, SPREAD_NODES,  # noqa: F401 - the models'
+                          _area, _area_rows, area_frame, outline,       # one namespace
+                          polygon_vector_irradiance, spread_factor, sunflower, surface_samples)
 from .errors import RainError
 
 KINDS = ("POINT", "SPOT", "AREA", "SUN")
 SHAPES = ("SQUARE", "RECTANGLE", "DISK", "ELLIPSE")
 #: m: a drop is never nearer a radius-0 point or spot light than this (about a drop's radius).
 MIN_DISTANCE = 1e-3
-#: Beyond this many half-diagonals an area light is a point (relative error below (1/20)^2).
-FAR_FIELD = 20.0
-#: Edges of the polygon that stands in for a disk or ellipse light (area-preserving).
-POLYGON_EDGES = 48
-#: Gauss-Legendre nodes per axis for an area light with spread < 180 degrees near it.
-SPREAD_NODES = 12
 #: Rec.709 luminance weights of linear RGB: the lux of a coloured light is Y of its colour.
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 
@@ -130,10 +127,10 @@ def in_metres(light: Light, s: float) -> Light:
     not depend on the unit. So its position, radius and sizes are s times theirs in metres
     (the axes, the object's rotation and scale, stay), and where a model's illuminance is a
     power over an area (point and spot lights but those with Normalize off and a radius, area
-    lights with Normalize on or no size) the power is s^2 times Blender's: E = s^2 P / (4 pi (s d)^2) is what Cycles gives.
-    Where it is not (a sun; Normalize off: E = P r^2 / (d^2 + r^2), an area's radiance P / pi,
-    ratios of lengths) the power stays. A pixel of a lit surface and a drop next to it then
-    keep one scale, the picture's, in a scene of any unit."""
+    lights with Normalize on or no size) the power is s^2 times Blender's: E = s^2 P /
+    (4 pi (s d)^2) is what Cycles gives. Where it is not (a sun; Normalize off: E = P r^2 /
+    (d^2 + r^2), an area's radiance P / pi: ratios of lengths) the power stays. A pixel of a
+    lit surface and a drop next to it then keep one scale, the picture's, in a scene of any unit."""
     if s == 1.0:
         return light
     power = light.power * s * s if _power_per_area(light) else light.power
@@ -158,14 +155,23 @@ def illuminance(light: Light, points) -> tuple[np.ndarray, np.ndarray]:
     the light, and w (N, 3), the unit direction from each point toward the light (the vector
     irradiance's direction for an area light; any unit vector where E = 0)."""
     P = np.asarray(points, np.float64).reshape(-1, 3)
-    if not light.emits or len(P) == 0:
-        return np.zeros(len(P)), _default_dirs(light, len(P))
+    E, W = illuminance_rows(light, np.ascontiguousarray(P.T))
+    return E, W.T
+
+
+def illuminance_rows(light: Light, PT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``illuminance`` with points and directions as rows of components, PT (3, N) and W
+    (3, N) (numpy is slow over 3-wide rows: the per-drop sums use this)."""
+    n = PT.shape[1]
+    if not light.emits or n == 0:
+        return np.zeros(n), _default_dirs(light, n).T.copy()
     if light.kind in ("POINT", "SPOT"):
-        return _point(light, P)
+        return _point_rows(light, PT)
     if light.kind == "SUN":
         z = light.matrix[:, 2]
-        return np.full(len(P), float(light.power)), np.tile(z / np.linalg.norm(z), (len(P), 1))
-    return _area(light, P)
+        return np.full(n, float(light.power)), np.repeat((z / np.linalg.norm(z))[:, None], n, 1)
+    E, w = _area(light, PT.T)
+    return E, np.ascontiguousarray(w.T)
 
 
 def _default_dirs(light: Light, n: int) -> np.ndarray:
@@ -182,8 +188,12 @@ def _intensity(light: Light) -> float:
 
 
 def _point(light: Light, P: np.ndarray):
-    # Per component on contiguous rows (numpy is slow over 3-wide rows): v = centre - P.
-    v = light.centre[:, None] - P.T
+    E, v = _point_rows(light, np.ascontiguousarray(np.asarray(P, np.float64).T))
+    return E, v.T
+
+
+def _point_rows(light: Light, PT: np.ndarray):
+    v = light.centre[:, None] - PT                 # (3, N): toward the light
     d2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
     d = np.sqrt(d2)
     r = float(light.radius)
@@ -193,12 +203,12 @@ def _point(light: Light, P: np.ndarray):
         E = _intensity(light) / np.maximum(d2, max(r, MIN_DISTANCE) ** 2)
     near = d < 1e-12
     v /= np.where(near, 1.0, d)
-    w = v.T
     if near.any():   # at the light's centre: the direction the light points, reversed
-        w[near] = _default_dirs(light, 1)[0] if light.kind == "POINT" else -_axis(light)
+        v[:, near] = (_default_dirs(light, 1)[0] if light.kind == "POINT"
+                      else -_axis(light))[:, None]
     if light.kind == "SPOT":
-        E *= spot_attenuation(light, -w)
-    return E, w
+        E *= _spot_rows(light, -v)
+    return E, v
 
 
 def _axis(light: Light) -> np.ndarray:
@@ -212,6 +222,18 @@ def smoothstep(x):
 
 
 @functools.lru_cache(maxsize=256)
+def _uniform_axis(axes: tuple):
+    """The unit direction a spot shines (-z) when its axes are a rotation times one scale
+    (their Gram matrix a multiple of the identity), else None."""
+    M = np.asarray(axes, np.float64).reshape(3, 3)
+    G = M.T @ M
+    if not np.allclose(G, G[0, 0] * np.eye(3), rtol=0.0, atol=1e-12 * G[0, 0]):
+        return None
+    z = M[:, 2]
+    return -z / np.linalg.norm(z)
+
+
+@functools.lru_cache(maxsize=256)
 def _inverse_axes(axes: tuple) -> np.ndarray:
     return np.linalg.inv(np.asarray(axes, np.float64).reshape(3, 3))
 
@@ -220,182 +242,28 @@ def spot_attenuation(light: Light, rays: np.ndarray) -> np.ndarray:
     """The spot's cone and blend (N,) for rays (N, 3) from the light toward the points: the
     angle phi from the axis is measured in the light's own frame (a non-uniform scale widens
     the cone along the scaled axis, as in Cycles)."""
+    return _spot_rows(light, np.asarray(rays, np.float64).reshape(-1, 3).T)
+
+
+def _spot_rows(light: Light, rays: np.ndarray) -> np.ndarray:
+    """spot_attenuation of rays as rows of components (3, N)."""
     half = 0.5 * float(light.spot_size)
     if half <= 0.0:
-        return np.zeros(len(rays))
-    local = _inverse_axes(tuple(light.axes)) @ np.asarray(rays, np.float64).T   # (3, N)
-    n = np.sqrt(local[0] * local[0] + local[1] * local[1] + local[2] * local[2])
-    cos_phi = -local[2] / np.where(n > 0, n, 1.0)
+        return np.zeros(rays.shape[1])
+    axis = _uniform_axis(tuple(light.axes))
+    if axis is not None:        # a rotation times a uniform scale: the angle in world space
+        n = np.sqrt(rays[0] * rays[0] + rays[1] * rays[1] + rays[2] * rays[2])
+        cos_phi = (axis[0] * rays[0] + axis[1] * rays[1] + axis[2] * rays[2]) / np.where(
+            n > 0, n, 1.0)
+    else:
+        local = _inverse_axes(tuple(light.axes)) @ rays                          # (3, N)
+        n = np.sqrt(local[0] * local[0] + local[1] * local[1] + local[2] * local[2])
+        cos_phi = -local[2] / np.where(n > 0, n, 1.0)
     cos_half = math.cos(min(half, math.pi / 2))
     width = (1.0 - cos_half) * float(light.spot_blend)
     if width <= 0.0:
         return (cos_phi > cos_half).astype(np.float64)
     return smoothstep((cos_phi - cos_half) / width)
-
-
-# --- Area lights ------------------------------------------------------------------------------
-
-def area_frame(light: Light):
-    """(centre, unit u, unit v, emission normal n, len_u, len_v, area, radiance scale) of an
-    area light in world space; the radiance is power x scale."""
-    M = light.matrix
-    nu, nv = np.linalg.norm(M[:, 0]), np.linalg.norm(M[:, 1])
-    sy = light.size if light.shape in ("SQUARE", "DISK") else light.size_y
-    len_u, len_v = light.size * nu, sy * nv
-    round_ = light.shape in ("DISK", "ELLIPSE")
-    A = len_u * len_v * (math.pi / 4.0 if round_ else 1.0)
-    u = M[:, 0] / (nu if nu > 0 else 1.0)
-    v = M[:, 1] / (nv if nv > 0 else 1.0)
-    n = np.cross(u, v)
-    n = n / np.linalg.norm(n) if np.linalg.norm(n) > 0 else -M[:, 2] / np.linalg.norm(M[:, 2])
-    if np.dot(n, M[:, 2]) > 0:
-        n = -n                    # it emits along -z
-    scale = 1.0 / (math.pi * A) if light.normalize and A > 0 else 1.0 / math.pi
-    return light.centre, u, v, n, len_u, len_v, A, scale
-
-
-def outline(light: Light) -> np.ndarray:
-    """World vertices (K, 3) of the area light's outline, counter-clockwise about its normal;
-    a disk or ellipse as the area-preserving POLYGON_EDGES-gon."""
-    c, u, v, n, lu, lv, _, _ = area_frame(light)
-    if light.shape in ("DISK", "ELLIPSE"):
-        K = POLYGON_EDGES
-        t = 2.0 * math.pi * np.arange(K) / K
-        s = math.sqrt(2.0 * math.pi / (K * math.sin(2.0 * math.pi / K)))
-        uv = 0.5 * s * np.c_[lu * np.cos(t), lv * np.sin(t)]
-    else:
-        uv = 0.5 * np.array([[-lu, -lv], [lu, -lv], [lu, lv], [-lu, lv]])
-    V = c + uv[:, :1] * u + uv[:, 1:] * v
-    if np.dot(np.cross(u, v), n) < 0:
-        V = V[::-1]
-    return V
-
-
-def polygon_vector_irradiance(vertices: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """Lambert's formula: the vector irradiance J (N, 3) at points P (N, 3) of a planar polygon
-    of unit radiance, J = 1/2 sum_k theta_k n_k over its edges (theta_k the angle the edge
-    subtends, n_k the unit normal of the plane through the point and the edge). Exact."""
-    # float32 past the subtraction (a hot path; 1e-6 relative is far inside any tolerance).
-    V = np.asarray(vertices, np.float64)
-    PT = np.asarray(P, np.float64).T
-    units = []
-    for v in V:                                  # unit vectors to the vertices, (3, N) each
-        r = (v[:, None] - PT).astype(np.float32)
-        r /= np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
-        units.append(r)
-    J = np.zeros(PT.shape, np.float32)
-    for k, a in enumerate(units):
-        b = units[(k + 1) % len(units)]
-        c = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                      a[0] * b[1] - a[1] * b[0]])
-        sin_t = np.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
-        theta = np.arctan2(sin_t, a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
-        c *= 0.5 * theta / np.where(sin_t > 0, sin_t, 1.0)
-        J += c
-    return J.T.astype(np.float64)
-
-
-def _area(light: Light, P: np.ndarray):
-    c, u, v, n, lu, lv, A, scale = area_frame(light)
-    L = float(light.power) * scale
-    rel = P - c
-    h = rel @ n                                     # height above the emitting side
-    if light.spread <= 0.0:
-        return _beam(light, P, rel, h, u, v, n, lu, lv, A)
-    d = np.sqrt(np.einsum("ij,ij->i", rel, rel))
-    front = h > 0
-    near = front & (d <= FAR_FIELD * 0.5 * math.hypot(lu, lv)) & (A > 0.0)
-    # The far field everywhere (a point of intensity L A cos(a) f(a); a zero-size light keeps
-    # its power P / pi), then the near field where it holds.
-    LA = L * A if A > 0 else float(light.power) / math.pi
-    dd = np.where(d > 0, d, 1.0)
-    cos_e = np.where(front, h / dd, 0.0)
-    E = LA * cos_e * spread_factor(light, cos_e) / (dd * dd)
-    w = -rel / dd[:, None]
-    w[~front] = -n
-    idx = np.nonzero(near)[0]
-    if len(idx):
-        Q = P if len(idx) == len(P) else P[idx]
-        if light.spread >= math.pi:
-            J = L * polygon_vector_irradiance(outline(light), Q)
-            J *= -np.sign(J @ n)[:, None]         # toward the light, against its emission
-        else:
-            J = L * _spread_quadrature(light, Q)
-        m = np.sqrt(np.einsum("ij,ij->i", J, J))
-        E[idx] = m
-        w[idx] = np.where(m[:, None] > 0, J / np.where(m > 0, m, 1.0)[:, None], -n)
-    return E, w
-
-
-def spread_factor(light: Light, cos_a) -> np.ndarray:
-    """Cycles' spread attenuation of radiance at cos(angle from the normal), 1 at 180 deg."""
-    cos_a = np.asarray(cos_a, np.float64)
-    if light.spread >= math.pi:
-        return np.where(cos_a > 0, 1.0, 0.0)
-    h = 0.5 * float(light.spread)
-    tan_h = math.tan(h)
-    norm = 1.0 / (tan_h - h) if h > 0.05 else 3.0 / h ** 3
-    c = np.clip(cos_a, 1e-12, 1.0)
-    tan_a = np.sqrt(np.maximum(1.0 - c * c, 0.0)) / c
-    return np.where(cos_a > 0, np.maximum((tan_h - tan_a) * norm, 0.0), 0.0)
-
-
-def surface_samples(light: Light, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """n points (n, 3) spread evenly over the area light's world shape (a Fibonacci lattice on a
-    rectangle, a sunflower on a disk or ellipse: no row lines up with an edge), with their
-    area weights (n,) summing to A."""
-    c, u, v, _, lu, lv, A, _ = area_frame(light)
-    if light.shape in ("DISK", "ELLIPSE"):
-        xy = 0.5 * sunflower(n)
-    else:
-        k = np.arange(n)
-        xy = np.c_[(k + 0.5) / n, np.mod(0.5 + k * (math.sqrt(5.0) - 1.0) / 2.0, 1.0)] - 0.5
-    pts = c + (xy[:, :1] * lu) * u + (xy[:, 1:] * lv) * v
-    return pts, np.full(len(pts), A / len(pts))
-
-
-def _spread_quadrature(light: Light, P: np.ndarray) -> np.ndarray:
-    """Vector irradiance (N, 3) per unit radiance of an area light with spread < 180 degrees,
-    by SPREAD_NODES^2 Gauss-Legendre nodes over its shape (polar for a disk or ellipse)."""
-    c, u, v, n, lu, lv, _, _ = area_frame(light)
-    g, gw = np.polynomial.legendre.leggauss(SPREAD_NODES)
-    if light.shape in ("DISK", "ELLIPSE"):
-        s = 0.5 * (g + 1.0)                                  # r^2 in [0, 1]
-        t = 2.0 * math.pi * (np.arange(2 * SPREAD_NODES) + 0.5) / (2 * SPREAD_NODES)
-        rr, tt = np.meshgrid(np.sqrt(s), t)
-        xy = 0.5 * np.c_[(rr * np.cos(tt)).ravel(), (rr * np.sin(tt)).ravel()]
-        wts = np.tile(gw * 0.5, len(t)) * (math.pi / 4.0) / len(t) * 2.0
-    else:
-        gx, gy = np.meshgrid(0.5 * g, 0.5 * g)
-        xy = np.c_[gx.ravel(), gy.ravel()]
-        wts = np.outer(gw, gw).ravel() * 0.25
-    Y = c + (xy[:, :1] * lu) * u + (xy[:, 1:] * lv) * v          # (Q, 3)
-    dA = wts * lu * lv
-    R = Y[None, :, :] - P[:, None, :]                            # (N, Q, 3) point -> surface
-    rho = np.linalg.norm(R, axis=2)
-    cos_e = -(R @ n) / rho                                       # emission angle at the surface
-    k = spread_factor(light, cos_e) * cos_e * dA[None, :] / rho ** 3
-    return np.einsum("nq,nqj->nj", k, R)
-
-
-def _beam(light: Light, P, rel, h, u, v, n, lu, lv, A):
-    """Spread 0: the power leaves along the normal only, a beam of P / A over the shape."""
-    x, y = (rel @ u) / (0.5 * lu if lu > 0 else 1.0), (rel @ v) / (0.5 * lv if lv > 0 else 1.0)
-    if light.shape in ("DISK", "ELLIPSE"):
-        inside = x * x + y * y <= 1.0
-    else:
-        inside = (np.abs(x) <= 1.0) & (np.abs(y) <= 1.0)
-    flux = float(light.power) / A if light.normalize and A > 0 else float(light.power)
-    E = np.where(inside & (h > 0), flux, 0.0)
-    return E, np.tile(-n, (len(P), 1))
-
-
-def sunflower(n: int) -> np.ndarray:
-    """n points (n, 2) evenly over the unit disk (Vogel's sunflower, golden angle)."""
-    k = np.arange(n) + 0.5
-    r = np.sqrt(k / n)
-    a = k * math.pi * (3.0 - math.sqrt(5.0))
-    return np.c_[r * np.cos(a), r * np.sin(a)]
 
 
 # --- Colour temperature -----------------------------------------------------------------------
@@ -410,6 +278,7 @@ _XYZ_TO_709 = np.array([[3.2406, -1.5372, -0.4986], [-0.9689, 1.8758, 0.0415],
                         [0.0557, -0.2040, 1.0570]])
 
 
+@functools.lru_cache(maxsize=64)
 def blackbody_rgb(kelvin: float) -> np.ndarray:
     """Linear Rec.709 colour of a black body at ``kelvin`` with luminance Y = 1 (Planck's law
     through the CIE 1931 observer, 360-830 nm in 1 nm steps); negative channels of very red or
@@ -421,4 +290,6 @@ def blackbody_rgb(kelvin: float) -> np.ndarray:
     xyz = np.array([sum(w * np.exp(-0.5 * ((lam - mu) / np.where(lam < mu, s1, s2)) ** 2)
                         for w, mu, s1, s2 in _CMF[c]) @ B for c in "xyz"])
     rgb = np.maximum(_XYZ_TO_709 @ (xyz / xyz[1]), 0.0)
-    return rgb / float(LUMA @ rgb)
+    rgb /= float(LUMA @ rgb)
+    rgb.flags.writeable = False          # kept per temperature: the frames read it again
+    return rgb

@@ -1,0 +1,204 @@
+"""Area lights at a drop (pure numpy): the part of physics/lights.py (which has the units and
+the models' summary) for Blender's square, rectangle, disk and ellipse lights with spread.
+
+A one-sided Lambertian emitter of radiance L = P / (pi A) (Normalize off: P / pi) over its
+world shape; Lambert's polygon formula near it, a point beyond FAR_FIELD half-diagonals, Cycles'
+soft-box spread by Gauss-Legendre quadrature, spread 0 a beam. ``light`` is a lights.Light.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+#: Beyond this many half-diagonals an area light is a point (relative error below (1/20)^2).
+FAR_FIELD = 20.0
+#: Edges of the polygon that stands in for a disk or ellipse light (area-preserving).
+POLYGON_EDGES = 48
+#: Gauss-Legendre nodes per axis for an area light with spread < 180 degrees near it.
+SPREAD_NODES = 12
+
+
+# --- Area lights ------------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=256)
+def area_frame(light):
+    """(centre, unit u, unit v, emission normal n, len_u, len_v, area, radiance scale) of an
+    area light in world space; the radiance is power x scale (kept per light: do not change
+    the arrays)."""
+    M = light.matrix
+    nu, nv = np.linalg.norm(M[:, 0]), np.linalg.norm(M[:, 1])
+    sy = light.size if light.shape in ("SQUARE", "DISK") else light.size_y
+    len_u, len_v = light.size * nu, sy * nv
+    round_ = light.shape in ("DISK", "ELLIPSE")
+    A = len_u * len_v * (math.pi / 4.0 if round_ else 1.0)
+    u = M[:, 0] / (nu if nu > 0 else 1.0)
+    v = M[:, 1] / (nv if nv > 0 else 1.0)
+    n = np.cross(u, v)
+    n = n / np.linalg.norm(n) if np.linalg.norm(n) > 0 else -M[:, 2] / np.linalg.norm(M[:, 2])
+    if np.dot(n, M[:, 2]) > 0:
+        n = -n                    # it emits along -z
+    scale = 1.0 / (math.pi * A) if light.normalize and A > 0 else 1.0 / math.pi
+    return light.centre, u, v, n, len_u, len_v, A, scale
+
+
+@functools.lru_cache(maxsize=256)
+def outline(light) -> np.ndarray:
+    """World vertices (K, 3) of the area light's outline, counter-clockwise about its normal;
+    a disk or ellipse as the area-preserving POLYGON_EDGES-gon."""
+    c, u, v, n, lu, lv, _, _ = area_frame(light)
+    if light.shape in ("DISK", "ELLIPSE"):
+        K = POLYGON_EDGES
+        t = 2.0 * math.pi * np.arange(K) / K
+        s = math.sqrt(2.0 * math.pi / (K * math.sin(2.0 * math.pi / K)))
+        uv = 0.5 * s * np.c_[lu * np.cos(t), lv * np.sin(t)]
+    else:
+        uv = 0.5 * np.array([[-lu, -lv], [lu, -lv], [lu, lv], [-lu, lv]])
+    V = c + uv[:, :1] * u + uv[:, 1:] * v
+    if np.dot(np.cross(u, v), n) < 0:
+        V = V[::-1]
+    return V
+
+
+def polygon_vector_irradiance(vertices: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Lambert's formula: the vector irradiance J (N, 3) at points P (N, 3) of a planar polygon
+    of unit radiance, J = 1/2 sum_k theta_k n_k over its edges (theta_k the angle the edge
+    subtends, n_k the unit normal of the plane through the point and the edge). Exact."""
+    PT = np.ascontiguousarray(np.asarray(P, np.float64).reshape(-1, 3).T)
+    return _polygon_rows(vertices, PT).T.astype(np.float64)
+
+
+def _polygon_rows(vertices: np.ndarray, PT: np.ndarray) -> np.ndarray:
+    """polygon_vector_irradiance at points as rows of components PT (3, N): J (3, N) float32
+    (past the subtraction: a hot path; 1e-6 relative is far inside any tolerance)."""
+    V = np.asarray(vertices, np.float64)
+    units = []
+    for v in V:                                  # unit vectors to the vertices, (3, N) each
+        r = (v[:, None] - PT).astype(np.float32)
+        r /= np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+        units.append(r)
+    J = np.zeros(PT.shape, np.float32)
+    for k, a in enumerate(units):
+        b = units[(k + 1) % len(units)]
+        c = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                      a[0] * b[1] - a[1] * b[0]])
+        sin_t = np.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+        theta = np.arctan2(sin_t, a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+        c *= 0.5 * theta / np.where(sin_t > 0, sin_t, 1.0)
+        J += c
+    return J
+
+
+def _area(light, P: np.ndarray):
+    E, W = _area_rows(light, np.ascontiguousarray(np.asarray(P, np.float64).T))
+    return E, W.T
+
+
+def _area_rows(light, PT: np.ndarray):
+    """(E (N,), W (3, N)) of an area light at points as rows of components PT (3, N)."""
+    c, u, v, n, lu, lv, A, scale = area_frame(light)
+    L = float(light.power) * scale
+    rel = PT - c[:, None]
+    h = n[0] * rel[0] + n[1] * rel[1] + n[2] * rel[2]     # height above the emitting side
+    if light.spread <= 0.0:
+        E, w = _beam(light, PT.T, rel.T, h, u, v, n, lu, lv, A)
+        return E, np.ascontiguousarray(w.T)
+    d = np.sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2])
+    front = h > 0
+    near = front & (d <= FAR_FIELD * 0.5 * math.hypot(lu, lv)) & (A > 0.0)
+    # The far field where the near field does not hold (a point of intensity L A cos(a) f(a);
+    # a zero-size light keeps its power P / pi), then the near field.
+    LA = L * A if A > 0 else float(light.power) / math.pi
+    E = np.zeros(len(h))
+    W = np.repeat(-n[:, None], len(h), axis=1)
+    far = np.nonzero(front & ~near)[0]
+    if len(far):
+        dd = np.where(d[far] > 0, d[far], 1.0)
+        cos_e = h[far] / dd
+        E[far] = LA * cos_e * spread_factor(light, cos_e) / (dd * dd)
+        W[:, far] = -rel[:, far] / dd
+    idx = np.nonzero(near)[0]
+    if len(idx):
+        Q = PT if len(idx) == len(h) else PT[:, idx]
+        if light.spread >= math.pi:
+            J = L * _polygon_rows(outline(light), Q).astype(np.float64)
+            J *= -np.sign(n[0] * J[0] + n[1] * J[1] + n[2] * J[2])   # toward the light
+        else:
+            J = L * _spread_quadrature(light, Q.T).T
+        m = np.sqrt(J[0] * J[0] + J[1] * J[1] + J[2] * J[2])
+        E[idx] = m
+        W[:, idx] = np.where(m > 0, J / np.where(m > 0, m, 1.0), -n[:, None])
+    return E, W
+
+
+def spread_factor(light, cos_a) -> np.ndarray:
+    """Cycles' spread attenuation of radiance at cos(angle from the normal), 1 at 180 deg."""
+    cos_a = np.asarray(cos_a, np.float64)
+    if light.spread >= math.pi:
+        return np.where(cos_a > 0, 1.0, 0.0)
+    h = 0.5 * float(light.spread)
+    tan_h = math.tan(h)
+    norm = 1.0 / (tan_h - h) if h > 0.05 else 3.0 / h ** 3
+    c = np.clip(cos_a, 1e-12, 1.0)
+    tan_a = np.sqrt(np.maximum(1.0 - c * c, 0.0)) / c
+    return np.where(cos_a > 0, np.maximum((tan_h - tan_a) * norm, 0.0), 0.0)
+
+
+def surface_samples(light, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """n points (n, 3) spread evenly over the area light's world shape (a Fibonacci lattice on a
+    rectangle, a sunflower on a disk or ellipse: no row lines up with an edge), with their
+    area weights (n,) summing to A."""
+    c, u, v, _, lu, lv, A, _ = area_frame(light)
+    if light.shape in ("DISK", "ELLIPSE"):
+        xy = 0.5 * sunflower(n)
+    else:
+        k = np.arange(n)
+        xy = np.c_[(k + 0.5) / n, np.mod(0.5 + k * (math.sqrt(5.0) - 1.0) / 2.0, 1.0)] - 0.5
+    pts = c + (xy[:, :1] * lu) * u + (xy[:, 1:] * lv) * v
+    return pts, np.full(len(pts), A / len(pts))
+
+
+def _spread_quadrature(light, P: np.ndarray) -> np.ndarray:
+    """Vector irradiance (N, 3) per unit radiance of an area light with spread < 180 degrees,
+    by SPREAD_NODES^2 Gauss-Legendre nodes over its shape (polar for a disk or ellipse)."""
+    c, u, v, n, lu, lv, _, _ = area_frame(light)
+    g, gw = np.polynomial.legendre.leggauss(SPREAD_NODES)
+    if light.shape in ("DISK", "ELLIPSE"):
+        s = 0.5 * (g + 1.0)                                  # r^2 in [0, 1]
+        t = 2.0 * math.pi * (np.arange(2 * SPREAD_NODES) + 0.5) / (2 * SPREAD_NODES)
+        rr, tt = np.meshgrid(np.sqrt(s), t)
+        xy = 0.5 * np.c_[(rr * np.cos(tt)).ravel(), (rr * np.sin(tt)).ravel()]
+        wts = np.tile(gw * 0.5, len(t)) * (math.pi / 4.0) / len(t) * 2.0
+    else:
+        gx, gy = np.meshgrid(0.5 * g, 0.5 * g)
+        xy = np.c_[gx.ravel(), gy.ravel()]
+        wts = np.outer(gw, gw).ravel() * 0.25
+    Y = c + (xy[:, :1] * lu) * u + (xy[:, 1:] * lv) * v          # (Q, 3)
+    dA = wts * lu * lv
+    R = Y[None, :, :] - P[:, None, :]                            # (N, Q, 3) point -> surface
+    rho = np.linalg.norm(R, axis=2)
+    cos_e = -(R @ n) / rho                                       # emission angle at the surface
+    k = spread_factor(light, cos_e) * cos_e * dA[None, :] / rho ** 3
+    return np.einsum("nq,nqj->nj", k, R)
+
+
+def _beam(light, P, rel, h, u, v, n, lu, lv, A):
+    """Spread 0: the power leaves along the normal only, a beam of P / A over the shape."""
+    x, y = (rel @ u) / (0.5 * lu if lu > 0 else 1.0), (rel @ v) / (0.5 * lv if lv > 0 else 1.0)
+    if light.shape in ("DISK", "ELLIPSE"):
+        inside = x * x + y * y <= 1.0
+    else:
+        inside = (np.abs(x) <= 1.0) & (np.abs(y) <= 1.0)
+    flux = float(light.power) / A if light.normalize and A > 0 else float(light.power)
+    E = np.where(inside & (h > 0), flux, 0.0)
+    return E, np.tile(-n, (len(P), 1))
+
+
+def sunflower(n: int) -> np.ndarray:
+    """n points (n, 2) evenly over the unit disk (Vogel's sunflower, golden angle)."""
+    k = np.arange(n) + 0.5
+    r = np.sqrt(k / n)
+    a = k * math.pi * (3.0 - math.sqrt(5.0))
+    return np.c_[r * np.cos(a), r * np.sin(a)]
