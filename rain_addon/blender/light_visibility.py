@@ -200,6 +200,7 @@ def prebake(scene, p, bounds, sample_E=None, depsgraph=None) -> int:
         if len(todo):
             sub[tuple(todo.T)] = _cast_nodes(light, (todo + a) * h, entry["cast"])
             sh.counts["nodes"] += len(todo)
+            sh.changed()
             total += len(todo)
     return total
 

@@ -32,6 +32,9 @@ COARSE_RAYS = 16
 FULL_RAYS = 128
 #: A lattice that would grow past this many nodes starts again over the frame's drops only.
 MAX_NODES = 4_000_000
+#: The cells' agreed values (one look-up a drop) are kept while the grid has at most this many
+#: nodes per drop asking (they are redone, over the whole grid, after nodes are added).
+STATE_NODES_PER_DROP = 32
 #: The eight corners of a lattice cell, in the order of LightShadow's corner arrays.
 _OFFSETS = tuple((a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1))
 
@@ -72,6 +75,7 @@ class LightShadow:
         self.lo = None                 # int (3,): the lattice index of grid[0, 0, 0]
         self.grid = np.zeros((0, 0, 0), np.float32)
         self.counts = {"known": 0, "interpolated": 0, "exact": 0, "nodes": 0}
+        self._state = None             # the cells' agreed value (see _cell_state)
 
     def __call__(self, P) -> np.ndarray:
         P = np.asarray(P, np.float64).reshape(-1, 3)
@@ -80,7 +84,19 @@ class LightShadow:
         g = P / self.h
         i0 = np.floor(g).astype(np.int64)
         self._cover(i0.min(axis=0), i0.max(axis=0) + 1)
-        corners = self._corners(i0)                                   # (8, N)
+        self.counts["known"] += len(P)
+        if self.grid.size > STATE_NODES_PER_DROP * len(P):     # the cells' values cost more
+            return self._corner_answer(P, g, i0)
+        # Most drops lie in cells whose eight known corners agree: one look-up each.
+        out = self._cell_state()[self._flat(i0)].astype(np.float64)
+        rest = np.nonzero(np.isnan(out))[0]
+        if len(rest):
+            out[rest] = self._corner_answer(P[rest], g[rest], i0[rest])
+        return out
+
+    def _corner_answer(self, P, g, i0) -> np.ndarray:
+        """The answer at drops in cells whose corners disagree or are not all known yet."""
+        corners = self._corners(i0)                                   # (8, n)
         lo, hi = np.minimum.reduce(corners), np.maximum.reduce(corners)
         out = np.where(lo == 1.0, 1.0, 0.0)
         cut = np.nonzero((lo < 1.0) & (hi > 0.0))[0]
@@ -90,8 +106,33 @@ class LightShadow:
         elif len(cut):
             out[cut] = _trilinear(g[cut] - i0[cut], corners[:, cut])
             self.counts["interpolated"] += len(cut)
-        self.counts["known"] += len(P) - len(cut)
+        self.counts["known"] -= len(cut)          # __call__ counted every drop as known
         return out
+
+    def changed(self) -> None:
+        """Nodes were written into the grid (the cells' agreed values are out of date)."""
+        self._state = None
+
+    def _flat(self, i0: np.ndarray) -> np.ndarray:
+        sy, sz = self.grid.shape[1], self.grid.shape[2]
+        r = i0 - self.lo
+        return (r[:, 0] * sy + r[:, 1]) * sz + r[:, 2]
+
+    def _cell_state(self) -> np.ndarray:
+        """Per cell, flat by its lowest corner's node: 1 where its eight corners are all 1, 0
+        where all 0, NaN where they differ or one is not known (float32, grid-sized)."""
+        if self._state is None:
+            G = self.grid
+            lo, hi = G.copy(), G.copy()
+            X, Y, Z = G.shape
+            for a, b, c in _OFFSETS[1:]:
+                v = np.full(G.shape, np.nan, np.float32)
+                v[:X - a, :Y - b, :Z - c] = G[a:, b:, c:]
+                np.minimum(lo, v, out=lo)
+                np.maximum(hi, v, out=hi)
+            self._state = np.where(lo == 1.0, 1.0, np.where(hi == 0.0, 0.0, np.nan)).astype(
+                np.float32).reshape(-1)
+        return self._state
 
     def bake(self, lo, hi, blocked=None) -> int:
         """Compute every node not yet known in the world box lo..hi (with ``blocked``, e.g. a
@@ -109,6 +150,7 @@ class LightShadow:
             vals = exact(self.light, (todo + a) * self.h, blocked or self.blocked)
             sub[tuple(todo.T)] = vals
             self.counts["nodes"] += len(todo)
+            self.changed()
         return len(todo)
 
     def _cover(self, lo, hi) -> None:
@@ -124,9 +166,11 @@ class LightShadow:
                 grid[o[0]:o[0] + self.grid.shape[0], o[1]:o[1] + self.grid.shape[1],
                      o[2]:o[2] + self.grid.shape[2]] = self.grid
                 self.lo, self.grid = nlo, grid
+                self.changed()
                 return
         self.lo = lo.copy()
         self.grid = np.full(tuple(hi - lo + 1), np.nan, np.float32)
+        self.changed()
 
     def _corners(self, i0: np.ndarray) -> np.ndarray:
         """(8, N) node values around each drop, computing the nodes not yet known."""
@@ -143,6 +187,7 @@ class LightShadow:
             ijk = np.stack(np.unravel_index(todo, self.grid.shape), axis=1) + self.lo
             grid[todo] = exact(self.light, ijk * self.h, self.blocked)
             self.counts["nodes"] += len(todo)
+            self.changed()
             vals = grid[flat]
         return vals
 

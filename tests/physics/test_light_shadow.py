@@ -178,3 +178,21 @@ def test_skipped_lights_cast_nothing():
     out = dl.drop_light([a, faint], np.zeros((3, 3)), np.array([0, -5.0, 0]), np.zeros(3),
                         0.01, visibility=vis)
     assert seen == [0] and out.skipped == 3 and out.pairs == 3
+
+
+@pytest.mark.parametrize("exact_edges", [False, True])
+def test_cells_agreed_values_answer_as_the_corners_do(monkeypatch, exact_edges):
+    # The one-look-up path (cells whose eight corners agree) against the corners themselves
+    # (the path it spares): the same answers and tallies, frame after frame, as nodes are added.
+    rng = np.random.default_rng(1)
+    frames = [np.c_[rng.uniform(-2, 2, 3000), rng.uniform(-2, 2, 3000), rng.uniform(0, 2, 3000)]
+              for _ in range(4)]
+    light = lt.Light(name="L", kind="POINT", position=(0.3, 0.1, 3.0), axes=EYE, radius=0.2)
+    got = []
+    for per_drop in (light_shadow.STATE_NODES_PER_DROP, 0):
+        monkeypatch.setattr(light_shadow, "STATE_NODES_PER_DROP", per_drop)
+        sh = light_shadow.LightShadow(light, 0.25, plane_blocker(0.0), exact_edges)
+        got.append(([sh(P) for P in frames], dict(sh.counts)))
+    for a, b in zip(got[0][0], got[1][0]):
+        np.testing.assert_array_equal(a, b)
+    assert got[0][1] == got[1][1] and got[0][1]["known"] > 2 * got[0][1]["nodes"] > 0
