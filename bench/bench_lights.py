@@ -6,8 +6,9 @@
 --probes: E_R from each light (the add-on: physics/lights.py with its shadow lattice and rays)
   against Cycles' irradiance on a small diffuse probe facing the light at the same point
   (bench/lights_cycles.py), at points in a lamp's cone, at a spot's blend edge, in a penumbra,
-  behind an occluder, close to area lights of each shape and spread, and the hard cases; the
-  error is a fraction of that light's unoccluded value there (target 2%).
+  behind an occluder, close to area lights of each shape and spread, the hard cases, and four
+  of them again in a scene of 1 cm units; the error is a fraction of that light's unoccluded
+  value there (target 2%).
 --phase: the water-sphere phase function (physics/drop_phase.py, averaged over the sun's disk,
   unpolarised like Cycles' glass) against the mean radiance of a Cycles glass sphere (IOR
   1.33) under a sun, at several scattering angles.
