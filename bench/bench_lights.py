@@ -6,8 +6,9 @@
 --probes: E_R from each light (the add-on: physics/lights.py with its shadow lattice and rays)
   against Cycles' irradiance on a small diffuse probe facing the light at the same point
   (bench/lights_cycles.py), at points in a lamp's cone, at a spot's blend edge, in a penumbra,
-  behind an occluder, close to area lights of each shape and spread, and the hard cases; the
-  error is a fraction of that light's unoccluded value there (target 2%).
+  behind an occluder, close to area lights of each shape and spread, the hard cases, and four
+  of them again in a scene of 1 cm units; the error is a fraction of that light's unoccluded
+  value there (target 2%).
 --phase: the water-sphere phase function (physics/drop_phase.py, averaged over the sun's disk,
   unpolarised like Cycles' glass) against the mean radiance of a Cycles glass sphere (IOR
   1.33) under a sun, at several scattering angles.
@@ -132,6 +133,33 @@ def cases():
         ("spot scaled (2, 1, 1), 25 deg off axis in x", lambda sc: cy.add_light(
             sc, "SPOT", (0, 0, 3), scale=(2, 1, 1), energy=1000, spot_size=R(60),
             spot_blend=0.2, shadow_soft_size=0), (2.0 * math.tan(R(25)), 0.0, 1.0)),
+    ] + centimetre_cases()
+
+
+#: Scene units per metre of the centimetre cases (unit scale 1 / CM).
+CM = 100.0
+
+
+def centimetre_cases():
+    """Cases of the list in a scene of 1 cm units (scale 0.01): coordinates and sizes times
+    100, and the power of the lights whose falloff Cycles computes in scene units times 10^4
+    (what gives the metre scene's picture). The point is in scene units; ``ours`` reads the
+    lights in metres."""
+    k, k2 = CM, CM * CM
+    edge = lambda sc: cy.box(sc, "edge", (-2 * k, -2 * k, 1.9 * k), (0.0, 2 * k, 2.0 * k))  # noqa
+    return [
+        ("cm scene: point r 0.25, soft falloff, 0.6 m", lambda sc: cy.add_light(
+            sc, "POINT", (0, 0, 3 * k), energy=1000 * k2, shadow_soft_size=0.25 * k),
+            (0.2 * k, 0.0, 2.45 * k)),
+        ("cm scene: spot r 0.1 behind an edge (penumbra)", lambda sc: (edge(sc), cy.add_light(
+            sc, "SPOT", (0, 0, 3 * k), energy=1000 * k2, spot_size=R(120), spot_blend=0.1,
+            shadow_soft_size=0.1 * k)), (0.05 * k, 0.0, 0.9 * k)),
+        ("cm scene: square 1 m, 0.1 m below, off centre", lambda sc: cy.add_light(
+            sc, "AREA", (0, 0, k), energy=100 * k2, shape="SQUARE", size=k),
+            (0.3 * k, 0.1 * k, 0.9 * k)),
+        ("cm scene: point, Normalize off, r 0.3 (power as in metres)", lambda sc: cy.add_light(
+            sc, "POINT", (0, 0, 3 * k), energy=100, shadow_soft_size=0.3 * k, normalize=False),
+            (0.0, 0.5 * k, 1.0 * k)),
     ]
 
 
@@ -142,7 +170,7 @@ def ours(sc, point, exact_edges: bool):
     dg = bpy.context.evaluated_depsgraph_get()
     lights, vis = light_visibility.for_frame(sc, params_from_scene(sc), dg)
     assert len(lights) == 1
-    P = np.asarray(point, float)[None]
+    P = np.asarray(point, float)[None] * sc.unit_settings.scale_length     # metres
     E, w = lt.illuminance(lights[0], P)
     V = vis(0, P)[0] if vis is not None else 1.0
     rgb = np.asarray(lights[0].color)
@@ -167,6 +195,8 @@ def run_probes(samples: int) -> None:
     worst = {False: 0.0, True: 0.0}
     for name, build, point in cases():
         sc = cy.empty_scene(samples)
+        if name.startswith("cm scene"):
+            sc.unit_settings.scale_length = 1.0 / CM   # length settings: their metre defaults
         build(sc)
         got = {mode: ours(sc, point, mode) for mode in (False, True)}
         ref = cy.probe_irradiance(sc, point, got[True][2])
@@ -214,9 +244,11 @@ def run_phase(samples: int) -> None:
 def night_street(res=(1920, 1080), rate: float = 100.0, n_lights: int = 10):
     """A street (ground, two rows of blocks, lamp posts) at night: spot street lamps on both
     sides (5 m, 100 deg cones, radius 0.1 m, 2700 K), a few warm point lanterns and one shop
-    window (an area light); 100 mm/h; a synthetic sky map (0.5 lux of skyglow)."""
+    window (an area light); 100 mm/h; a synthetic sky map (0.5 lux of skyglow) over the whole
+    near region."""
     from bench.bench_streaks import build_scene
     from rain_addon.blender import map_store
+    from rain_addon.physics.ambient_map import AmbientMap
     sc = build_scene(res, rate=rate)
     for ob in list(sc.objects):
         if ob.name.startswith("roof"):
@@ -241,17 +273,22 @@ def night_street(res=(1920, 1080), rate: float = 100.0, n_lights: int = 10):
                               spot_size=R(100), spot_blend=0.3, shadow_soft_size=0.1,
                               use_temperature=True, temperature=2700.0)
         kinds.append(ob.data.type)
-    amap = map_store.load_map(sc)
-    amap.E[:] = 0.5
+    # 0.5 lux of skyglow over a box that holds the whole near region (no drop needs direct
+    # sky rays, which would weigh on the frame without lights as much as with them).
+    shape = (61, 141, 31)
+    amap = AmbientMap(origin=np.array([-30.0, -20.0, -1.0]), spacing=np.ones(3),
+                      E=np.full(shape, 0.5), valid=np.ones(shape, bool))
     map_store.store_map(sc, amap)
     return sc, kinds
 
 
 def _timed_update(sc) -> tuple[float, dict]:
+    """Wall seconds of one update, and its steps' timings with its process CPU seconds."""
     from rain_addon.blender import streaks
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     streaks.update(sc, force=True)
-    return time.perf_counter() - t0, dict(streaks.LAST_TIMINGS)
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    return dt, dict(streaks.LAST_TIMINGS, cpu=dc)
 
 
 MODES = (("no lights", False, False), ("10 lights, lattice", True, False),
@@ -268,7 +305,7 @@ def run_frame(repeats: int) -> None:
     api.build_streaks(sc)
     build = time.perf_counter() - t0
     nodes = light_visibility.frame_stats(sc)["nodes"]
-    keys = ("inputs", "cells", "generate", "cull", "light", "quads", "upload")
+    keys = ("inputs", "cells", "generate", "cull", "light", "quads", "upload", "cpu")
     rows = {m[0]: [] for m in MODES}
     for i in range(repeats + 1):
         sc.frame_set(10 + i)
@@ -291,13 +328,14 @@ def run_frame(repeats: int) -> None:
     print("| step (ms, median) | " + " | ".join(m[0] for m in MODES) + " |")
     print("|---|" + "---:|" * len(MODES))
     arr = {k: np.array(v) * 1e3 for k, v in rows.items()}
-    for j, k in enumerate(("update (wall)",) + keys):
+    for j, k in enumerate(("update (wall)",) + keys[:-1] + ("update (process CPU)",)):
         print(f"| {k} | " + " | ".join(f"{np.median(arr[m[0]][:, j]):.2f}" for m in MODES)
               + " |")
-    base = np.median(arr[MODES[0][0]][:, 0])
+    base, cpu = np.median(arr[MODES[0][0]][:, 0]), np.median(arr[MODES[0][0]][:, -1])
     for name, _, _ in MODES[1:]:
         print(f"\n{name}: {np.median(arr[name][:, 0]) / base:.2f} x the update without lights "
-              "(medians; target <= 2)")
+              f"(wall), {np.median(arr[name][:, -1]) / cpu:.2f} x (process CPU) (medians; "
+              "target <= 2)")
     print(f"\nrays for every drop-light pair, no lattice (one update): "
           f"{_rays_only_update(sc) * 1e3:.0f} ms")
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")

@@ -17,11 +17,12 @@ from rain_addon.blender import light_visibility, streaks
 from rain_addon.blender.camera import camera_model
 from rain_addon.blender.geometry import Occluder, scene_triangles
 from rain_addon.physics.drop_phase import phase
+from rain_addon.physics import lights as lights_model
 from rain_addon.physics.errors import RainError
 from rain_addon.physics.lights import LUMA, blackbody_rgb
 from rain_addon.physics.photometry import LUMINOUS_EFFICACY
 
-from .scenes import box, camera, plane, render_exr, scene_snapshot
+from .scenes import box, camera, mesh_object, plane, render_exr, scene_snapshot
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -161,6 +162,50 @@ def test_without_lights_the_streaks_are_white_and_unchanged(scene):
     assert np.all(c == 1.0)                 # exactly white: the same pixels as before
 
 
+def _mesh_arrays(scene) -> dict:
+    me = streaks._object(scene).data
+    out = {}
+    for name, field, width in ((streaks.ALPHA_ATTR, "value", 1),
+                               (streaks.EMISSION_ATTR, "value", 1),
+                               (streaks.COLOR_ATTR, "color", 4), ("position", "vector", 3)):
+        a = np.empty(len(me.attributes[name].data) * width, np.float32)
+        me.attributes[name].data.foreach_get(field, a)
+        out[name] = a
+    return out
+
+
+def test_the_day_street_without_lights_is_the_streaks_without_the_feature(scene):
+    """The demo's street by day (no lights): with Scene Lights on, with it off, and with a lamp
+    whose Lights Rain switch is off, the same drops and the same streak mesh bit for bit (the
+    emission, alpha, colour and positions the render reads), and the emission the paper's
+    k E_R of the sky alone in white: the pixels of before the lights."""
+    from rain_addon.demo import street as demo_street
+    demo_street.build_street_scene(scene, detail=0.25)
+    scene.rain.rain_rate, scene.rain.drop_budget = 50.0, 20_000     # 640 x 360 by default
+    api.build_streaks(scene)
+    runs = {}
+    for case in ("on", "off", "lamp not lighting the rain"):
+        if case == "off":
+            scene.rain.use_lights = False
+        if case.startswith("lamp"):
+            scene.rain.use_lights = True
+            api.set_lights_rain(lamp(scene, location=(1.0, 4.0, 3.0), energy=2000.0), False)
+        d = api.streaks_for_frame(scene, 3)
+        scene.frame_set(3)
+        runs[case] = (d, _mesh_arrays(scene))
+    d0, m0 = runs["on"]
+    assert len(d0["ids"]) > 100 and d0["light_pairs"] == 0
+    for case, (d, m) in runs.items():
+        for k in ("ids", "positions", "E_R", "opacity", "emission", "widths"):
+            np.testing.assert_array_equal(d[k], d0[k], err_msg=f"{case}: {k}")
+        for k in m0:
+            np.testing.assert_array_equal(m[k], m0[k], err_msg=f"{case}: mesh {k}")
+    k = float(scene.rain.drop_k)
+    np.testing.assert_array_equal(d0["E_R"], d0["E_R_sky"])
+    np.testing.assert_array_equal(d0["emission"], np.repeat(k * d0["E_R"][:, None], 3, 1))
+    assert np.all(m0[streaks.COLOR_ATTR] == 1.0)
+
+
 def _segment_blocked(occ, P, target):
     from mathutils import Vector
     out = []
@@ -235,6 +280,178 @@ def test_temperature_colour_matches_cycles(scene, tmp_path):
     px = render_exr(scene, tmp_path / "t.exr")[..., :3].reshape(-1, 3).mean(axis=0)
     want = blackbody_rgb(2700.0)
     np.testing.assert_allclose(px / px.max(), want / want.max(), atol=0.01)
+
+
+# --- The final picture: a sodium lamp's rain is orange, the sky's grey -----------------------
+
+SODIUM = (1.0, 0.45, 0.05)
+
+
+def _composite_difference(engine: str, tmp_path, sodium: bool) -> np.ndarray:
+    """(H, W, 3): the final composite (sky world, haze, streaks) less the same render without
+    the streaks, for rain lit by the sky alone or under a sodium-coloured lamp in a dim sky.
+    The ground is hidden from the camera; the camera sees a black wall 30 m away through the
+    haze, grey and without noise, so that the streaks stand out."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sc = bpy.context.scene
+    plane(sc, "ground", (-40, -40), (40, 40), 0.0).visible_camera = False
+    wall = mesh_object(sc, "wall", [(-20, 24, -20), (20, 24, -20), (20, 24, 20), (-20, 24, 20)],
+                       [(0, 1, 2, 3)])
+    black = bpy.data.materials.new("black")
+    black.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (0, 0, 0, 1)
+    black.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0
+    wall.data.materials.append(black)
+    camera(sc, location=(0, -6, 1.6), lens=300.0)      # a long lens: streaks many pixels long
+    r = sc.render
+    r.resolution_x, r.resolution_y, r.resolution_percentage = 96, 54, 100
+    r.image_settings.file_format, r.image_settings.color_depth = "OPEN_EXR", "32"
+    r.filter_size = sc.cycles.filter_width = 0.01
+    sc.rain.rain_rate, sc.rain.drop_budget = 100.0, 20_000
+    if sodium:
+        sc.rain.sky_illuminance = 10.0
+        ob = lamp(sc, location=(0.0, 0.0, 2.5), energy=2000.0, color=SODIUM,
+                  shadow_soft_size=0.0)
+    r.engine = engine
+    sc.cycles.device, sc.cycles.samples, sc.cycles.seed = "CPU", 4, 0
+    sc.cycles.use_denoising = False
+    sc.eevee.taa_render_samples = 2
+    api.setup_sky_world(sc)
+    api.build_streaks(sc)
+    out = render_exr(sc, tmp_path / f"{engine}_{sodium}.exr")[..., :3]
+    streaks._object(sc).hide_render = True
+    bg = render_exr(sc, tmp_path / f"{engine}_{sodium}_bg.exr")[..., :3]
+    assert np.ptp(bg, axis=2).max() < 1e-6            # the background is grey
+    c = np.array(ob.data.color, np.float64) if sodium else np.ones(3)
+    return out.astype(np.float64) - bg, c, float(out.max())
+
+
+@pytest.mark.parametrize("engine", ["CYCLES", "BLENDER_EEVEE"])
+def test_a_sodium_lamps_rain_is_orange_and_the_skys_grey_in_the_picture(engine, addon,
+                                                                      tmp_path):
+    """Each streak pixel of the final picture is out = (1 - a) B + a (k E_sky / 110 + I c),
+    B the grey hazed background, a the coverage and c the lamp's colour (streak_slot.py): so
+    out - B = grey + (a I) c, and the differences of its channels go as c's, exactly, whatever
+    a and B are: (D_g - D_b) / (D_r - D_b) = (c_g - c_b) / (c_r - c_b). Under the sky alone
+    they are zero (grey). Tolerance: the float precision of the picture (float32 in Cycles,
+    EEVEE's half-float buffers: 2^-11 relative) on the brightest pixel, over the pixel's
+    difference, times 4 (four values enter the ratio)."""
+    eps = 2e-6 if engine == "CYCLES" else 2.0 ** -11
+    D, c, top = _composite_difference(engine, tmp_path, sodium=True)
+    span = D[..., 0] - D[..., 2]
+    lit = span > 0.2 * span.max()
+    assert lit.sum() >= 5 and span.max() > 100 * eps * top
+    ratio = (D[..., 1] - D[..., 2])[lit] / span[lit]
+    tol = 4 * eps * top / span[lit]
+    want = (c[1] - c[2]) / (c[0] - c[2])
+    assert np.all(np.abs(ratio - want) <= tol), (ratio, want, tol)
+    assert np.all((D[..., 0] > D[..., 1])[lit] & (D[..., 1] > D[..., 2])[lit])   # orange
+    # The channels themselves: the lamp's colour, but for the dim sky's grey part (10 lux
+    # against the lamp's ~10^4 lux at the drops: under 1e-3 of each ratio).
+    np.testing.assert_allclose(np.median(D[lit] / D[lit][:, :1], axis=0), c / c[0], atol=3e-3)
+    D, _, top = _composite_difference(engine, tmp_path, sodium=False)
+    rain = np.abs(D).max(axis=2) > 0.1 * np.abs(D).max()
+    assert rain.sum() >= 5 and np.abs(D).max() > 100 * eps * top
+    np.testing.assert_allclose(np.ptp(D, axis=2)[rain], 0.0, atol=4 * eps * top)   # grey
+
+
+# --- Scene units -------------------------------------------------------------------------------
+
+def _unit_lamps(scene, k: float):
+    """Lamps of the street of test_units.street in metres times k scene units: a spot over the
+    arcade's roof (which shadows the rain under it), a window on the building, a point light
+    with Normalize off and a sun. The lights whose Cycles falloff is in scene units (power over
+    an area) get k^2 times the power, so the picture is the metre street's."""
+    lamp(scene, "SPOT", (1.0 * k, -4.0 * k, 3.5 * k), name="Spot", energy=900.0 * k * k,
+         shadow_soft_size=0.15 * k, spot_size=math.radians(100), spot_blend=0.3)
+    w = lamp(scene, "AREA", (1.95 * k, -2.0 * k, 1.5 * k), name="Window", energy=300.0 * k * k,
+             shape="RECTANGLE", size=2.0 * k, size_y=1.5 * k, color=(1.0, 0.8, 0.5))
+    w.rotation_euler = (0.0, math.pi / 2, 0.0)          # emits along -x, into the street
+    lamp(scene, "POINT", (-1.5 * k, -3.0 * k, 2.5 * k), name="Lantern", energy=30.0,
+         shadow_soft_size=0.3 * k, normalize=False, color=(1.0, 0.6, 0.3))
+    sun = lamp(scene, "SUN", (0.0, 0.0, 20.0 * k), name="Sun", energy=0.05)
+    sun.rotation_euler = (0.4, 0.2, 0.0)
+
+
+def test_a_centimetre_scene_lights_the_rain_as_the_metre_scene(scene):
+    """Scale 0.01, the street and its lamps 100 times larger in scene units and the lamps whose
+    falloff Cycles computes in scene units 10^4 times brighter (what makes Cycles' picture the
+    metre street's): the lights in metres, the same drops lit the same, shadows included.
+    Tolerance: float32 coordinates at both scales (test_units: 1e-5)."""
+    from .test_units import street as unit_street
+    unit_street(scene, 1.0, res=(480, 360))
+    B = bpy.data.scenes.new("cm")
+    unit_street(B, 100.0, res=(480, 360))
+    for sc, k in ((scene, 1.0), (B, 100.0)):
+        sc.rain.rain_rate, sc.rain.light_threshold = 50.0, 0.0
+        _unit_lamps(sc, k)
+    a, b = api.scene_lights(scene), api.scene_lights(B)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(y.position, x.position, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(y.axes, x.axes, rtol=1e-6, atol=1e-6)
+        assert (y.power, y.radius) == pytest.approx((x.power, x.radius), rel=1e-6), x.name
+    api.build_streaks(scene)
+    api.build_streaks(B)
+    d, e = api.streaks_for_frame(scene, 1), api.streaks_for_frame(B, 1)
+    np.testing.assert_array_equal(d["ids"], e["ids"])
+    assert d["light_pairs"] == e["light_pairs"] > 2 * len(d["ids"]) > 100
+    for key in ("E_R_lights", "I_lights", "emission"):
+        np.testing.assert_allclose(e[key], d[key], rtol=1e-5, atol=1e-9, err_msg=key)
+    for sc in (scene, B):                             # the drops read the lattice
+        assert light_visibility.frame_stats(sc)["known"] > 0
+
+
+def _probe_scene(scene, k: float):
+    """A tiny white diffuse probe facing up at (1, 2, 0.5) m, seen from above by an
+    orthographic camera, in metres times k scene units; a point light (radius 0) and a square
+    area light (Normalize on) of k^2 times their metre powers; black world, direct light."""
+    scene.unit_settings.scale_length = 1.0 / k
+    c = np.array([1.0, 2.0, 0.5])
+    plane(scene, "probe", tuple((c[:2] - 0.01) * k), tuple((c[:2] + 0.01) * k), c[2] * k)
+    mat = bpy.data.materials.new("white")
+    nt = mat.node_tree
+    nt.nodes.clear()
+    dif, out = nt.nodes.new("ShaderNodeBsdfDiffuse"), nt.nodes.new("ShaderNodeOutputMaterial")
+    dif.inputs["Color"].default_value = (1, 1, 1, 1)
+    nt.links.new(dif.outputs[0], out.inputs[0])
+    scene.objects["probe"].data.materials.append(mat)
+    cam = camera(scene, location=tuple((c + (0.0, 0.0, 0.3)) * k), rotation=(0, 0, 0))
+    cam.data.type, cam.data.ortho_scale = "ORTHO", 0.01 * k
+    cam.data.clip_start, cam.data.clip_end = 0.01 * k, 10.0 * k
+    lamp(scene, "POINT", tuple((c + (0.6, -0.4, 1.5)) * k), name="Point", energy=1000.0 * k * k,
+         shadow_soft_size=0.0)
+    sq = lamp(scene, "AREA", tuple((c + (-0.3, 0.2, 0.8)) * k), name="Square",
+              energy=200.0 * k * k, shape="SQUARE", size=0.5 * k)
+    sq.rotation_euler = (0.3, 0.0, 0.0)
+    scene.world = None
+    scene.render.engine, scene.cycles.device = "CYCLES", "CPU"
+    scene.cycles.samples, scene.cycles.seed, scene.cycles.max_bounces = 256, 0, 0
+    scene.cycles.light_sampling_threshold = 0.0        # faint lights are not cut
+    scene.cycles.use_denoising = scene.cycles.use_adaptive_sampling = False
+    scene.render.resolution_x = scene.render.resolution_y = 4
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    return c
+
+
+def test_cycles_lights_a_probe_as_the_rain_is_lit_at_any_scale(scene, tmp_path):
+    """What Cycles renders on a diffuse probe (irradiance = pi x its radiance) is what the
+    lights send a drop at the probe's place, in a metre and in a centimetre scene (Cycles'
+    falloff is in scene units: the centimetre lamps need 10^4 times the power, and with it give
+    the metre street's picture). Tolerance 1%: the area light's sampling noise at 256 samples x
+    16 px (the point light alone is exact)."""
+    got = {}
+    for k in (1.0, 100.0):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        sc = bpy.context.scene
+        c = _probe_scene(sc, k)
+        cycles = math.pi * render_exr(sc, tmp_path / f"k{k:g}.exr")[..., 0].mean()
+        ours = 0.0
+        for light in api.scene_lights(sc):                   # in metres
+            E, w = lights_model.illuminance(light, c[None])
+            ours += E[0] * w[0][2]                            # on the probe's plane (+z)
+        got[k] = (cycles, ours)
+        assert ours == pytest.approx(cycles, rel=0.01), k
+    assert got[100.0][0] == pytest.approx(got[1.0][0], rel=0.01)
 
 
 # --- Determinism -----------------------------------------------------------------------------
