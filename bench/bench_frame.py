@@ -118,6 +118,7 @@ def _file_output(scene, out, prefix, sources):
     """Write Render Layers outputs ``sources`` {item: (node, output name)} next to the frame."""
     tree = scene.compositing_node_group
     fo = tree.nodes.new("CompositorNodeOutputFile")
+    fo[_BENCH] = True
     fo.directory, fo.file_name = out + "/", prefix
     fo.format.media_type, fo.format.file_format, fo.format.color_depth = "IMAGE", "OPEN_EXR", "32"
     for item, (node, name) in sources.items():
@@ -126,6 +127,14 @@ def _file_output(scene, out, prefix, sources):
 
 
 _STATS: list = []
+_BENCH = "rain_bench_frame_output"
+
+
+def _drop_outputs(scene) -> None:
+    """Remove the File Output nodes an earlier case added (they would write again)."""
+    tree = scene.compositing_node_group
+    for n in [n for n in tree.nodes if n.get(_BENCH)] if tree is not None else ():
+        tree.nodes.remove(n)
 
 
 def _on_stats(msg) -> None:
@@ -150,17 +159,19 @@ def _render(scene, path) -> tuple[float, ...]:
     return wall, cpu, sampling, t + wall - last
 
 
-def _case(scene, case: str, out: str, i: int, last: bool):
-    """Set the scene up for a case and render it; (wall s, CPU s)."""
+def _prepare(scene, case: str, out: str, last: bool) -> None:
+    """Set the scene up for a case (with the pass outputs on the last round)."""
+    _drop_outputs(scene)
     api.remove_streaks(scene)                  # also converts the earlier layer away
     api.remove_haze(scene)
     assert len(scene.view_layers) == 1, "the earlier streak layer was left"
-    if case != "A":
-        api.build_haze(scene)
-        api.build_streaks(scene)
-        scene.frame_set(1)
+    if case == "A":
+        return
+    api.build_haze(scene)
+    api.build_streaks(scene)
+    scene.frame_set(1)
     tree = scene.compositing_node_group
-    rl = tree.nodes[compositor.haze_node(scene)["rlayers"]] if tree is not None else None
+    rl = tree.nodes[compositor.haze_node(scene)["rlayers"]]
     if case[0] in "BL":
         srl = legacy_layer.build(scene)
         if case == "B" and last:
@@ -169,8 +180,13 @@ def _case(scene, case: str, out: str, i: int, last: bool):
     elif case == "C" and last:
         _file_output(scene, out, "C_", {"light": (rl, streak_slot.AOV_LIGHT),
                                         "alpha": (rl, streak_slot.AOV_ALPHA)})
-    if scene.render.engine != "CYCLES" and case != "A":
+    if scene.render.engine != "CYCLES":
         streaks._object(scene).data.update()  # EEVEE culls by the bounds (until they follow)
+
+
+def _case(scene, case: str, out: str, i: int, last: bool):
+    """Set the scene up for a case and render it; see _render."""
+    _prepare(scene, case, out, last)
     return _render(scene, os.path.join(out, f"{case}{i}.exr"))
 
 
@@ -234,7 +250,7 @@ def main(argv=None) -> None:
         print(f"  round {i + 1}: " + ", ".join(
             f"{k} {times[k][-1][0]:.2f} s (CPU {times[k][-1][1]:.2f} s, sampling "
             f"{times[k][-1][2]:.2f} s)" for k in cases), flush=True)
-    _case(scene, "A", out, 0, False)                       # the noise floor: another seed
+    _prepare(scene, "A", out, False)                       # the noise floor: another seed
     scene.cycles.seed = 1
     _render(scene, os.path.join(out, "A_seed1.exr"))
     n = len(api.streaks_for_frame(scene, 1)["ids"])

@@ -25,7 +25,7 @@ changes in the UI, and before each render).
 
 from __future__ import annotations
 
-from . import keys
+from . import haze_record, keys
 from .nodes import math_node, role_node
 
 #: The shader AOVs of the picture layer (Cycles): alpha x emission (colour) and alpha (value).
@@ -141,7 +141,8 @@ def remove_slot(scene, tree) -> None:
     L = tree.links
     node = role_node(tree, "haze")
     over = role_node(tree, "streak_over")
-    targets = [lk.to_socket for lk in over.outputs["Image"].links] if over is not None else []
+    targets = [lk.to_socket for lk in over.outputs["Image"].links] if over is not None \
+        else _recorded_targets(scene, tree, node)
     legacy = {k: over[k] for k in ("prev_film_transparent", "prev_use_pass_environment")
               if over is not None and k in over}
     for n in nodes:
@@ -158,3 +159,17 @@ def remove_slot(scene, tree) -> None:
     vl = scene.view_layers.get(node.get("view_layer", "")) if node is not None else None
     if vl is not None and "prev_use_pass_environment" in legacy:
         vl.use_pass_environment = bool(legacy["prev_use_pass_environment"])
+
+
+def _recorded_targets(scene, tree, node) -> list:
+    """With the slot's output node deleted by hand, what it fed is gone with its links: the
+    user's sockets the haze's record names (those Render Layers' Image fed before set-up),
+    where nothing feeds them now."""
+    rec = haze_record.read(scene, node) if node is not None else None
+    found = []
+    for name, ident in rec["targets"] if rec is not None else ():
+        n = tree.nodes.get(name)
+        s = None if n is None else next((i for i in n.inputs if i.identifier == ident), None)
+        if s is not None and not s.is_linked:
+            found.append(s)
+    return found

@@ -16,6 +16,7 @@ from rain_addon import api
 from rain_addon.blender import bake as bake_mod
 from rain_addon.blender import compositor as comp
 from rain_addon.blender import keys
+from rain_addon.blender import streaks as streaks_mod
 from rain_addon.blender import world as wo
 from rain_addon.physics import photometry
 from rain_addon.physics.errors import RainError
@@ -534,3 +535,182 @@ def test_remove_never_says_done_while_a_part_is_left(scene, monkeypatch):
     with pytest.raises(RainError) as e:
         api.remove_rain(scene)
     assert str(e.value) == "removing rain did not finish: still set up: haze"
+
+
+# --- With the streak layer set up (its own removal cases; test_streak_layer.py has more) -------
+
+def _owned() -> list[str]:
+    """Every data-block the add-on marked as its own, wherever it is (orphans included)."""
+    return sorted(f"{type(d).__name__}:{d.name}" for coll in (
+        bpy.data.objects, bpy.data.meshes, bpy.data.materials, bpy.data.collections,
+        bpy.data.node_groups, bpy.data.worlds) for d in coll if d.get(keys.OWNED))
+
+
+def _set_up_streaks(sc):
+    sc.rain.use_streaks = True
+    api.setup_rain(sc)
+    assert set(api.rain_parts(sc)) == {"sky world", "map", "haze", "streaks"}
+    return streaks_mod._object(sc)
+
+
+def _removed_all(sc, before):
+    api.remove_rain(sc)
+    _removed(sc)
+    assert snap(sc) == before and _owned() == []
+
+
+def test_streaks_render_layers_renamed(scene):
+    """The slot reads the picture layer's passes from the user's Render Layers node: renamed,
+    it is found through the haze's record and the user's links come back to it."""
+    tree = _rain_scene(scene)
+    before = snap(scene)
+    _set_up_streaks(scene)
+    tree.nodes["Render Layers"].name = "RL"
+    api.remove_rain(scene)
+    _removed(scene)
+    assert sorted(lk.to_node.name for lk in tree.nodes["RL"].outputs["Image"].links) == \
+        ["Blur", "Mix"]
+    tree.nodes["RL"].name = "Render Layers"
+    assert snap(scene) == before and _owned() == []
+
+
+@pytest.mark.parametrize("which", ["streak", "render"])
+def test_streak_material_deleted(scene, which):
+    """The streak material (the mesh's, which the viewport twin shows) or the render object's
+    copy of it deleted by hand: removal takes the rest and leaves no orphan."""
+    _rain_scene(scene)
+    before = snap(scene)
+    ob = _set_up_streaks(scene)
+    mat = ob.data.materials[0] if which == "streak" else ob.material_slots[0].material
+    assert mat is not None and mat.get(keys.OWNED)
+    bpy.data.materials.remove(mat)
+    _removed_all(scene, before)
+
+
+def test_streak_nodes_moved_into_a_frame(scene):
+    """Every node of the tree, the add-on's and the user's, put into a frame of the user's."""
+    tree = _rain_scene(scene)
+    before = snap(scene)
+    _set_up_streaks(scene)
+    frame = tree.nodes.new("NodeFrame")
+    for n in list(tree.nodes):
+        if n != frame:
+            n.parent = frame
+    api.remove_rain(scene)
+    _removed(scene)
+    assert tree.nodes["Mix"].parent == frame and tree.nodes["Render Layers"].parent == frame
+    for n in tree.nodes:
+        n.parent = None
+    tree.nodes.remove(frame)
+    assert snap(scene) == before and _owned() == []
+
+
+def test_streaks_scene_camera_changed(scene):
+    _rain_scene(scene)
+    before = snap(scene)
+    cam = scene.camera
+    _set_up_streaks(scene)
+    cam2 = bpy.data.objects.new("Camera 2", bpy.data.cameras.new("Camera 2"))
+    scene.collection.objects.link(cam2)
+    cam2.location = (0, -4, 3)
+    scene.camera = cam2
+    scene.frame_set(2)                            # the handler draws for the new camera
+    api.remove_rain(scene)
+    _removed(scene)
+    assert scene.camera == cam2
+    scene.camera = cam
+    bpy.data.objects.remove(cam2)
+    assert snap(scene) == before and _owned() == []
+
+
+@pytest.mark.parametrize("which", ["render", "viewport"])
+def test_streak_object_deleted(scene, which):
+    """The render object (the one the scene records) or its viewport twin deleted by hand."""
+    _rain_scene(scene)
+    before = snap(scene)
+    ob = _set_up_streaks(scene)
+    if which == "viewport":
+        ob = next(o for o in ob.users_collection[0].objects if o != ob)
+    bpy.data.objects.remove(ob)
+    _removed_all(scene, before)
+
+
+def test_streaks_user_view_layer_renamed(scene):
+    """The picture layer renamed: its AOVs and Transparent pass go (the record is on the
+    layer), and the haze's Z pass too."""
+    _rain_scene(scene)
+    before = snap(scene)
+    _set_up_streaks(scene)
+    vl = scene.view_layers[0]
+    assert len(vl.aovs) == 2 and vl.eevee.use_pass_transparent
+    vl.name = "Beauty"
+    api.remove_rain(scene)
+    _removed(scene)
+    assert not vl.aovs and not vl.eevee.use_pass_transparent and not vl.use_pass_z
+    vl.name = "ViewLayer"
+    assert snap(scene) == before and _owned() == []
+
+
+def test_rain_collection_renamed(scene):
+    _rain_scene(scene)
+    before = snap(scene)
+    ob = _set_up_streaks(scene)
+    ob.users_collection[0].name = "Weather"
+    _removed_all(scene, before)
+
+
+def test_streak_slot_node_deleted_by_hand(scene):
+    """The slot's last node (whose output fed the user's nodes) deleted: its links went with
+    it, and the user's sockets the haze's record names get Render Layers' Image back."""
+    tree = _rain_scene(scene)
+    before = snap(scene)
+    _set_up_streaks(scene)
+    over = next(n for n in tree.nodes if n.get(keys.ROLE) == "streak_over")
+    tree.nodes.remove(over)
+    _removed_all(scene, before)
+
+
+def test_streak_pass_deleted_and_rain_excluded_by_hand(scene):
+    """The user takes an AOV out of the picture layer and excludes the rain collection there:
+    removal takes the rest, and the user's exclusion goes with the collection."""
+    _rain_scene(scene)
+    before = snap(scene)
+    ob = _set_up_streaks(scene)
+    vl = scene.view_layers[0]
+    vl.aovs.remove(vl.aovs[0])
+    vl.layer_collection.children[ob.users_collection[0].name].exclude = True
+    _removed_all(scene, before)
+
+
+def test_view_layer_added_after_set_up(scene):
+    """A view layer the user adds after set-up (the rain collection enabled in it by Blender's
+    default) keeps no part of the rain after removal."""
+    _rain_scene(scene)
+    ob = _set_up_streaks(scene)
+    extra = scene.view_layers.new("Mattes")
+    assert not extra.layer_collection.children[ob.users_collection[0].name].exclude
+    before_remove = len(extra.aovs)
+    api.remove_rain(scene)
+    _removed(scene)
+    assert len(extra.aovs) == before_remove == 0 and _owned() == []
+
+
+def test_full_copy_scene_then_remove_from_both(scene):
+    """A Full Copy duplicates the streak objects, their records pointing at the original
+    scene: removal from either scene leaves the other's rain, and from both leaves nothing."""
+    _rain_scene(scene)
+    before = snap(scene)
+    _set_up_streaks(scene)
+    names = set(bpy.data.scenes.keys())
+    bpy.ops.scene.new(type="FULL_COPY")
+    copy = next(s for s in bpy.data.scenes if s.name not in names)
+    api.remove_rain(copy)
+    _removed(copy)
+    assert not any(c.get(keys.OWNED) for c in copy.collection.children_recursive)
+    assert set(api.rain_parts(scene)) == {"sky world", "map", "haze", "streaks"}
+    assert streaks_mod._object(scene).name in scene.objects
+    user_copy = copy.compositing_node_group       # the user's tree, duplicated by Blender
+    assert user_copy != scene.compositing_node_group and not user_copy.get(keys.OWNED)
+    bpy.data.scenes.remove(copy)
+    bpy.data.node_groups.remove(user_copy)
+    _removed_all(scene, before)

@@ -271,6 +271,60 @@ def test_the_users_outliner_is_left_as_it_was(scene):
     assert all(not lc.holdout for lc in scene.view_layers[0].layer_collection.children)
 
 
+def _layer_flags(scene):
+    """Every view layer's flags on every collection of the user's, nested ones included."""
+    def walk(lc, out):
+        for c in lc.children:
+            if not c.collection.get(keys.OWNED):
+                out[c.name] = (c.exclude, c.holdout, c.indirect_only, c.hide_viewport)
+                walk(c, out)
+        return out
+    return {vl.name: walk(vl.layer_collection, {}) for vl in scene.view_layers}
+
+
+def _collections(scene):
+    return {c.name: (sorted(o.name for o in c.objects), sorted(k.name for k in c.children),
+                     c.hide_render, c.hide_viewport, c.hide_select)
+            for c in bpy.data.collections if not c.get(keys.OWNED)}
+
+
+def test_set_up_rain_leaves_the_outliner_and_shows_the_twin(scene):
+    """After Set Up Rain (bake included): no collection of the user's changes (objects,
+    children, flags; every view layer's exclude / holdout / indirect-only / hide flags on
+    them, nested ones and a second layer included); in the picture layer the viewport twin
+    is visible and not rendered, the render object hidden in the viewport and rendered."""
+    wall_scene(scene)
+    s = scene.rain
+    s.map_bounds_mode = "CUSTOM"
+    s.map_bounds_min, s.map_bounds_max = (-2, -2, 0.5), (2, 2, 2.5)
+    s.map_mode, s.lattice_spacing, s.direction_count = "UNIFORM", 2.0, 16
+    props = bpy.data.collections.new("Props")
+    scene.collection.children.link(props)
+    inner = bpy.data.collections.new("Props Inner")
+    props.children.link(inner)
+    crate = box(scene, "crate", (1, -2, 0), (2, -1, 1))
+    scene.collection.objects.unlink(crate)
+    inner.objects.link(crate)
+    mattes = scene.view_layers.new("Mattes")
+    vl = scene.view_layers["ViewLayer"]
+    vl.layer_collection.children["Props"].children["Props Inner"].indirect_only = True
+    mattes.layer_collection.children["Props"].holdout = True
+    mattes.layer_collection.children["Props"].children["Props Inner"].exclude = True
+    flags, colls, layout = _layer_flags(scene), _collections(scene), _user_layout(scene)
+    api.setup_rain(scene)
+    assert "streaks" in api.rain_parts(scene)
+    scene.frame_set(2)
+    assert _layer_flags(scene) == flags and _collections(scene) == colls
+    assert _user_layout(scene) == layout
+    ob = streaks._object(scene)
+    twin = next(o for o in ob.users_collection[0].objects if o != ob)
+    assert twin.visible_get(view_layer=vl) and twin.hide_render
+    assert not ob.visible_get(view_layer=vl) and not ob.hide_render
+    assert not twin.visible_get(view_layer=mattes) and not ob.visible_get(view_layer=mattes)
+    api.remove_rain(scene)
+    assert _layer_flags(scene) == flags and _collections(scene) == colls
+
+
 def test_the_viewport_shows_the_streaks_once(scene):
     """The viewport's depsgraph holds the twin (the streak material, never rendered) and not
     the render object; both show the same mesh at the same place."""
@@ -420,11 +474,14 @@ def test_another_camera_then_remove(scene):
     assert scene_snapshot(scene) == before and _owned() == []
 
 
-def test_linked_copy_removal_leaves_the_original(scene):
+def test_linked_copy_removal_leaves_the_original(scene, tmp_path, monkeypatch):
     """A Linked Copy shares the streak object, mesh, materials and collection: removing rain
     from the copy takes them out of the copy only; the original keeps rendering its rain."""
     _rain_setup(scene)
     api.build_streaks(scene)
+    write_quads(scene, monkeypatch)
+    read = pass_outputs(scene, tmp_path, [streak_slot.AOV_ALPHA])
+    rendered = render_exr(scene, tmp_path / "before.exr")
     owned = _owned()
     orig = scene_snapshot(scene)
     names = set(bpy.data.scenes.keys())
@@ -438,6 +495,12 @@ def test_linked_copy_removal_leaves_the_original(scene):
     assert not any(c.get(keys.OWNED) for c in copy.collection.children)
     assert not copy.view_layers[0].aovs and keys.LAYER_STATE not in copy.view_layers[0]
     assert keys.STREAKS_OBJECT not in copy and keys.STREAKS_STATE not in copy
+    # The original renders its streaks as before, bit for bit (same file, seed and samples),
+    # quad 0 (in front of the wall, clear of the crate) at its own alpha
+    bpy.context.window.scene = scene
+    np.testing.assert_array_equal(render_exr(scene, tmp_path / "after.exr"), rendered)
+    alpha = read()[streak_slot.AOV_ALPHA][..., 0]
+    np.testing.assert_allclose(alpha[covered(scene, QUADS[0])], QUADS[0][5], rtol=1e-6)
     # Rain set up in the copy again is the copy's own
     ob2 = api.build_streaks(copy)
     assert ob2 != streaks._object(scene) and streak_layer.owns(copy, ob2)
