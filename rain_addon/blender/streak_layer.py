@@ -172,7 +172,7 @@ def _setup_objects(scene, ob, attrs) -> None:
 def picture_layer(scene, node):
     """The view layer the haze node's Render Layers node renders: the picture."""
     tree = scene.compositing_node_group
-    rl = tree.nodes.get(node.get("rlayers", "")) if tree is not None else None
+    rl = streak_slot.render_layers(scene, tree, node)
     vl = scene.view_layers.get(rl.layer) if rl is not None else None
     if vl is None:
         raise RainError("the haze's Render Layers node shows no view layer of this scene")

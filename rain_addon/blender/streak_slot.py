@@ -64,6 +64,14 @@ def _math(tree, op: str, a, b, loc):
     return out
 
 
+def render_layers(scene, tree, node):
+    """The user's Render Layers node the haze node ``node`` hangs on, found through its links
+    (renamed by the user too; haze_record.find_rlayers), or None."""
+    if tree is None or node is None:
+        return None
+    return haze_record.find_rlayers(scene, tree, haze_record.read(scene, node), node)
+
+
 def add_slot(scene, tree, node):
     """Put the streak passes of the picture layer (the haze node ``node``'s Render Layers) over
     the hazed image in ``tree``; idempotent (a slot of the earlier design is replaced).
@@ -74,7 +82,7 @@ def add_slot(scene, tree, node):
         return over
     remove_slot(scene, tree)
     L = tree.links
-    rl = tree.nodes[node["rlayers"]]
+    rl = render_layers(scene, tree, node)
     x0, y0 = node.location.x, node.location.y
     targets = [lk.to_socket for lk in node.outputs["Image"].links]
     for lk in list(node.outputs["Image"].links) + list(node.inputs["Image"].links) \
@@ -117,7 +125,7 @@ def ensure_transparent_link(scene) -> bool:
     tr = role_node(tree, "streak_transparent")
     if scene.render.engine not in EEVEE_ENGINES or None in (haze, sep, tr):
         return False
-    rl = tree.nodes.get(haze.get("rlayers", ""))
+    rl = render_layers(scene, tree, haze)
     if rl is None:
         return False
     if "Transparent" not in rl.outputs:
@@ -147,7 +155,7 @@ def remove_slot(scene, tree) -> None:
               if over is not None and k in over}
     for n in nodes:
         tree.nodes.remove(n)
-    rl = tree.nodes.get(node.get("rlayers", "")) if node is not None else None
+    rl = render_layers(scene, tree, node)
     for s in targets:
         if node is not None:
             L.new(node.outputs["Image"], s)

@@ -574,6 +574,28 @@ def test_streaks_render_layers_renamed(scene):
     assert snap(scene) == before and _owned() == []
 
 
+def test_streaks_render_layers_renamed_then_set_up_again_and_eevee(scene):
+    """After the rename, Set Up Rain again and an engine switch to EEVEE find the node through
+    the haze's links (not the name it had): the slot is rebuilt on it and its Transparent pass
+    is linked, so EEVEE's streaks are taken out of the picture before the haze."""
+    tree = _rain_scene(scene)
+    before = snap(scene)
+    _set_up_streaks(scene)
+    rl = tree.nodes["Render Layers"]
+    rl.name = "RL"
+    api.setup_rain(scene)
+    assert set(api.rain_parts(scene)) == {"sky world", "map", "haze", "streaks"}
+    scene.render.engine = "BLENDER_EEVEE"
+    streaks_mod._on_engine_change()
+    sep = next(n for n in tree.nodes if n.get(keys.ROLE) == "streak_coverage")
+    assert sep.inputs[0].is_linked and sep.inputs[0].links[0].from_node == rl
+    scene.render.engine = "CYCLES"
+    api.remove_rain(scene)
+    _removed(scene)
+    rl.name = "Render Layers"
+    assert snap(scene) == before and _owned() == []
+
+
 @pytest.mark.parametrize("which", ["streak", "render"])
 def test_streak_material_deleted(scene, which):
     """The streak material (the mesh's, which the viewport twin shows) or the render object's

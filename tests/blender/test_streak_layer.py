@@ -530,10 +530,11 @@ def _legacy_slot(scene, vl):
     scene.view_layers[0].use_pass_environment = True
 
 
-def test_a_file_of_the_earlier_design_is_converted_and_removed(scene):
+@pytest.mark.parametrize("convert", [True, False], ids=["set-up-then-remove", "remove"])
+def test_a_file_of_the_earlier_design_is_converted_and_removed(scene, convert):
     """The earlier design's streak view layer (renamed by the user), its holdout collection
     holding the user's top-level objects, its compositor slot with a transparent film and the
-    Environment pass: set-up converts them, removal leaves nothing."""
+    Environment pass: set-up converts them, removal leaves nothing (also straight away)."""
     _rain_setup(scene)
     before = scene_snapshot(scene)
     api.build_streaks(scene)
@@ -550,6 +551,12 @@ def test_a_file_of_the_earlier_design_is_converted_and_removed(scene):
                                      min_transparent_bounces=0)
     scene.cycles.min_transparent_bounces = 64
     _legacy_slot(scene, old)
+    if not convert:
+        api.remove_streaks(scene)
+        api.remove_haze(scene)
+        assert scene.cycles.min_transparent_bounces == 0
+        assert scene_snapshot(scene) == before and _owned() == []
+        return
     api.build_streaks(scene)
     assert not scene.render.film_transparent and not scene.view_layers[0].use_pass_environment
     assert not any(n.get(keys.ROLE) in ("streak_rlayers", "env_over")
