@@ -2,7 +2,8 @@
 streak passes change in the pixels against the earlier design's streak view layer.
 
     .venv/bin/python -m bench.bench_frame [--scene street|city] [--engine CYCLES|BLENDER_EEVEE]
-        [--res 640 360] [--samples 16] [--rounds 3] [--rate 25] [--out DIR]
+        [--res 640 360] [--samples 16] [--rounds 3] [--rate 25] [--out DIR] [--threads N]
+        [--variants] [--no-legacy] [--warm N]
 
 One process, one frame (frame 1), rendered interleaved --rounds times in the order
 A (no rain: the overcast sky world only), B (haze + the earlier streak layer, bench/legacy_layer.py)
@@ -19,7 +20,8 @@ streaks does not change the render time). EEVEE: --samples is its TAA sample cou
 
 Pixels, from the last round: the composite C against B over the streak pixels (either design's
 streak alpha > 0), over those of them at occlusion edges (depth changes by more than 10% to a
-neighbour), and over all other pixels; the streak passes themselves (light, alpha) against the
+neighbour), and over all other pixels (those at depth edges, the silhouettes against the sky
+included, and the rest); the streak passes themselves (light, alpha) against the
 earlier layer's image; all as max and RMS, linear, and relative to the RMS of what the streaks
 add to the picture there (B - A). C's picture is sampled anew behind each streak (a camera path
 crossing a streak draws new random numbers), so its background there differs from B's by
@@ -177,17 +179,12 @@ def _prepare(scene, case: str, out: str, last: bool) -> None:
         if case == "B" and last:
             _file_output(scene, out, "B_", {"streak": (srl, "Image"), "depth": (rl, "Depth")})
         legacy_layer.variant(scene, case)
-    elif case == "C" and last:
-        _file_output(scene, out, "C_", {"light": (rl, streak_slot.AOV_LIGHT),
-                                        "alpha": (rl, streak_slot.AOV_ALPHA)})
+    elif case == "C" and last:   # the streaks' light and alpha: Cycles' AOVs, EEVEE's pass
+        light, alpha = (streak_slot.AOV_LIGHT, streak_slot.AOV_ALPHA) \
+            if scene.render.engine == "CYCLES" else ("Transparent", "Transparent")
+        _file_output(scene, out, "C_", {"light": (rl, light), "alpha": (rl, alpha)})
     if scene.render.engine != "CYCLES":
         streaks._object(scene).data.update()  # EEVEE culls by the bounds (until they follow)
-
-
-def _case(scene, case: str, out: str, i: int, last: bool):
-    """Set the scene up for a case and render it; see _render."""
-    _prepare(scene, case, out, last)
-    return _render(scene, os.path.join(out, f"{case}{i}.exr"))
 
 
 def _stats(d, mask) -> tuple[float, float]:
@@ -205,25 +202,29 @@ def _edges(depth) -> np.ndarray:
     return e
 
 
-def pixels(out: str, i: int) -> dict:
-    """The last round's composites and passes compared (see the module's docstring)."""
+def pixels(out: str, i: int, eevee: bool = False) -> dict:
+    """The last round's composites and passes compared (see the module's docstring); with
+    EEVEE the streaks' alpha is the Transparent pass's."""
     A, B, C = (_load(os.path.join(out, f"{k}{i}.exr"))[..., :3] for k in "ABC")
     A1 = _load(os.path.join(out, "A_seed1.exr"))[..., :3]
     old = _load(os.path.join(out, "B_streak.exr"))
     light = _load(os.path.join(out, "C_light.exr"))[..., :3]
-    alpha = _load(os.path.join(out, "C_alpha.exr"))[..., 0]
+    alpha = _load(os.path.join(out, "C_alpha.exr"))[..., 3 if eevee else 0]
     streak = (old[..., 3] > 0) | (alpha > 0)
-    edge = streak & _edges(_load(os.path.join(out, "B_depth.exr"))[..., 0])
+    edges = _edges(_load(os.path.join(out, "B_depth.exr"))[..., 0])
+    edge = streak & edges
     size = float(np.sqrt(np.mean((B - A)[streak] ** 2))) if streak.any() else 0.0
     return {"streak_px": int(streak.sum()), "edge_px": int(edge.sum()),
             "streak_size_rms": size, "C-B streak": _stats(C - B, streak),
             "C-B edge": _stats(C - B, edge), "C-B other": _stats(C - B, ~streak),
+            "C-B other, edges": _stats(C - B, ~streak & edges),
+            "C-B other, rest": _stats(C - B, ~streak & ~edges),
             "light new-old": _stats(light - old[..., :3], streak),
             "alpha new-old": _stats(alpha - old[..., 3], streak),
             "noise floor": _stats(A1 - A, streak)}
 
 
-def main(argv=None) -> None:
+def _options(argv):
     ap = argparse.ArgumentParser()
     ap.add_argument("--scene", choices=("street", "city"), default="street")
     ap.add_argument("--engine", default="CYCLES", choices=("CYCLES", "BLENDER_EEVEE"))
@@ -237,27 +238,15 @@ def main(argv=None) -> None:
     ap.add_argument("--variants", action="store_true",
                     help="also time the earlier layer with the user's collections excluded "
                     "(L0: only the streaks in it) and at 4 samples (L4)")
-    a = ap.parse_args(argv)
-    out = a.out or tempfile.mkdtemp(prefix="rain_bench_frame_")
-    os.makedirs(out, exist_ok=True)
-    scene = build(a)
-    bpy.app.handlers.render_stats.append(_on_stats)
-    cases = ("A", "B", "C") + (("L0", "L4") if a.variants else ())
-    times = {k: [] for k in cases}
-    for i in range(a.rounds):
-        for k in cases:
-            times[k].append(_case(scene, k, out, i, i == a.rounds - 1))
-        print(f"  round {i + 1}: " + ", ".join(
-            f"{k} {times[k][-1][0]:.2f} s (CPU {times[k][-1][1]:.2f} s, sampling "
-            f"{times[k][-1][2]:.2f} s)" for k in cases), flush=True)
-    _prepare(scene, "A", out, False)                       # the noise floor: another seed
-    scene.cycles.seed = 1
-    _render(scene, os.path.join(out, "A_seed1.exr"))
-    n = len(api.streaks_for_frame(scene, 1)["ids"])
-    print(f"{a.scene}, {a.engine} {a.res[0]}x{a.res[1]} {a.samples} samples, {a.rate} mm/h, "
-          f"{n} streaks in frame 1, {os.cpu_count()} CPUs, render threads "
-          f"{a.threads or 'auto'}, {a.rounds} rounds (medians; best: the least CPU time), "
-          f"load average {os.getloadavg()[0]:.1f}:")
+    ap.add_argument("--no-legacy", action="store_true",
+                    help="time A and C only (no earlier layer B, so no pixel comparison)")
+    ap.add_argument("--warm", type=int, default=0,
+                    help="untimed renders of each case before its timed one (EEVEE compiles "
+                    "its shaders on the first render after a set-up; an animation does so once)")
+    return ap.parse_args(argv)
+
+
+def _report(a, times: dict, out: str) -> None:
     med = {k: np.median(np.array(v), axis=0) for k, v in times.items()}
     best = {k: np.min(np.array(v), axis=0) for k, v in times.items()}
     per = {k: np.array(v)[:, 1] / np.array(times["A"])[:, 1] for k, v in times.items()}
@@ -269,13 +258,46 @@ def main(argv=None) -> None:
               f"CPU {med[k][1]:7.2f} s ({med[k][1] / med['A'][1]:.3f})   best CPU "
               f"{best[k][1]:7.2f} s ({best[k][1] / best['A'][1]:.3f})   CPU / A's in the same "
               f"round {np.median(per[k]):.3f} [{per[k].min():.3f}-{per[k].max():.3f}]   sampling "
-              f"{med[k][2]:7.2f} s ({med[k][2] / med['A'][2]:.3f}), after it {med[k][3]:.2f} s")
-    p = pixels(out, a.rounds - 1)          # B and C of the last round
+              f"{med[k][2]:7.2f} s, after it {med[k][3]:.2f} s")
+    if "B" not in times:
+        return
+    p = pixels(out, a.rounds - 1, a.engine != "CYCLES")    # B and C of the last round
     print(f"  pixels: {p.pop('streak_px')} streak pixels ({p.pop('edge_px')} at occlusion "
           f"edges); RMS of what the streaks add there (B - A): {p['streak_size_rms']:.4g}")
     size = p.pop("streak_size_rms") or 1.0
     for k, (mx, rms) in p.items():
-        print(f"  {k:<14} max {mx:.4g}  RMS {rms:.4g}  (RMS / streaks' {rms / size:.3f})")
+        print(f"  {k:<16} max {mx:.4g}  RMS {rms:.4g}  (RMS / streaks' {rms / size:.3f})")
+
+
+def main(argv=None) -> None:
+    a = _options(argv)
+    out = a.out or tempfile.mkdtemp(prefix="rain_bench_frame_")
+    os.makedirs(out, exist_ok=True)
+    scene = build(a)
+    bpy.app.handlers.render_stats.append(_on_stats)
+    cases = ("A", "C") if a.no_legacy else ("A", "B", "C") + (("L0", "L4") if a.variants else ())
+    times = {k: [] for k in cases}
+    for i in range(a.rounds):
+        for k in cases:
+            last = i == a.rounds - 1
+            _prepare(scene, k, out, last)
+            warm = [_render(scene, os.path.join(out, f"{k}{i}.exr"))[0] for _ in range(a.warm)]
+            times[k].append(_render(scene, os.path.join(out, f"{k}{i}.exr")))
+            if warm:
+                print(f"    {k}: first render {warm[0]:.2f} s (untimed)", flush=True)
+        print(f"  round {i + 1}: " + ", ".join(
+            f"{k} {times[k][-1][0]:.2f} s (CPU {times[k][-1][1]:.2f} s, sampling "
+            f"{times[k][-1][2]:.2f} s)" for k in cases), flush=True)
+    if "B" in cases:
+        _prepare(scene, "A", out, False)                   # the noise floor: another seed
+        scene.cycles.seed = 1
+        _render(scene, os.path.join(out, "A_seed1.exr"))
+    n = len(api.streaks_for_frame(scene, 1)["ids"])
+    print(f"{a.scene}, {a.engine} {a.res[0]}x{a.res[1]} {a.samples} samples, {a.rate} mm/h, "
+          f"{n} streaks in frame 1, {os.cpu_count()} CPUs, render threads "
+          f"{a.threads or 'auto'}, {a.rounds} rounds (medians; best: the least CPU time), "
+          f"{a.warm} untimed renders first, load average {os.getloadavg()[0]:.1f}:")
+    _report(a, times, out)
     rain_addon.unregister()
 
 
