@@ -736,3 +736,29 @@ def test_full_copy_scene_then_remove_from_both(scene):
     bpy.data.scenes.remove(copy)
     bpy.data.node_groups.remove(user_copy)
     _removed_all(scene, before)
+
+
+def test_remove_rain_from_a_linked_copy_leaves_the_original(scene):
+    """Remove Rain (every part) in a Linked Copy of a scene with rain: the copy is left
+    without rain; the original keeps its streak object, material, collection, sky world,
+    haze and map, as they were."""
+    _rain_scene(scene)
+    ob = _set_up_streaks(scene)
+    orig, owned = snap(scene), _owned()
+    mats = [s.material.name for s in ob.material_slots] + [ob.data.materials[0].name]
+    names = set(bpy.data.scenes.keys())
+    bpy.ops.scene.new(type="LINK_COPY")
+    copy = next(s for s in bpy.data.scenes if s.name not in names)
+    assert streaks_mod._object(copy) == ob
+    api.remove_rain(copy)
+    _removed(copy)
+    assert copy.world.name == "User World" and ob.name not in copy.objects
+    mine = copy.compositing_node_group               # Blender copied the user's tree
+    assert mine != scene.compositing_node_group and not mine.get(keys.OWNED)
+    assert not any(n.get(keys.ROLE) for n in mine.nodes)
+    orig["node_groups"] = sorted(orig["node_groups"] + [mine.name])
+    bpy.context.window.scene = scene
+    assert snap(scene) == orig and _owned() == owned
+    assert set(api.rain_parts(scene)) == {"sky world", "map", "haze", "streaks"}
+    assert streaks_mod._object(scene) == ob and ob.name in scene.objects
+    assert [s.material.name for s in ob.material_slots] + [ob.data.materials[0].name] == mats
