@@ -29,7 +29,9 @@ sampling noise: the noise floor is A rendered with another seed against A, over 
 With --variants two more cases time the ways the earlier layer could have been made cheaper:
 L0, the streak layer with every user collection excluded instead of held out (only the streaks
 in it: occlusion would then need a depth test in the compositor), and L4, the earlier layer at 4
-samples (ViewLayer.samples). Nothing is asserted.
+samples (ViewLayer.samples). With --no-streaks, H is C with the streak object hidden from the
+render (the haze, the world's camera-ray airlight, the passes and the slot without the
+streaks: what the streaks themselves cost is C - H). Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -183,6 +185,8 @@ def _prepare(scene, case: str, out: str, last: bool) -> None:
         light, alpha = (streak_slot.AOV_LIGHT, streak_slot.AOV_ALPHA) \
             if scene.render.engine == "CYCLES" else ("Transparent", "Transparent")
         _file_output(scene, out, "C_", {"light": (rl, light), "alpha": (rl, alpha)})
+    elif case == "H":              # all of C but the streaks themselves
+        streaks._object(scene).hide_render = True
     if scene.render.engine != "CYCLES":
         streaks._object(scene).data.update()  # EEVEE culls by the bounds (until they follow)
 
@@ -238,6 +242,9 @@ def _options(argv):
     ap.add_argument("--variants", action="store_true",
                     help="also time the earlier layer with the user's collections excluded "
                     "(L0: only the streaks in it) and at 4 samples (L4)")
+    ap.add_argument("--no-streaks", action="store_true",
+                    help="also time H: all of C (haze, world, passes, slot) but the streak "
+                    "object, hidden from the render (what the streaks themselves cost)")
     ap.add_argument("--no-legacy", action="store_true",
                     help="time A and C only (no earlier layer B, so no pixel comparison)")
     ap.add_argument("--warm", type=int, default=0,
@@ -251,7 +258,8 @@ def _report(a, times: dict, out: str) -> None:
     best = {k: np.min(np.array(v), axis=0) for k, v in times.items()}
     per = {k: np.array(v)[:, 1] / np.array(times["A"])[:, 1] for k, v in times.items()}
     for k, label in (("A", "no rain"), ("B", "earlier streak layer"), ("C", "streak passes"),
-                     ("L0", "layer, streaks only"), ("L4", "layer, 4 samples")):
+                     ("L0", "layer, streaks only"), ("L4", "layer, 4 samples"),
+                     ("H", "C, streaks hidden")):
         if k not in med:
             continue
         print(f"  {k} {label:<22} wall {med[k][0]:7.2f} s ({med[k][0] / med['A'][0]:.3f})   "
@@ -276,6 +284,7 @@ def main(argv=None) -> None:
     scene = build(a)
     bpy.app.handlers.render_stats.append(_on_stats)
     cases = ("A", "C") if a.no_legacy else ("A", "B", "C") + (("L0", "L4") if a.variants else ())
+    cases += ("H",) if a.no_streaks else ()
     times = {k: [] for k in cases}
     for i in range(a.rounds):
         for k in cases:
