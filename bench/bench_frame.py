@@ -49,7 +49,7 @@ import numpy as np  # noqa: E402
 
 import rain_addon  # noqa: E402
 from rain_addon import api  # noqa: E402
-from rain_addon.blender import compositor, streak_slot, streaks  # noqa: E402
+from rain_addon.blender import compositor, streak_slot, streaks, world  # noqa: E402
 
 from . import legacy_layer  # noqa: E402
 
@@ -185,10 +185,27 @@ def _prepare(scene, case: str, out: str, last: bool) -> None:
         light, alpha = (streak_slot.AOV_LIGHT, streak_slot.AOV_ALPHA) \
             if scene.render.engine == "CYCLES" else ("Transparent", "Transparent")
         _file_output(scene, out, "C_", {"light": (rl, light), "alpha": (rl, alpha)})
-    elif case == "H":              # all of C but the streaks themselves
+    elif case[0] == "H":           # all of C but the streaks themselves
         streaks._object(scene).hide_render = True
+        _ablate(scene, case[2:], rl)
     if scene.render.engine != "CYCLES":
         streaks._object(scene).data.update()  # EEVEE culls by the bounds (until they follow)
+
+
+def _ablate(scene, what: str, rl) -> None:
+    """H-<what>: H with one more part of the set-up taken out again (--cases): 'aov' the two
+    shader AOVs, 'tr' the Transparent pass, 'world' the world's camera-ray airlight drivers,
+    'comp' the compositor (use_compositing off)."""
+    vl = scene.view_layers[rl.layer]
+    if what == "aov":
+        for aov in [x for x in vl.aovs if x.name in (streak_slot.AOV_LIGHT, streak_slot.AOV_ALPHA)]:
+            vl.aovs.remove(aov)
+    elif what == "tr":
+        vl.eevee.use_pass_transparent = False
+    elif what == "world":
+        world.unlink_camera_sky(scene)
+    elif what == "comp":
+        scene.render.use_compositing = False
 
 
 def _stats(d, mask) -> tuple[float, float]:
@@ -245,6 +262,9 @@ def _options(argv):
     ap.add_argument("--no-streaks", action="store_true",
                     help="also time H: all of C (haze, world, passes, slot) but the streak "
                     "object, hidden from the render (what the streaks themselves cost)")
+    ap.add_argument("--cases", default=None,
+                    help="the cases to time, comma-separated (A first), in place of the "
+                    "options above; H-aov, H-tr, H-world, H-comp: H less one more part")
     ap.add_argument("--no-legacy", action="store_true",
                     help="time A and C only (no earlier layer B, so no pixel comparison)")
     ap.add_argument("--warm", type=int, default=0,
@@ -259,10 +279,11 @@ def _report(a, times: dict, out: str) -> None:
     per = {k: np.array(v)[:, 1] / np.array(times["A"])[:, 1] for k, v in times.items()}
     for k, label in (("A", "no rain"), ("B", "earlier streak layer"), ("C", "streak passes"),
                      ("L0", "layer, streaks only"), ("L4", "layer, 4 samples"),
-                     ("H", "C, streaks hidden")):
+                     ("H", "C, streaks hidden"), *((k, f"H less {k[2:]}") for k in med
+                                                    if k.startswith("H-"))):
         if k not in med:
             continue
-        print(f"  {k} {label:<22} wall {med[k][0]:7.2f} s ({med[k][0] / med['A'][0]:.3f})   "
+        print(f"  {k:<5} {label:<22} wall {med[k][0]:7.2f} s ({med[k][0] / med['A'][0]:.3f})   "
               f"CPU {med[k][1]:7.2f} s ({med[k][1] / med['A'][1]:.3f})   best CPU "
               f"{best[k][1]:7.2f} s ({best[k][1] / best['A'][1]:.3f})   CPU / A's in the same "
               f"round {np.median(per[k]):.3f} [{per[k].min():.3f}-{per[k].max():.3f}]   sampling "
@@ -285,6 +306,7 @@ def main(argv=None) -> None:
     bpy.app.handlers.render_stats.append(_on_stats)
     cases = ("A", "C") if a.no_legacy else ("A", "B", "C") + (("L0", "L4") if a.variants else ())
     cases += ("H",) if a.no_streaks else ()
+    cases = tuple(a.cases.split(",")) if a.cases else cases
     times = {k: [] for k in cases}
     for i in range(a.rounds):
         for k in cases:
