@@ -193,19 +193,23 @@ def _prepare(scene, case: str, out: str, last: bool) -> None:
 
 
 def _ablate(scene, what: str, rl) -> None:
-    """H-<what>: H with one more part of the set-up taken out again (--cases): 'aov' the two
-    shader AOVs, 'tr' the Transparent pass, 'world' the world's camera-ray airlight drivers,
-    'comp' the compositor (use_compositing off)."""
+    """H-<what>[+<what>...]: H with more parts of the set-up taken out again (--cases): 'aov'
+    the two shader AOVs, 'tr' the Transparent pass, 'z' the Z pass, 'world' the world's
+    camera-ray airlight drivers, 'comp' the compositor (use_compositing off)."""
     vl = scene.view_layers[rl.layer]
-    if what == "aov":
-        for aov in [x for x in vl.aovs if x.name in (streak_slot.AOV_LIGHT, streak_slot.AOV_ALPHA)]:
-            vl.aovs.remove(aov)
-    elif what == "tr":
-        vl.eevee.use_pass_transparent = False
-    elif what == "world":
-        world.unlink_camera_sky(scene)
-    elif what == "comp":
-        scene.render.use_compositing = False
+    for part in what.split("+") if what else ():
+        if part == "aov":
+            for aov in [x for x in vl.aovs
+                        if x.name in (streak_slot.AOV_LIGHT, streak_slot.AOV_ALPHA)]:
+                vl.aovs.remove(aov)
+        elif part == "tr":
+            vl.eevee.use_pass_transparent = False
+        elif part == "z":
+            vl.use_pass_z = False
+        elif part == "world":
+            world.unlink_camera_sky(scene)
+        elif part == "comp":
+            scene.render.use_compositing = False
 
 
 def _stats(d, mask) -> tuple[float, float]:
@@ -264,7 +268,8 @@ def _options(argv):
                     "object, hidden from the render (what the streaks themselves cost)")
     ap.add_argument("--cases", default=None,
                     help="the cases to time, comma-separated (A first), in place of the "
-                    "options above; H-aov, H-tr, H-world, H-comp: H less one more part")
+                    "options above; H-aov, H-tr, H-z, H-world, H-comp (or several: "
+                    "H-aov+tr+z): H less those parts")
     ap.add_argument("--no-legacy", action="store_true",
                     help="time A and C only (no earlier layer B, so no pixel comparison)")
     ap.add_argument("--warm", type=int, default=0,
