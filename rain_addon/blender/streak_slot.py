@@ -25,7 +25,7 @@ changes in the UI, and before each render).
 
 from __future__ import annotations
 
-from . import keys
+from . import haze_record, keys
 from .nodes import math_node, role_node
 
 #: The shader AOVs of the picture layer (Cycles): alpha x emission (colour) and alpha (value).
@@ -64,6 +64,14 @@ def _math(tree, op: str, a, b, loc):
     return out
 
 
+def render_layers(scene, tree, node):
+    """The user's Render Layers node the haze node ``node`` hangs on, found through its links
+    (renamed by the user too; haze_record.find_rlayers), or None."""
+    if tree is None or node is None:
+        return None
+    return haze_record.find_rlayers(scene, tree, haze_record.read(scene, node), node)
+
+
 def add_slot(scene, tree, node):
     """Put the streak passes of the picture layer (the haze node ``node``'s Render Layers) over
     the hazed image in ``tree``; idempotent (a slot of the earlier design is replaced).
@@ -74,7 +82,7 @@ def add_slot(scene, tree, node):
         return over
     remove_slot(scene, tree)
     L = tree.links
-    rl = tree.nodes[node["rlayers"]]
+    rl = render_layers(scene, tree, node)
     x0, y0 = node.location.x, node.location.y
     targets = [lk.to_socket for lk in node.outputs["Image"].links]
     for lk in list(node.outputs["Image"].links) + list(node.inputs["Image"].links) \
@@ -117,7 +125,7 @@ def ensure_transparent_link(scene) -> bool:
     tr = role_node(tree, "streak_transparent")
     if scene.render.engine not in EEVEE_ENGINES or None in (haze, sep, tr):
         return False
-    rl = tree.nodes.get(haze.get("rlayers", ""))
+    rl = render_layers(scene, tree, haze)
     if rl is None:
         return False
     if "Transparent" not in rl.outputs:
@@ -141,12 +149,13 @@ def remove_slot(scene, tree) -> None:
     L = tree.links
     node = role_node(tree, "haze")
     over = role_node(tree, "streak_over")
-    targets = [lk.to_socket for lk in over.outputs["Image"].links] if over is not None else []
+    targets = [lk.to_socket for lk in over.outputs["Image"].links] if over is not None \
+        else _recorded_targets(scene, tree, node)
     legacy = {k: over[k] for k in ("prev_film_transparent", "prev_use_pass_environment")
               if over is not None and k in over}
     for n in nodes:
         tree.nodes.remove(n)
-    rl = tree.nodes.get(node.get("rlayers", "")) if node is not None else None
+    rl = render_layers(scene, tree, node)
     for s in targets:
         if node is not None:
             L.new(node.outputs["Image"], s)
@@ -158,3 +167,17 @@ def remove_slot(scene, tree) -> None:
     vl = scene.view_layers.get(node.get("view_layer", "")) if node is not None else None
     if vl is not None and "prev_use_pass_environment" in legacy:
         vl.use_pass_environment = bool(legacy["prev_use_pass_environment"])
+
+
+def _recorded_targets(scene, tree, node) -> list:
+    """With the slot's output node deleted by hand, what it fed is gone with its links: the
+    user's sockets the haze's record names (those Render Layers' Image fed before set-up),
+    where nothing feeds them now."""
+    rec = haze_record.read(scene, node) if node is not None else None
+    found = []
+    for name, ident in rec["targets"] if rec is not None else ():
+        n = tree.nodes.get(name)
+        s = None if n is None else next((i for i in n.inputs if i.identifier == ident), None)
+        if s is not None and not s.is_linked:
+            found.append(s)
+    return found
