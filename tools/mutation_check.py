@@ -243,7 +243,7 @@ MUTANTS: tuple[Mutant, ...] = (
            "self.rate * STEP_SECONDS / m",
            "50.0 * self.rate * STEP_SECONDS / m",
            _in("tests/blender/test_flight.py",
-               "test_estimate_progress_and_chunks_of_a_bake_of_a_few_seconds")),
+               "test_a_step_is_what_the_measured_speed_casts_in_step_seconds")),
     Mutant("pilot-no-share", "the pilot counts shared points whole (the estimate runs high)",
            "rain_addon/blender/bake_adaptive.py",
            "np.sum(0.5 ** on_face * (known[4] - 1.0))",

@@ -140,8 +140,26 @@ def test_estimate_progress_and_chunks_of_a_bake_of_a_few_seconds(scene, monkeypa
     assert 0.5 < i["bake_seconds"] / i["estimated_seconds"] < 2.0
     assert np.diff(times).max() < 1.0
     assert max(len(P) * m for P, m in calls) <= bake_common.STEP_PAIRS
-    # The shot's steps are far below the bound: the pace, not the bound, sized them.
-    assert max(len(P) * m for P, m in calls) < 0.5 * bake_common.STEP_PAIRS
+    # (How large a step is depends on the machine's speed: the pace sizes it, see
+    # test_a_step_is_what_the_measured_speed_casts_in_step_seconds.)
+
+
+def test_a_step_is_what_the_measured_speed_casts_in_step_seconds():
+    """The pace: a step holds the points whose pairs take STEP_SECONDS at the rate measured so
+    far (the last timed step's), never more than STEP_PAIRS pairs, at least one point; steps
+    tile the points."""
+    from rain_addon.blender.bake_common import STEP_PAIRS, STEP_SECONDS, Pace
+    pace = Pace(rate=1e6)
+    assert pace.points(100) == int(1e6 * STEP_SECONDS / 100)
+    pace.record(rays=400_000, seconds=0.1)                 # a faster machine: 4e6 rays/s
+    assert pace.points(100) == int(4e6 * STEP_SECONDS / 100)
+    pace.record(rays=5_000, seconds=1.0)                   # too few rays to time: kept
+    assert pace.rate == 4e6
+    assert Pace(rate=1e9).points(100) == STEP_PAIRS // 100  # the bound
+    assert Pace(rate=1e4).points(10 ** 5) == 1
+    spans = list(Pace(rate=1e6).spans(12_345, 100))
+    assert spans[0] == (0, 2000) and spans[-1][1] == 12_345
+    assert all(a[1] == b[0] for a, b in zip(spans, spans[1:]))
 
 
 def test_closing_the_bake_stops_it_at_once_and_keeps_the_previous_map(scene):
