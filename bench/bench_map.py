@@ -2,6 +2,16 @@
 direction counts, and the default bake of the ~20k-triangle demo street.
 
     .venv/bin/python -m bench.bench_map
+    .venv/bin/python -m bench.bench_map --targets [--repeats 3]
+
+--targets (issue 14, target 2): the default bake (Scene.rain's defaults, Map Type Adaptive)
+against the uniform lattice of the same spacing, baked interleaved --repeats times in one
+process (medians of wall time; rays are the same every time), on the demo street at its
+camera's 640x360, 1280x720 and 1920x1080 near regions (0.5 m) and on the 5x5-block box city
+(tests/blender/city.py) over (-61, -61, 0)..(61, 61, 26) m at 2 m. Error: at 400 uniform random
+points of the map's box that are not inside geometry (street_points: 64 directions all blocked,
+most from behind), against REF_DIRECTIONS direct casts, as % of E = E_open at the ground; the
+adaptive map answers points in its hard leaves with its exact (direct) answer, as a drop gets.
 
 Prints its figures; nothing is asserted (targets are read off the output).
 """
@@ -37,7 +47,70 @@ def street_points(scene, occ, n, lo, hi, seed=0):
     return P[~inside][:n]
 
 
+def _bake_pair(scene, bounds, repeats: int) -> dict:
+    """Uniform and default adaptive bakes of scene, interleaved; {mode: (median s, map)}."""
+    out = {"UNIFORM": [], "ADAPTIVE": []}
+    for _ in range(repeats):
+        for mode in out:
+            scene.rain.map_mode = mode
+            t = time.perf_counter()
+            amap = api.bake_ambient_map(scene, bounds=bounds, progress=lambda f, m: None)
+            out[mode].append((time.perf_counter() - t, amap))
+    return {m: (float(np.median([t for t, _ in v])), v[-1][1]) for m, v in out.items()}
+
+
+def targets(repeats: int) -> None:
+    """The --targets table (see the module docstring)."""
+    from tests.blender.city import build_city
+    rain_addon.register()
+    cases = [("demo street", r, None) for r in ((640, 360), (1280, 720), (1920, 1080))]
+    cases.append(("box city 5x5", None, ((-61.0, -61.0, 0.0), (61.0, 61.0, 26.0))))
+    print(f"{os.cpu_count()} cores; {repeats} interleaved bakes per map, median wall time")
+    print("| scene | uniform: s, M rays, RMS, max | default adaptive: s, M rays, RMS, max, "
+          "points cast at query | time ratio | ray ratio |")
+    print("|---|---|---|---:|---:|")
+    for name, res, bounds in cases:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        scene = bpy.context.scene
+        if res is None:
+            build_city(scene, seed=0, blocks=5)
+            scene.rain.lattice_spacing = 2.0
+        else:
+            build_street_scene(scene)
+            scene.render.resolution_x, scene.render.resolution_y = res
+            name = f"{name} {res[0]}x{res[1]}"
+        scene.rain.max_bake_minutes = 600.0
+        p = api.params_from_scene(scene)
+        occ = api.occluder(scene)
+        E_open = float(open_sky_illuminance(p.ground_level, p)[0])
+        got = _bake_pair(scene, bounds, repeats)
+        blo, bhi = got["ADAPTIVE"][1].bounds
+        Q = street_points(scene, occ, 400, blo, bhi, seed=5)
+        ref_dirs = overcast_directions(REF_DIRECTIONS, 12345)
+        Eq, _ = illuminance(Q[:, 2], ref_dirs, occ.visibility(Q, ref_dirs)[0], p)
+        cells = []
+        for mode in ("UNIFORM", "ADAPTIVE"):
+            t, amap = got[mode]
+            d = (amap.sample(Q) - Eq) / E_open
+            cell = (f"{t:.2f} s, {amap.info['rays_cast'] / 1e6:.2f} M, "
+                    f"{np.sqrt(np.mean(d * d)) * 100:.2f}%, {np.abs(d).max() * 100:.2f}%")
+            if mode == "ADAPTIVE":
+                cell += f", {amap.hard(Q).mean() * 100:.0f}% cast"
+            cells.append(cell)
+        (tu, um), (ta, am) = got["UNIFORM"], got["ADAPTIVE"]
+        print(f"| {name} | {cells[0]} | {cells[1]} | {ta / tu:.2f} | "
+              f"{am.info['rays_cast'] / um.info['rays_cast']:.2f} |", flush=True)
+    rain_addon.unregister()
+
+
 def main() -> None:
+    import argparse
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--targets", action="store_true")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    if args.targets:
+        return targets(args.repeats)
     rain_addon.register()
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
@@ -83,9 +156,9 @@ def main() -> None:
         scene.render.resolution_x, scene.render.resolution_y = res
         for mode in ("ADAPTIVE", "UNIFORM"):
             scene.rain.map_mode = mode
-            what = ("the default bake (Scene.rain defaults: adaptive map, root cells of the "
-                    f"{scene.rain.lattice_spacing:g} m lattice spacing refined to a quarter of "
-                    "it)" if mode == "ADAPTIVE" else
+            what = ("the default bake (Scene.rain defaults: adaptive map, root cells of twice "
+                    f"the {scene.rain.lattice_spacing:g} m lattice spacing refined to half of "
+                    "it within the budget)" if mode == "ADAPTIVE" else
                     f"the uniform lattice ({scene.rain.lattice_spacing:g} m, the paper's map)")
             print(f"\n{what} of the street at {res[0]}x{res[1]}, over the camera near region "
                   "across the frame range:")

@@ -37,16 +37,22 @@ from .bake_common import (CHECK_POINTS, ESTIMATE_POINTS, SIZE_ADVICE, Pace, bake
 from .bake_paced import INSIDE_STRIDE, drive, evaluate, evaluate_paced  # noqa: F401
 from .geometry import Occluder, geometry_digest, scene_triangles
 
-#: Defaults relative to the lattice spacing h: root cells h, finest cells h/4. A root of 2h
-#: misses eaves between its test points, and cells below h/4 cost more rays than the
-#: interpolation error they remove (bench/report.md measures both).
-ROOT_FACTOR = 1.0
-MIN_FACTOR = 1.0 / 4.0
+#: Defaults relative to the lattice spacing h: root cells 2h, whose 27-point tests are the
+#: points of the uniform lattice at h (so the first test costs what that lattice does), finest
+#: cells h/2. Cells cut by geometry are refined (worst first) while the budget lasts; what the
+#: lattice still cannot resolve is answered by direct casts (Exact Near Walls): a cast where
+#: refining would cost more. A root of 4h misses eaves between its test points; bench/report.md
+#: ("The default bake against the uniform lattice") measures the choice.
+ROOT_FACTOR = 2.0
+MIN_FACTOR = 1.0 / 2.0
 #: Split a cell when its coarse-fine difference exceeds this fraction of E_open(ground).
-TOLERANCE = 0.02
+#: A leaf that passes still errs by up to about this plus its vertices' noise (~1% of E at the
+#: default 384 directions), so 0.5% keeps the worst interpolated point near 2%.
+TOLERANCE = 0.005
 #: The default budget: at most this many times the rays of the uniform lattice at the lattice
-#: spacing (the refinement normally stops on its tolerance first).
-BUDGET = 16.0
+#: spacing, root lattice and tests included (the pilot's surplus and the error check come on
+#: top, ~0.3-0.5x): refinement stops there and the cells left unresolved are hard leaves.
+BUDGET = 1.4
 #: budget="uniform": refinement at the cost of the uniform lattice at the lattice spacing: this
 #: share of its rays for refinement (the root tests and the error check take the rest).
 UNIFORM_BUDGET = 0.6
@@ -60,6 +66,12 @@ SCREEN = False
 #: Ghost values through the surface value on each cut leaf edge (one more point per edge). Only
 #: without exact answers (map_exact off): a cut leaf is hard, and its queries are cast directly.
 SURFACE = True
+#: Refine cells cut by geometry (within the budget) rather than leave them hard: each drop in
+#: a hard leaf casts the map's directions every frame, each point refined is cast once.
+SPLIT_CUT = True
+#: A cut cell that passes its test makes hard leaves only of the children with a corner inside
+#: geometry (adaptive_refine.RefineOptions.cut_children); False: of all 8.
+CUT_CHILDREN = True
 #: The error check measures the exact answers of hard points at this share of them.
 HARD_CHECK_FRACTION = 0.25
 HARD_CHECK_MIN = 32
@@ -109,7 +121,8 @@ def _sample_points(rp, origin, rvec, dims) -> np.ndarray:
 
 
 def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None, root=None,
-              min_cell=None, occluder=None, budget="default", screen=None, split_cut=None):
+              min_cell=None, occluder=None, budget="default", screen=None, split_cut=None,
+              cut_children=None):
     """Generator: yields (fraction done, message) while baking; returns the AdaptiveMap.
 
     tolerance: fraction of E_open at ground level (default TOLERANCE); root / min_cell: cell
@@ -119,9 +132,10 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     root 2h and min_cell h: about the cost of that lattice), a number that many rays, None no
     limit; the time limit (max_bake_minutes, at the speed measured) caps all of them. A bake
     estimated to take longer than max_bake_minutes is refused after the estimate.
-    split_cut: refine cells cut by geometry (default: only when p.map_exact is off; with it
-    on, the map answers queries in its hard leaves by direct casts, see exact_evaluator, so
-    refining them buys nothing). Nothing is stored here (see map_store.store_map).
+    split_cut: refine cells cut by geometry (default SPLIT_CUT): with p.map_exact on, the
+    cells left cut at the finest level, or by the budget, are hard leaves answered by direct
+    casts (see exact_evaluator); refining shrinks that volume, which every frame's drops in it
+    pay for. Nothing is stored here (see map_store.store_map).
     """
     t0 = time.perf_counter()
     M, h, root, min_cell, tol = _options(p, directions, root, min_cell, tolerance)
@@ -144,7 +158,8 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
                 max_points=p.max_lattice_points,
                 root_cells=None if cells is None else _unravel(cells, dims),
                 screen=bool(SCREEN if screen is None else screen),
-                split_cut=bool(not p.map_exact if split_cut is None else split_cut))
+                split_cut=bool(SPLIT_CUT if split_cut is None else split_cut),
+                cut_children=bool(CUT_CHILDREN if cut_children is None else cut_children))
     args = (lo, hi, root, min_cell, tol * Es)
     rays0 = occ.rays_cast
     frac, rate = sample_casts(occ, _sample_points(rp, origin, rvec, dims), M, p.seed, occ.top)
@@ -154,12 +169,12 @@ def bake_iter(scene, p: RainParams, bounds=None, directions=None, tolerance=None
     with occ.pool():  # one fork for the pilot, all the levels and the check
         dirs = overcast_directions(M, p.seed)
         pace = Pace(rate)
-        pilot = yield from _pilot(args, opts, (_Keys(dims * 2 ** D), D, dims), occ, dirs, p,
-                                  pace)
         n_uniform = (float(np.prod(lattice_shape(lo, hi, h))) if region is None
                      else n_root * float(np.prod(rvec)) / h ** 3)
-        bud = _ray_budget(frac * M * n_uniform, budget,
-                          p.max_bake_minutes * 60.0 * pilot["rate"])
+        ucost = frac * M * n_uniform
+        pilot = yield from _pilot(args, opts, (_Keys(dims * 2 ** D), D, dims), occ, dirs, p,
+                                  pace, _ray_budget(ucost, budget, np.inf))
+        bud = _ray_budget(ucost, budget, p.max_bake_minutes * 60.0 * pilot["rate"])
         est_rays = min(pilot["rays"], bud) + check_rays
         est = refuse_if_too_long(est_rays, p.max_bake_minutes, pilot["rate"],
                                  time.perf_counter() - t0)
@@ -221,9 +236,11 @@ def _finish_map(amap: AdaptiveMap, occ, dirs, p: RainParams, region, errs, known
     return _reorder_errors(amap, errs, known)
 
 
-def _pilot(args, opts: dict, geo, occ: Occluder, dirs, p: RainParams, pace: Pace):
+def _pilot(args, opts: dict, geo, occ: Occluder, dirs, p: RainParams, pace: Pace,
+           budget: float):
     """Generator: refine a random sample of the region's root cells (see PILOT_SHARE; all of
-    them in a small region), timing their casts; returns {'rays': the bake's refinement
+    them in a small region) within their share of the bake's ``budget`` (rays), timing their
+    casts; returns {'rays': the bake's refinement
     extrapolated (points on a cell's faces, edges and corners counted a half, a quarter and an
     eighth: their neighbours share them), 'rate': rays/s measured, 'known': the points, for
     the bake}."""
@@ -235,7 +252,8 @@ def _pilot(args, opts: dict, geo, occ: Occluder, dirs, p: RainParams, pace: Pace
     if K > k:
         pick = np.sort(np.random.default_rng([p.seed, 13]).choice(K, k, replace=False))
     pick = _unravel(pick, dims) if cells is None else cells[pick]
-    gen = refine_iter(*args, **{**opts, "root_cells": pick, "raw": True, "budget": None})
+    share = budget * len(pick) / K if np.isfinite(budget) else None
+    gen = refine_iter(*args, **{**opts, "root_cells": pick, "raw": True, "budget": share})
     n0, t = occ.rays_cast, time.perf_counter()
     store, _, surface_rays = yield from drive(gen, occ, dirs, p, pace, D, (0.0, 0.1),
                                                "estimating the bake time")

@@ -75,6 +75,12 @@ def _trilinear27(c: np.ndarray) -> np.ndarray:
     return a.reshape(c.shape[:-1] + (27,))
 
 
+#: The indicator's differences are reduced by this many standard errors of their points, so
+#: estimator noise alone does not split. 2 passed the kink below an eave line (E's slope
+#: changes 7x across it) by 4% of E between test points; 1 holds the worst point near 1.5%
+#: (bench/report.md, "The default bake against the uniform lattice").
+NOISE_ALLOWANCE = 1.0
+
 _X27 = np.concatenate([np.ones((27, 1)), _P27 / 2.0], axis=1)  # design matrix [1, x, y, z]
 
 
@@ -86,11 +92,12 @@ def cell_indicator(E27: np.ndarray, valid27: np.ndarray, noise27: np.ndarray | N
     of a least-squares linear fit over the valid points (the ghost values extrapolate linearly,
     so a cell where the outside field is linear is resolved); fewer than 4 valid points: inf.
     No valid point (inside geometry): 0. ``noise27`` (lux, standard errors of the values): each
-    difference is reduced by twice its point's noise first, so estimator noise does not split.
+    difference is reduced by NOISE_ALLOWANCE times its point's noise first.
     """
     E27 = np.asarray(E27, np.float64)
     v = np.asarray(valid27, bool)
-    nz = np.zeros(E27.shape) if noise27 is None else 2.0 * np.asarray(noise27, np.float64)
+    nz = np.zeros(E27.shape) if noise27 is None else NOISE_ALLOWANCE * np.asarray(noise27,
+                                                                               np.float64)
     out = np.zeros(len(E27))
     full = v.all(axis=1)
     if full.any():

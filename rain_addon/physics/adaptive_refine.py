@@ -25,6 +25,10 @@ from .adaptive_lattice import (_C8, _P27, SIZE_ADVICE, _find, _Keys, cell_indica
                                check_root_points, plan)
 from .errors import RainError
 
+#: Indices (8, 8) into a cell's 27 test points of each child's corners (children and corners
+#: in _C8 order): the 27 points are exactly the union of the children's corners.
+_CHILD27 = ((_C8[:, None, :] + _C8[None, :, :]) @ np.array([9, 3, 1]))
+
 
 @dataclasses.dataclass(frozen=True)
 class PointRequest:
@@ -98,6 +102,10 @@ class RefineOptions:
     #: Refine cells whose test points straddle geometry like any other (True), or leave them
     #: as hard leaves (False, for maps whose hard leaves are answered exactly).
     split_cut: bool = True
+    #: A cut cell whose linear fit to its valid test points is within the tolerance makes hard
+    #: leaves only of its children with a corner inside geometry (the 27 test points are the
+    #: children's corners); False: all 8 children of a cut cell are hard.
+    cut_children: bool = False
     #: (K, 3) int: the root cells (indices per axis) to refine, e.g. those meeting the camera's
     #: near region; None: every root cell of the box. The others are holes of the map.
     root_cells: np.ndarray | None = None
@@ -267,7 +275,11 @@ class _Refinement:
         ind = cell_indicator(E27, v27, n27)
         self.indicators.append((ind, np.full(len(ind), L)))
         cut27 = ~v27.all(axis=1)
-        hard = (ind > self.tol) | cut27  # what a leaf here could not resolve
+        # What the children could not resolve, (C, 8): the cell's indicator above the
+        # tolerance, or geometry cutting the cell (or, with cut_children, the child itself).
+        cut8 = (~v27[:, _CHILD27].all(axis=2) if self.opts.cut_children
+                else np.repeat(cut27[:, None], 8, axis=1))
+        hard = (ind > self.tol)[:, None] | cut8
         split = self._split(L, ind, cut27)
         if self.opts.screen and split.any():
             # Full precision for the test points of the refined cells (their children's
@@ -331,14 +343,14 @@ class _Refinement:
         acc = ~split
         if not self.opts.screen:
             if acc.any():
-                self.leaves.add(L + 1, children[acc].reshape(-1, 3), np.repeat(hard[acc], 8))
+                self.leaves.add(L + 1, children[acc].reshape(-1, 3), hard[acc].reshape(-1))
             return children[split].reshape(-1, 3)
         if acc.any():
-            self.leaves.add(L, active[acc], hard[acc])
+            self.leaves.add(L, active[acc], hard[acc].any(axis=1))
         if L + 1 < self.D:
             return children[split].reshape(-1, 3)
         if split.any():
-            self.leaves.add(L + 1, children[split].reshape(-1, 3), np.repeat(hard[split], 8))
+            self.leaves.add(L + 1, children[split].reshape(-1, 3), hard[split].reshape(-1))
         return np.zeros((0, 3), np.int64)
 
     def _surface(self, leaves):

@@ -83,11 +83,66 @@ def test_city_target_at_the_uniform_lattice_cost_and_the_estimate(scene):
         assert irms > 2 * rms  # the hard leaves are where the interpolant fails
         if budget == "uniform":
             assert amap.info["rays_cast"] <= umap.info["rays_cast"]
-        else:
-            assert amap.info["rays_cast"] <= 16 * umap.info["rays_cast"]
+        else:  # issue 14's bound on the default (test_default_bake_costs_at_most_twice_...)
+            assert amap.info["rays_cast"] <= 2 * umap.info["rays_cast"]
         est = amap.info["error_rms"] * p.sky_illuminance / _e_open(p)
         lo, hi = ESTIMATE_BAND
         assert lo * rms <= est <= hi * rms, (est, rms)
+
+
+def _city_bakes(scene, blocks):
+    """The box city at the 2 m lattice over a box above all its roofs (as issue 14's city box):
+    its uniform lattice and its default adaptive bake."""
+    from rain_addon.blender import bake
+    c = build_city(scene, seed=0, blocks=blocks)
+    c["bounds"] = (c["bounds"][0], np.r_[c["bounds"][1][:2], c["boxes"][:, 1, 2].max() + 1.0])
+    p = api_params(scene)
+    umap = _run(bake.bake_iter(scene, p, bounds=c["bounds"]))
+    amap, p = _bake(scene, c["bounds"])
+    return c, p, umap, amap
+
+
+def test_default_bake_costs_at_most_twice_the_uniform_lattice(scene):
+    """Issue 14: the default adaptive bake (root cells 2h tested at the uniform lattice's own
+    points, cut cells refined to h/2 within the budget) casts at most 2x the rays of the
+    uniform lattice of the same spacing over the same box. 2 is the issue's bound; what the
+    default spends: its tests within BUDGET (1.4x), the pilot's surplus and its error check
+    (512 points x 768 directions against the uniform lattice's 1024 x 384). The previous default
+    (root h tested at h/2, finest h/4) cast about 8x here: the 27-point test of every root cell
+    alone is the h/2 lattice (8x)."""
+    c, p, umap, amap = _city_bakes(scene, blocks=2)
+    ratio = amap.info["rays_cast"] / umap.info["rays_cast"]
+    print(f"2x2-block city: default {amap.info['rays_cast']:,} rays, uniform "
+          f"{umap.info['rays_cast']:,} ({ratio:.2f}x)")
+    assert ratio <= 2.0
+
+
+def test_default_bake_meets_the_error_targets_against_a_converged_reference(scene):
+    """Issue 14: on the demo street at 640x360 (its camera's near region, the default 0.5 m
+    lattice) the default bake is within 0.5% RMS and 2% at worst of E (E_open at the ground)
+    at points where drops can be (random points of the near region not inside geometry), hard
+    leaves counted with their exact answer (what a drop gets), against 8192 directions (the
+    default sampler's own error there ~0.15% RMS, bench/report.md); the uniform lattice of the
+    same spacing misses the worst by several times. Measured: 0.37% / 1.1% at 1280x720
+    (bench.bench_map --targets)."""
+    from rain_addon import api
+    from rain_addon.demo.street import build_street_scene
+    build_street_scene(scene)
+    scene.rain.lattice_spacing = 0.5
+    scene.render.resolution_x, scene.render.resolution_y = 640, 360
+    amap = api.bake_ambient_map(scene)
+    p = api_params(scene)
+    from rain_addon.blender.bake_common import near_region
+    Q = region_points(2400, amap.bounds, seed=6)
+    Q = Q[near_region(scene, p).contains(Q)][:800]  # where the shot's drops fall
+    rms, worst = _measure(scene, amap, p, Q, directions=8192, of="E")
+    scene.rain.map_mode = "UNIFORM"
+    umap = api.bake_ambient_map(scene)
+    urms, uworst = _measure(scene, umap, p, Q, directions=8192, of="E")
+    print(f"street 640x360: default rms {rms:.4f} max {worst:.4f} ({amap.hard(Q).mean():.0%} "
+          f"cast); uniform {urms:.4f} / {uworst:.4f}")
+    assert rms <= 0.005 and worst <= 0.02
+    assert uworst > 2 * 0.02
 
 
 class _interpolant:
@@ -254,11 +309,12 @@ def test_hard_leaves_answer_with_the_direct_estimate_and_open_ones_interpolate(s
     np.testing.assert_allclose(amap.sample(near), api.sky_illuminance(near, scene),
                                rtol=1e-12)
     np.testing.assert_array_equal(amap.sample(far), amap.sample(far, exact=False))
-    # cut cells are not refined when they are answered exactly: fewer rays than the pure map
+    # both refine cut cells within the same budget; the pure map also locates the surface on
+    # its cut leaf edges (its ghost values), which the exact answers make unnecessary
     scene.rain.map_exact = False
     pure = api.bake_ambient_map(scene, bounds=bounds)
     assert not pure.info["exact"] and api.ambient_map(scene).exact is None
-    assert amap.info["rays_cast"] < 0.8 * pure.info["rays_cast"]
+    assert amap.info["rays_cast"] < pure.info["rays_cast"]
     Q = region_points(400, bounds, seed=9)
     Q = Q[~np.all((Q > (-3, -3, 0)) & (Q < (3, 3, 6)), axis=1)]
     p = api.params_from_scene(scene)

@@ -186,7 +186,11 @@ def test_indicator_zero_for_trilinear_cells_and_ignores_noise():
     np.testing.assert_allclose(cell_indicator(E, np.ones_like(E, bool)), 0.0, atol=1e-12)
     noisy = E + rng.normal(0, 0.01, E.shape)
     assert cell_indicator(noisy, np.ones_like(E, bool)).min() > 0.005
-    assert cell_indicator(noisy, np.ones_like(E, bool), np.full(E.shape, 0.02)).max() == 0.0
+    # each difference is reduced by NOISE_ALLOWANCE standard errors: an allowance of 0.04
+    # (~3 sd of a difference of the 0.01 noise and the prediction's own) removes all of it
+    from rain_addon.physics.adaptive_lattice import NOISE_ALLOWANCE
+    sd = np.full(E.shape, 0.04 / NOISE_ALLOWANCE)
+    assert cell_indicator(noisy, np.ones_like(E, bool), sd).max() == 0.0
     v = np.ones_like(E, bool)
     v[:, :9] = False  # a wall cuts off the x = 0 slab: a linear field fits the rest exactly
     lin = np.tile(1 + X[:, 0] - X[:, 2], (3, 1))
