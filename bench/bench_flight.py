@@ -12,7 +12,7 @@ only cast and hold a chunk each), and the error of the map against a dense refer
 (--reference directions) at --points random points of random frames' near regions (outside
 geometry), as fractions of E = E_open at the ground. --quick: a 20 m flight over 10 frames at
 640x360 (a minute, not an hour). --root-factor: the adaptive map's root cells in lattice
-spacings (bake_adaptive.ROOT_FACTOR, default 1). Nothing is asserted.
+spacings (bake_adaptive.ROOT_FACTOR, default 2). Nothing is asserted.
 """
 
 from __future__ import annotations

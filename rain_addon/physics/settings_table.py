@@ -233,9 +233,9 @@ TABLE: tuple[Setting, ...] = (
     Setting("map_mode", "enum", "ADAPTIVE", "Map Type",
             "How the ambient-light map places its points",
             choices=_choices(
-                ("ADAPTIVE", "Adaptive", "A lattice at the lattice spacing, refined down to a "
-                 "quarter of it where the light varies (walls, eaves, overhangs): several times "
-                 "more accurate there, for several times the rays"),
+                ("ADAPTIVE", "Adaptive", "A lattice of twice the lattice spacing, refined down "
+                 "to half of it where the light varies (walls, eaves, overhangs): several times "
+                 "more accurate there, for at most about twice the rays"),
                 ("UNIFORM", "Uniform Lattice", "A regular lattice at the lattice spacing (the "
                  "paper's map): fastest, coarse at eaves and walls")),
             depends=frozenset({"map"}), panel=(Place("map", 50),)),

@@ -331,6 +331,9 @@ def test_stored_map_reads_back_with_its_exact_answers_and_baked_settings(scene, 
     from rain_addon import api
     from rain_addon.blender import map_store
     c = build_city(scene, seed=3, blocks=1)
+    # a 1 m lattice: in this 5 m box between buildings every 4 m root cell of the 2 m lattice is
+    # cut, and the test needs points on both paths
+    scene.rain.lattice_spacing = 1.0
     api.bake_ambient_map(scene, bounds=c["bounds"])
     Q = street_points(300, c["bounds"], c["boxes"], seed=4)
     m = api.ambient_map(scene)
