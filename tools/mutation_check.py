@@ -242,7 +242,9 @@ MUTANTS: tuple[Mutant, ...] = (
            "np.sum(0.5 ** on_face * (known[4] - 1.0))",
            "np.sum(known[4] - 1.0)",
            _in("tests/blender/test_flight.py",
-               "test_estimate_progress_and_chunks_of_a_bake_of_a_few_seconds")),
+               "test_estimate_progress_and_chunks_of_a_bake_of_a_few_seconds")
+           + _in("tests/blender/test_adaptive_bake.py",
+                 "test_pilot_extrapolates_an_unbudgeted_bake")),
 
     # Issue 14: the streaks as passes of the picture layer.
     Mutant("streak-airlight", "the haze gives the streaks' pixels the full airlight (its Alpha "

@@ -377,3 +377,17 @@ def test_streaks_near_walls_take_the_direct_estimate(scene):
     assert d["light_source"] == "map" and h.sum() >= 5 and (~h).sum() >= 5
     np.testing.assert_allclose(d["E_R"][h], api.sky_illuminance(P[h], scene), rtol=1e-12)
     np.testing.assert_allclose(d["E_R"][~h], m.sample(P[~h], exact=False), rtol=1e-12)
+
+
+def test_pilot_extrapolates_an_unbudgeted_bake(scene):
+    """Without a budget (refinement stops on its tolerance) the estimate is the pilot's sample
+    of root cells extrapolated, points shared with neighbours counted by their share: within
+    25% of the rays the bake casts here (measured 0.89x: the sample is 64 of 245 cells, the
+    rest of the rays, the check and the sample casts, are counted exactly). The default bake
+    stops on its budget, which caps the estimate, so this is where the pilot's counting shows
+    (tools/mutation_check.py pilot-no-share)."""
+    c = build_city(scene, seed=0, blocks=2)
+    amap, p = _bake(scene, c["bounds"], budget=None)
+    i = amap.info
+    print(f"pilot estimate {i['estimated_rays']:,.0f} rays, cast {i['rays_cast']:,}")
+    assert 0.8 < i["estimated_rays"] / i["rays_cast"] < 1.25
