@@ -135,13 +135,19 @@ def test_estimate_progress_and_chunks_of_a_bake_of_a_few_seconds(scene, monkeypa
     pairs (what bounds the flags and weights a step allocates)."""
     from rain_addon.blender import bake_common
     flight(scene, length=30.0, frames=20, res=(960, 540))
-    scene.rain.lattice_spacing = 0.5 if mode == "ADAPTIVE" else 0.35
     scene.rain.direction_count = 64 if mode == "ADAPTIVE" else 128
     calls = _record_casts(monkeypatch)
-    times = [time.perf_counter()]
-    amap = _bake(scene, mode, progress=lambda f, m: times.append(time.perf_counter()))
-    i = amap.info
-    assert i["bake_seconds"] > 1.5  # long enough for the estimate and the gaps to mean something
+    # Long enough for the estimate and the gaps to mean something (> 1.5 s) on a machine of
+    # any speed: a finer lattice (about 2.9x the points each time) until it is.
+    for spacing in np.array([0.5, 0.35, 0.25, 0.18]) * (1.0 if mode == "ADAPTIVE" else 0.7):
+        scene.rain.lattice_spacing = float(spacing)
+        calls.clear()
+        times = [time.perf_counter()]
+        amap = _bake(scene, mode, progress=lambda f, m: times.append(time.perf_counter()))
+        i = amap.info
+        if i["bake_seconds"] > 1.5:
+            break
+    assert i["bake_seconds"] > 1.5
     assert 0.5 < i["bake_seconds"] / i["estimated_seconds"] < 2.0
     assert np.diff(times).max() < 1.0
     assert max(len(P) * m for P, m in calls) <= bake_common.STEP_PAIRS

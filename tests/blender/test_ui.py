@@ -180,8 +180,10 @@ def test_bake_state_of_the_default_adaptive_map(scene):
     st = ui.map_state(sc)
     assert st["state"] == "fresh"
     lines = [t for _, t in ui.status_lines(st)]
-    assert (f"{amap.info['points']:,} points (octree, cells 1 to 0.25 m), 64 rays each"
-            in lines[2]), lines
+    from rain_addon.blender.bake_adaptive import MIN_FACTOR, ROOT_FACTOR
+    h = sc.rain.lattice_spacing
+    assert (f"{amap.info['points']:,} points (octree, cells {ROOT_FACTOR * h:g} to "
+            f"{MIN_FACTOR * h:g} m), 64 rays each" in lines[2]), lines
     assert amap.info["hard_leaves"] > 0 and lines[-1].startswith(
         f"Exact near walls: {amap.info['hard_leaves']:,} cells, ~"), lines
     sc.rain.map_exact = False
