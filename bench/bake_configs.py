@@ -12,7 +12,11 @@ street: uniform in random frames' near pyramids, bench_flight.near_points; the c
 its box) not inside geometry, against 4096 directions, % of E_open at the ground; 'hard' is
 the share of them answered by direct casts; the three worst points follow. Nothing asserted.
 """
-import os, sys, tempfile, time, json
+import json
+import os
+import sys
+import tempfile
+import time
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="rain_bk_"))
 import bpy
 import numpy as np
@@ -55,7 +59,7 @@ else:
 Eref, inside = reference(occ, P, p, 4096, with_inside=True)
 P, Eref = P[~inside][:800], Eref[~inside][:800]
 print(which, "points", len(P), flush=True)
-from rain_addon.physics import adaptive_lattice
+from rain_addon.physics import adaptive_lattice  # noqa: E402
 for name, kw in CONFIGS:
     adaptive_lattice.NOISE_ALLOWANCE = kw.pop("noise", 2.0)
     t = time.perf_counter()
@@ -73,5 +77,7 @@ for name, kw in CONFIGS:
     if hasattr(amap, "hard"):
         hq = amap.hard(P)
         k = np.argsort(-np.abs(d))[:3]
-        print("   worst:", [(round(float(d[j])*100, 2), bool(hq[j]), tuple(np.round(P[j], 2))) for j in k],
-              "max interp", round(float(np.abs(d[~hq]).max())*100, 2), "max hard", round(float(np.abs(d[hq]).max(initial=0))*100, 2))
+        worst = [(round(float(d[j]) * 100, 2), bool(hq[j]), tuple(np.round(P[j], 2))) for j in k]
+        print("   worst:", worst,
+              "max interp", round(float(np.abs(d[~hq]).max()) * 100, 2),
+              "max hard", round(float(np.abs(d[hq]).max(initial=0)) * 100, 2))

@@ -3,15 +3,18 @@ saved to an .npz to compare two checkouts (issue 15: the same pixels as before t
 
     .venv/bin/python bench/day_street_arrays.py OUT.npz     (run from the checkout to compare)
 """
-import os, sys, tempfile
+import os
+import sys
+import tempfile
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp())
 sys.path.insert(0, os.getcwd())
-import bpy, numpy as np
-import rain_addon
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+import rain_addon  # noqa: E402
 rain_addon.register()
-from rain_addon import api
-from rain_addon.blender import streaks
-from rain_addon.demo import street
+from rain_addon import api  # noqa: E402
+from rain_addon.blender import streaks  # noqa: E402
+from rain_addon.demo import street  # noqa: E402
 bpy.ops.wm.read_factory_settings(use_empty=True)
 sc = bpy.context.scene
 street.build_street_scene(sc, detail=0.25)

@@ -199,7 +199,8 @@ def streaks_for_frame(scene, frame):
 
 def scene_lights(scene=None) -> list:
     """The lights that light the rain now, as physics.lights.Light (world space in metres, as
-    Cycles renders them at the scene's unit scale; RainError naming a light with a NaN or negative power)."""
+    Cycles renders them at the scene's unit scale; RainError naming a light with a NaN or
+    negative power)."""
     return lights.scene_lights(_scene(scene))
 
 

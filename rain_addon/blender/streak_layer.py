@@ -334,7 +334,8 @@ def detach(scene, ob) -> list[str]:
         if not owns(scene, c):
             scene.collection.children.unlink(c)
         elif len(c.objects) or len(c.children):
-            names = ", ".join(sorted(o.name for o in c.objects) + sorted(k.name for k in c.children))
+            names = ", ".join(sorted(o.name for o in c.objects)
+                              + sorted(k.name for k in c.children))
             left.append(f"collection '{c.name}' kept, unlinked from the scene: it holds {names}")
             scene.collection.children.unlink(c)
         else:

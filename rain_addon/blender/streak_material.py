@@ -1,5 +1,6 @@
 """The streak material: Transparent and Emission mixed by the mesh's rain_alpha, emission
-strength rain_emission and colour rain_color, blended in EEVEE with no shadow (the same pixels in Cycles)."""
+strength rain_emission and colour rain_color, blended in EEVEE with no shadow (the same pixels
+in Cycles)."""
 
 from __future__ import annotations
 

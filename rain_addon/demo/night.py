@@ -4,12 +4,12 @@ and a shop window, rendered with the streaks lit by the sky alone and by the lam
 After Fig. 5 (whose pictures stay as they were: this runs last), on the same street and camera:
 the sky preset "Dusk street" (the sun 3 degrees below the horizon, 22 lux), HEAVY_RAIN, the
 lamps (sodium-orange spots on 4 m posts, one just ahead of the camera so that part of the near
-region is in its cone and part is not) and a warm shop window under the arcade (an area light in front of the glass, as
-docs/model.md tells users to light an emissive window). The film is exposed for the lamps,
-NIGHT_EXPOSURE_EV, the same for both pictures. Both render the lamps' light on the street in
-Cycles; only the streaks differ: (e) use_lights off (the sky's k E_R alone, near black at 22
-lux), (f) on. summary.json gets the drops in a lamp's cone and between the cones, with the
-median light they scatter toward the camera.
+region is in its cone and part is not) and a warm shop window under the arcade (an area light
+in front of the glass, as docs/model.md tells users to light an emissive window). The film is
+exposed for the lamps, NIGHT_EXPOSURE_EV, the same for both pictures. Both render the lamps'
+light on the street in Cycles; only the streaks differ: (e) use_lights off (the sky's k E_R
+alone, near black at 22 lux), (f) on. summary.json gets the drops in a lamp's cone and between
+the cones, with the median light they scatter toward the camera.
 """
 
 from __future__ import annotations

@@ -53,7 +53,8 @@ def _measure(scene, amap, p, Q, directions=2048, of="E_soc"):
 
 def test_city_target_at_the_uniform_lattice_cost_and_the_estimate(scene):
     """Issue 6's target on its box city (3x3 blocks, 2 m lattice): at no more rays than the
-    uniform 2 m lattice (root cells 2h, leaves h, the uniform budget), the map with exact answers in its hard leaves is
+    uniform 2 m lattice (root cells 2h, leaves h, the uniform budget), the map with exact
+    answers in its hard leaves is
     within 1% of E RMS and 5% at worst at street points (E = E_open at the ground), where the
     uniform lattice errs by several times that; so is the default bake. The interpolant alone
     (exact=False) is what the hard leaves fix. The bake's own estimate is within ESTIMATE_BAND

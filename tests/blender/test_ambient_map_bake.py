@@ -1,4 +1,5 @@
-"""The ambient-light map: bake, interpolation at walls, storage in the .blend, operators, bad input."""
+"""The ambient-light map: bake, interpolation at walls, storage in the .blend, operators, bad
+input."""
 
 import bpy
 import numpy as np
@@ -148,7 +149,8 @@ def test_operator_in_background_and_its_errors(scene):
     assert bpy.ops.rain.bake_map() == {"FINISHED"}
     assert api.ambient_map(scene).shape == (5, 5, 3)
     s.lattice_spacing = 0.0
-    with pytest.raises(RuntimeError, match="(?i)lattice spacing"):  # reported as an error, CANCELLED
+    # reported as an error, CANCELLED
+    with pytest.raises(RuntimeError, match="(?i)lattice spacing"):
         bpy.ops.rain.bake_map()
     assert api.ambient_map(scene).shape == (5, 5, 3)
     s.map_bounds_mode = "AUTO"

@@ -1,4 +1,5 @@
-"""The repository is a valid Blender extension: validate, build, install the zip, enable, disable."""
+"""The repository is a valid Blender extension: validate, build, install the zip, enable,
+disable."""
 
 import json
 import os
@@ -41,7 +42,8 @@ def test_zip_holds_the_addon_and_nothing_else(ext_cli, built_zip):
     names = zipfile.ZipFile(built_zip).namelist()
     assert "blender_manifest.toml" in names and "__init__.py" in names
     assert "rain_addon/physics/sky.py" in names and "rain_addon/api.py" in names
-    assert not [n for n in names if n.startswith((".venv/", "tests/", ".git/", "bench/", "tools/", "docs/"))]
+    assert not [n for n in names
+                if n.startswith((".venv/", "tests/", ".git/", "bench/", "tools/", "docs/"))]
     r = subprocess.run([sys.executable, ext_cli, "validate", built_zip], capture_output=True,
                        text=True)
     assert r.returncode == 0, r.stdout + r.stderr

@@ -49,10 +49,10 @@ def test_points_on_surfaces_and_inside_geometry(scene, mode):
     np.testing.assert_allclose(direct[2], out, rtol=0.01)
     # On the wall face the block hides exactly the half of the sky behind the face (the CIE
     # sky and tau do not depend on azimuth): E_open(3) / 2. 384 directions measured within
-    # 0.89% of E_open of the half sky at worst at 4 mm/h (python -m bench.bench_closed_forms, 'foot of a
-    # wall', 256 seeds x 4 orientations): 1.2%. The map holds the same there: the adaptive map
-    # casts the point directly (a hard leaf), the uniform lattice has points on the face
-    # (x = 4) above and below it, each a half sky.
+    # 0.89% of E_open of the half sky at worst at 4 mm/h (python -m bench.bench_closed_forms,
+    # 'foot of a wall', 256 seeds x 4 orientations): 1.2%. The map holds the same there: the
+    # adaptive map casts the point directly (a hard leaf), the uniform lattice has points on the
+    # face (x = 4) above and below it, each a half sky.
     Eo = _open(scene, 3.0)[0]
     assert abs(direct[2] - Eo / 2) <= 0.012 * Eo, direct[2] / Eo
     s = amap.sample(on[1:])

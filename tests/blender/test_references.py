@@ -190,7 +190,8 @@ def test_map_by_a_wall_in_rain_matches_the_closed_form(scene, mode, rate):
     independent reference for the map (bench/city.py's dense reference is the same estimator
     with more directions, blind to a bias of that estimator), and for the bake's own estimate.
 
-    Measured over seeds 0-7 (python -m bench.bench_error_estimate, fractions of E_open at the ground):
+    Measured over seeds 0-7 (python -m bench.bench_error_estimate, fractions of E_open at the
+    ground):
     adaptive RMS 0.17-0.34%, worst 0.8-1.5%, mean -0.04 to -0.15%; uniform RMS 1.0-1.4%, worst
     8.5-12% (in the cells next to the wall, whose lattice points on the face see half the sky,
     and E climbs steeply from there), mean -0.4 to -0.65% (the trilinear chords sag under the
