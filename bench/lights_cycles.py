@@ -15,6 +15,8 @@ import tempfile
 import bpy
 import numpy as np
 
+from tests.blender.scenes import diffuse_material
+
 PROBE_SIZE = 0.01
 #: Cycles' seed for the next scene.
 SEED = 1
@@ -86,13 +88,7 @@ def probe_irradiance(sc, point, normal) -> np.ndarray:
     h = PROBE_SIZE / 2
     me = bpy.data.meshes.new("probe")
     me.from_pydata([(-h, -h, 0), (h, -h, 0), (h, h, 0), (-h, h, 0)], [], [(0, 1, 2, 3)])
-    mat = bpy.data.materials.new("white")
-    nt = mat.node_tree
-    nt.nodes.clear()
-    out, dif = nt.nodes.new("ShaderNodeOutputMaterial"), nt.nodes.new("ShaderNodeBsdfDiffuse")
-    dif.inputs["Color"].default_value = (1, 1, 1, 1)
-    nt.links.new(dif.outputs[0], out.inputs[0])
-    me.materials.append(mat)
+    me.materials.append(diffuse_material("white"))
     pr = bpy.data.objects.new("probe", me)
     pr.location = point
     _look_along(pr, -normal)                 # its +Z (the face) toward the light

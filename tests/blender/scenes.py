@@ -47,6 +47,19 @@ def camera(scene, location=(0, -10, 1.6), rotation=(np.pi / 2, 0, 0), lens=35.0)
     return cam
 
 
+def diffuse_material(name, albedo: float = 1.0):
+    """A Lambertian material (Diffuse BSDF, roughness 0) of grey ``albedo``."""
+    m = bpy.data.materials.new(name)
+    nt = m.node_tree
+    nt.nodes.clear()
+    d = nt.nodes.new("ShaderNodeBsdfDiffuse")
+    d.inputs["Color"].default_value = (albedo, albedo, albedo, 1.0)
+    d.inputs["Roughness"].default_value = 0.0
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    nt.links.new(d.outputs[0], out.inputs[0])
+    return m
+
+
 def load_exr(path) -> np.ndarray:
     """Pixels (h, w, 4) float32 of an image file, bottom row first; the image is freed."""
     im = bpy.data.images.load(str(path))

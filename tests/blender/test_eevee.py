@@ -21,7 +21,7 @@ from rain_addon.blender.camera import camera_model
 from rain_addon.physics import drops as dr
 from rain_addon.physics.errors import RainError
 
-from .scenes import camera, load_exr, plane, render_exr, scene_snapshot
+from .scenes import camera, diffuse_material, load_exr, plane, render_exr, scene_snapshot
 from .test_streaks import mesh_quads, street
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -229,12 +229,8 @@ def test_streaks_cast_no_shadow_in_eevee(scene, tmp_path):
     _quad_scene(scene, [[(-0.4, -0.4, -2.0), (0.4, -0.4, -2.0), (0.4, 0.4, -2.0),
                          (-0.4, 0.4, -2.0)]], 1.0, 2.0, (16, 16))
     floor = plane(scene, "floor", (-5, -5), (5, 5), -3.0)
-    mat = bpy.data.materials.new("matte")          # Lambertian: the lit floor is uniform
-    nt = mat.node_tree
-    nt.nodes.clear()
-    nt.links.new(nt.nodes.new("ShaderNodeBsdfDiffuse").outputs[0],
-                 nt.nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
-    floor.data.materials.append(mat)
+    # Lambertian (Diffuse BSDF at its default colour): the lit floor is uniform
+    floor.data.materials.append(diffuse_material("matte", 0.8))
     sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
     sun.data.energy, sun.data.angle = 3.0, 0.0
     sun.rotation_euler = (0.0, np.pi / 4, 0.0)      # light falls towards -z and -x

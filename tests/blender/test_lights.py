@@ -22,7 +22,8 @@ from rain_addon.physics.errors import RainError
 from rain_addon.physics.lights import LUMA, blackbody_rgb
 from rain_addon.physics.photometry import LUMINOUS_EFFICACY
 
-from .scenes import box, camera, mesh_object, plane, render_exr, scene_snapshot
+from .scenes import (box, camera, diffuse_material, mesh_object, plane, render_exr,
+                     scene_snapshot)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -407,13 +408,7 @@ def _probe_scene(scene, k: float):
     scene.unit_settings.scale_length = 1.0 / k
     c = np.array([1.0, 2.0, 0.5])
     plane(scene, "probe", tuple((c[:2] - 0.01) * k), tuple((c[:2] + 0.01) * k), c[2] * k)
-    mat = bpy.data.materials.new("white")
-    nt = mat.node_tree
-    nt.nodes.clear()
-    dif, out = nt.nodes.new("ShaderNodeBsdfDiffuse"), nt.nodes.new("ShaderNodeOutputMaterial")
-    dif.inputs["Color"].default_value = (1, 1, 1, 1)
-    nt.links.new(dif.outputs[0], out.inputs[0])
-    scene.objects["probe"].data.materials.append(mat)
+    scene.objects["probe"].data.materials.append(diffuse_material("white"))
     cam = camera(scene, location=tuple((c + (0.0, 0.0, 0.3)) * k), rotation=(0, 0, 0))
     cam.data.type, cam.data.ortho_scale = "ORTHO", 0.01 * k
     cam.data.clip_start, cam.data.clip_end = 0.01 * k, 10.0 * k

@@ -7,7 +7,6 @@ Every cast-against-closed-form test elsewhere runs without extinction, where the
 drops out; here the rain is on, so an estimator that lost tau (tau = 1) is off by 2-4% of
 E_open ('wall 2 m up') and 5-27% (the others) at these points."""
 
-import bpy
 import numpy as np
 import pytest
 
@@ -116,18 +115,6 @@ def test_direct_estimate_in_rain_matches_the_closed_form(scene, case, rate, dire
     assert abs(err) <= TOL[directions], (got, ref, f"{err:+.3%}")
 
 
-def _diffuse(name, albedo):
-    m = bpy.data.materials.new(name)
-    nt = m.node_tree
-    nt.nodes.clear()
-    d = nt.nodes.new("ShaderNodeBsdfDiffuse")
-    d.inputs["Color"].default_value = (albedo, albedo, albedo, 1.0)
-    d.inputs["Roughness"].default_value = 0.0  # Lambertian
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
-    nt.links.new(d.outputs[0], out.inputs[0])
-    return m
-
-
 def test_cycles_probe_under_a_roof_edge_in_rain_matches_the_estimate(scene, tmp_path):
     """Cycles' own path tracing of the add-on's world (api.setup_sky_world) on a white
     Lambertian probe at ground level, under a black roof whose edge crosses the probe's view,
@@ -149,9 +136,9 @@ def test_cycles_probe_under_a_roof_edge_in_rain_matches_the_estimate(scene, tmp_
     scene.rain.rain_rate = 50.0
     h, edge, n, half = 0.5, 0.1, 8, 0.2
     probe = scenes.plane(scene, "Probe", (-1, -1), (1, 1), 0.0)
-    probe.data.materials.append(_diffuse("White", 1.0))
+    probe.data.materials.append(scenes.diffuse_material("White", 1.0))
     roof = scenes.plane(scene, "Roof", (-100, edge), (100, 100), h)  # over y > 0.1, 0.5 m up
-    roof.data.materials.append(_diffuse("Black", 0.0))
+    roof.data.materials.append(scenes.diffuse_material("Black", 0.0))
     api.setup_sky_world(scene)
     scene.render.engine = "CYCLES"
     c = scene.cycles

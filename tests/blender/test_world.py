@@ -13,7 +13,7 @@ from rain_addon.physics import photometry as ph
 from rain_addon.physics import sky
 from rain_addon.physics.errors import RainError
 
-from .scenes import cie_open_fraction, rain_optical_depth, render_exr
+from .scenes import cie_open_fraction, diffuse_material, rain_optical_depth, render_exr
 
 
 def _nodes(scene):
@@ -177,14 +177,7 @@ _render = render_exr
 def _white_plane(scene):
     bpy.ops.mesh.primitive_plane_add(size=200.0)
     plane = bpy.context.object
-    m = bpy.data.materials.new("White")
-    nt = m.node_tree
-    nt.nodes.clear()
-    d = nt.nodes.new("ShaderNodeBsdfDiffuse")
-    d.inputs["Color"].default_value = (1, 1, 1, 1)
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
-    nt.links.new(d.outputs[0], out.inputs[0])
-    plane.data.materials.append(m)
+    plane.data.materials.append(diffuse_material("White"))
     return plane
 
 
