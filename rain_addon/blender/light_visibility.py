@@ -12,6 +12,7 @@ Frames are answered in-process (no fork from a frame handler).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 
 import numpy as np
@@ -134,6 +135,7 @@ def for_frame(scene, p, depsgraph=None):
         if sh is None:
             sh = LightShadow(light, spacing, entry["blocked"])
         sh.exact_edges = bool(p.light_exact)
+        sh.cast_nodes = _parallel_nodes(entry, light) if _PARALLEL else None
         shadows[key] = sh
     entry["shadows"] = shadows
     order = [shadows[key] for key in keys]
@@ -158,6 +160,27 @@ def _entry(scene, token: str, spacing: float) -> dict:
 
 
 _JOB = None
+#: True while rain is set up (not in a frame handler): new nodes are cast in forked workers.
+_PARALLEL = False
+
+
+@contextlib.contextmanager
+def parallel_nodes():
+    """Within the block, the visibility nodes a frame needs (the lattice's finer nodes in cut
+    cells) are cast in forked workers: for Set Up, never for a frame handler."""
+    global _PARALLEL
+    _PARALLEL = True
+    try:
+        yield
+    finally:
+        _PARALLEL = False
+
+
+def _parallel_nodes(entry, light):
+    def cast(P):
+        entry["blocked"](P[:1], np.array([[0.0, 0.0, 1.0]]), np.array([1.0]))  # the tree
+        return _cast_nodes(light, P, entry["cast"])
+    return cast
 
 
 def _bake_chunk(span):
@@ -243,10 +266,10 @@ def frame_stats(scene) -> dict:
     """The cached lattices' tallies: drop-light answers read from the lattice ('known'),
     interpolated in cut cells, cast ('exact'), and lattice nodes cast."""
     entry = _CACHE.get(scene.as_pointer())
-    out = {"known": 0, "interpolated": 0, "exact": 0, "nodes": 0, "lights": 0}
+    out = {"known": 0, "interpolated": 0, "exact": 0, "nodes": 0, "fine": 0, "lights": 0}
     if entry is not None:
         for sh in entry["shadows"].values():
             out["lights"] += 1
-            for k in ("known", "interpolated", "exact", "nodes"):
+            for k in ("known", "interpolated", "exact", "nodes", "fine"):
                 out[k] += sh.counts[k]
     return out

@@ -287,7 +287,8 @@ def build_streaks(scene):
     set_render_flags(scene, state)
     scene[keys.STREAKS_STATE] = state
     streak_layer.attach(scene, ob, node, (ALPHA_ATTR, EMISSION_ATTR, COLOR_ATTR))
-    update(scene)
+    with light_visibility.parallel_nodes():
+        update(scene)
     return ob
 
 

@@ -13,8 +13,9 @@ The lattice (``LightShadow``): nodes at integer multiples of ``spacing`` in worl
 ``exact`` at the node, computed the first time a drop needs them and kept while the light and
 the geometry stay the same. A drop whose eight surrounding nodes are all 1 (or all 0) takes 1
 (or 0) without a ray: "no rays where the answer is known". A cell with other corners is cut by
-a shadow's edge or lies in a penumbra: its drops take the trilinear interpolation of the
-corners, or, with ``exact_edges``, ``exact`` at the drop (a ray or more per drop and frame). A
+a shadow's edge or lies in a penumbra: its drops take the answer of its finer nodes
+(shadow_refine: a descent into the cell's halves, tested as the sky map's cells are), or, with
+``exact_edges``, ``exact`` at the drop (a ray or more per drop and frame). A
 node's value depends only on its place, so any process, any frame order and any camera give
 the same answer (a blocker thinner than the spacing that misses all eight nodes of a cell is
 missed too, as by the ambient map). A light that casts no shadow (or a scene without
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import shadow_refine
 from .light_rays import is_point_like, shadow_rays
 from .lights import Light
 
@@ -74,7 +76,11 @@ class LightShadow:
         self.exact_edges = bool(exact_edges)
         self.lo = None                 # int (3,): the lattice index of grid[0, 0, 0]
         self.grid = np.zeros((0, 0, 0), np.float32)
-        self.counts = {"known": 0, "interpolated": 0, "exact": 0, "nodes": 0}
+        self.counts = {"known": 0, "interpolated": 0, "exact": 0, "nodes": 0, "fine": 0}
+        self.fine = shadow_refine.Refinement()   # nodes inside cut cells (shadow_refine)
+        #: ``cast_nodes(points) -> values``: ``exact`` for many nodes at once (e.g. in forked
+        #: workers, while rain is set up); None: in this process.
+        self.cast_nodes = None
         self._state = None             # the cells' agreed value (see _cell_state)
 
     def __call__(self, P) -> np.ndarray:
@@ -103,11 +109,28 @@ class LightShadow:
         if len(cut) and self.exact_edges:
             out[cut] = exact(self.light, P[cut], self.blocked)
             self.counts["exact"] += len(cut)
+        elif len(cut) and self._refinable(i0[cut]):
+            if len(self.fine) > MAX_NODES:       # a long camera move: start again
+                self.fine = shadow_refine.Refinement()
+            out[cut] = self.fine.answer(g[cut], i0[cut], corners[:, cut], self._fine_nodes)
+            self.counts["interpolated"] += len(cut)
         elif len(cut):
             out[cut] = _trilinear(g[cut] - i0[cut], corners[:, cut])
             self.counts["interpolated"] += len(cut)
         self.counts["known"] -= len(cut)          # __call__ counted every drop as known
         return out
+
+    def _refinable(self, i0) -> bool:
+        return shadow_refine.fits(i0.min(axis=0), i0.max(axis=0))
+
+    def _fine_nodes(self, cells: np.ndarray, local: np.ndarray) -> np.ndarray:
+        """``exact`` at finest-lattice nodes: lattice cells (m, 3), local ijk (m, 3)."""
+        d = 1 << shadow_refine.REFINE_LEVELS
+        self.counts["fine"] += len(cells)
+        return (self.cast_nodes or self._exact)((cells * d + local) * (self.h / d))
+
+    def _exact(self, P: np.ndarray) -> np.ndarray:
+        return exact(self.light, P, self.blocked)
 
     def changed(self) -> None:
         """Nodes were written into the grid (the cells' agreed values are out of date)."""

@@ -329,7 +329,8 @@ TABLE: tuple[Setting, ...] = (
             depends=frozenset({"streaks"}), panel=(Place("lights", 30),)),
     Setting("light_exact", "bool", False, "Exact Shadow Edges",
             "Where a shadow's edge or a penumbra cuts a cell of the lights' visibility lattice, "
-            "drops cast their own shadow rays (exact; rays every frame) instead of blending it",
+            "drops cast their own shadow rays (exact; rays every frame) instead of reading the "
+            "lattice's finer nodes there (a hard edge blurred over 1/16 of the spacing)",
             depends=frozenset({"streaks"}), panel=(Place("lights", 40),)),
     Setting("use_haze", "bool", True, "Haze",
             "Add rain haze in the compositor: distant things fade into the sky light",

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rain_addon.physics import drop_lighting as dl
-from rain_addon.physics import light_rays, light_shadow
+from rain_addon.physics import light_rays, light_shadow, shadow_refine
 from rain_addon.physics import lights as lt
 from rain_addon.physics.drop_phase import phase
 from rain_addon.physics.photometry import LUMINOUS_EFFICACY
@@ -106,16 +106,112 @@ def test_lattice_answers_as_the_rays_do_with_fewer_rays():
     np.testing.assert_array_equal(sh3(P), V)
 
 
-def test_interpolated_edge_of_a_point_light_is_the_lattice_blend():
+def test_a_hard_shadow_edge_is_refined_to_the_finest_cell():
     # Point light at (0, 0, 3) above the edge x = 0 of a plane at z = 1 that blocks x < 0:
-    # the shadow's boundary is the vertical plane x = 0. At spacing 0.5 the nodes at x = 0 see
-    # the light (the blocker is x < 0, strictly), those at x = -0.5 do not: between them the
-    # lattice's value is linear in x, (x + 0.5) / 0.5.
+    # the shadow's boundary is the vertical plane x = 0 (nodes at x = 0 see the light: the
+    # blocker is x < 0, strictly). A cell it cuts is never smooth (its test points are 0 or 1
+    # where the corners' blend is 1/2), so the drop's cell is halved REFINE_LEVELS times: at
+    # spacing 0.5 the answer is 0 left of x = -0.5 / 8, and linear from there to 1 at x = 0.
     L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0)
     sh = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
-    x = np.array([-0.4, -0.25, -0.1])
-    V = sh(np.c_[x, np.full(3, 0.2), np.full(3, 0.3)])
-    np.testing.assert_allclose(V, (x + 0.5) / 0.5, atol=1e-12)
+    hf = 0.5 / 2 ** shadow_refine.REFINE_LEVELS
+    x = np.array([-0.4, -0.25, -0.1, -0.05, -0.02, -1e-3])
+    V = sh(np.c_[x, np.full(len(x), 0.2), np.full(len(x), 0.3)])
+    np.testing.assert_allclose(V, np.clip((x + hf) / hf, 0.0, 1.0), atol=1e-12)
+    assert sh.counts["interpolated"] == len(x)
+
+
+def test_a_smooth_penumbra_is_interpolated_without_refining():
+    # A linear visibility (a fake blocker that hides the fraction (x + 1) / 2 of the light
+    # between x = -1 and 1) is reproduced exactly by any cell's trilinear blend: every cut
+    # cell passes its test at once, so no node finer than its 19 test points is computed.
+    L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0, radius=0.2)
+
+    def ramp(light, P, blocked):
+        return np.clip((np.asarray(P)[:, 0] + 1.0) / 2.0, 0.0, 1.0)
+    sh = light_shadow.LightShadow(L, 0.5, None)
+    sh.blocked = object()                     # not None: the shadow is cast
+    P = np.random.default_rng(2).uniform([-0.9, 0, 0], [0.9, 1, 1], (400, 3))
+    orig = light_shadow.exact
+    light_shadow.exact = ramp
+    try:
+        V = sh(P)
+    finally:
+        light_shadow.exact = orig
+    np.testing.assert_allclose(V, (P[:, 0] + 1.0) / 2.0, atol=1e-6)
+    cells = len(np.unique(np.floor(P / 0.5), axis=0))
+    assert len(sh.fine) <= 19 * cells
+
+
+def _descent_reference(light, blocked, h, P):
+    """shadow_refine's descent written out per drop, recursively, from exact() at world
+    points (node values rounded to float32 as the store keeps them)."""
+    D, tol = shadow_refine.REFINE_LEVELS, shadow_refine.SMOOTH_TOL
+    pts27 = np.array([(a, b, c) for a in range(3) for b in range(3) for c in range(3)]) / 2.0
+    c8 = np.array([(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)], float)
+
+    def val(Q):
+        return light_shadow.exact(light, Q, blocked).astype(np.float32).astype(float)
+
+    def tri(t, corners):
+        w = np.prod(np.where(c8 == 1, t, 1 - t), axis=1)
+        return float(w @ corners)
+
+    out = []
+    for p in P:
+        lo_corner, size = np.floor(p / h) * h, h
+        corners = val(lo_corner + c8 * size)
+        if corners.min() == corners.max():
+            out.append(corners[0])
+            continue
+        for level in range(D):
+            V = val(lo_corner + pts27 * size)
+            pred = np.array([tri(q, corners) for q in pts27])
+            o = np.minimum(np.floor((p - lo_corner) / (size / 2)), 1)
+            kid = lo_corner + o * size / 2
+            kc = val(kid + c8 * size / 2)
+            t = np.clip((p - lo_corner) / size * 2.0 - o, 0, 1)
+            if np.abs(V - pred).max() <= tol or level == D - 1 or kc.min() == kc.max():
+                out.append(kc[0] if kc.min() == kc.max() else tri(t, kc))
+                break
+            lo_corner, size, corners = kid, size / 2, kc
+    return np.array(out)
+
+
+def test_refined_cells_answer_as_the_descent_written_out():
+    # A soft light (r 0.3) over the edge: penumbrae from 0 to 0.2 m wide in 0.5 m cells.
+    L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0, radius=0.3)
+    rng = np.random.default_rng(8)
+    P = np.c_[rng.uniform(-0.3, 0.3, 150), rng.uniform(-1, 1, 150), rng.uniform(0.2, 0.95, 150)]
+    sh = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
+    got = sh(P)
+    np.testing.assert_allclose(got, _descent_reference(L, plane_blocker(0.0), 0.5, P),
+                               rtol=0, atol=1e-9)
+    assert sh.counts["interpolated"] > 100
+    # Answered again from the verdicts the first call left: the same bits.
+    np.testing.assert_array_equal(sh(P), got)
+
+
+def test_refinement_resolves_a_penumbra_narrower_than_a_cell():
+    # The penumbra of a radius-0.3 light 2 m above the edge, at depth d below it, is 0.3 d
+    # wide; for d = 0.4-0.7 m, 12-21 cm, 4-7 of the finest cells (0.5 m / 16). Against the
+    # closed form (the disk segment left of the edge's projection): the per-drop estimator
+    # itself errs 0.011 RMS here (128 sunflower points); interpolating between its values at
+    # nodes may add about as much again, so 0.015; the unrefined lattice blends across the
+    # 0.5 m cell and is off by about a third of the light.
+    r = 0.3
+    L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0, radius=r)
+    rng = np.random.default_rng(4)
+    z = rng.uniform(0.3, 0.6, 1500)
+    x = rng.uniform(-1, 1, 1500) * 0.5 * r * (1 - z) * 1.5
+    P = np.c_[x, rng.uniform(-1, 1, 1500), z]
+    xl = x - x * (3 - z) / (1 - z)              # the edge seen from P, on the light's plane
+    want = disk_segment_fraction(xl / r)
+    sh = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
+    rms = np.sqrt(np.mean((sh(P) - want) ** 2))
+    coarse = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
+    coarse._refinable = lambda i0: False
+    assert rms < 0.015 and np.sqrt(np.mean((coarse(P) - want) ** 2)) > 0.2
 
 
 def test_no_shadow_rays_for_a_light_that_casts_none():

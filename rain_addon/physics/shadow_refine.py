@@ -1,0 +1,252 @@
+"""Finer visibility nodes inside the lattice cells a shadow's edge cuts (pure numpy).
+
+A cell of the visibility lattice (light_shadow.LightShadow) whose eight corners disagree is
+tested like a cell of the adaptive ambient map: its 19 other half-spacing points (the 27 of
+its 2 x 2 x 2 children, less the corners) are computed and compared with the corners'
+trilinear interpolant there. Where every one lies within SMOOTH_TOL of it (a penumbra wider
+than the cell) the drop takes the trilinear value of its child cell. Otherwise (a shadow's
+edge narrower than the cell: a lamp post, an eave, a small light's penumbra) the drop's child
+cell is taken in turn: agreed corners answer at once, cut ones are tested again, down to
+REFINE_LEVELS halvings, where the finest cell's trilinear value is the answer. So the error
+stays within about SMOOTH_TOL wherever the shadow varies smoothly at the finest cell's size,
+and a hard edge is blurred over at most spacing / 2**REFINE_LEVELS.
+
+Each cut cell a drop meets gets a slot: its (2^D + 1)^3 finest-lattice nodes (D =
+REFINE_LEVELS; world-fixed points, each value the light's visible fraction there,
+light_shadow.exact) and the verdicts of its sub-cells, computed the first time a drop (or the
+set-up) needs them and kept. A drop's answer depends only on its position, whatever was
+computed before, in any process.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Halvings of a cut lattice cell: its finest cells are spacing / 2**REFINE_LEVELS wide.
+REFINE_LEVELS = 4
+#: A cut cell is interpolated when its 19 test points lie this close to its corners'
+#: interpolant (visible fraction: a fraction of the light's unoccluded illuminance).
+SMOOTH_TOL = 0.01
+#: Verdicts on sub-cells met by drops: SPLIT (descend to the drop's child), CHILD (answer
+#: the child's trilinear value), or the value all eight corners agree on (0 or 1).
+SPLIT, CHILD = 2.0, 3.0
+
+_D = REFINE_LEVELS
+_N = (1 << _D) + 1                               # nodes per axis in a slot
+_P27 = np.array([(a, b, c) for a in range(3) for b in range(3) for c in range(3)], np.int64)
+_C8 = np.array([(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)], np.int64)
+_CORNERS = (_C8 * 2) @ np.array([9, 3, 1])        # the eight corners among the 27 points
+_CHILD = np.array([[(o + c) @ np.array([9, 3, 1]) for c in _C8] for o in _C8])
+#: Trilinear weights of the eight corners at the 27 points (27, 8).
+_W27 = np.prod(np.where(_C8[None, :, :] == 1, _P27[:, None, :] / 2.0,
+                        1.0 - _P27[:, None, :] / 2.0), axis=2)
+_STRIDE = np.array([_N * _N, _N, 1])
+#: Where each level's sub-cells start in a slot's verdicts: 1 + 8 + 64 + ...
+_OFFSET = np.cumsum([0] + [8 ** k for k in range(_D)])
+#: Each level's sub-cell size (finest units) and sub-cells per axis.
+_SIZE = 1 << (_D - np.arange(_D))
+_COUNT = 1 << np.arange(_D)
+_BITS = 18          # per axis for cell keys; node keys take _BITS + _D (63 bits in all)
+
+
+def _cell_keys(i0: np.ndarray) -> np.ndarray:
+    k = i0 + (1 << (_BITS - 1))
+    return (k[:, 0] << (2 * _BITS)) | (k[:, 1] << _BITS) | k[:, 2]
+
+
+def _node_keys(ijk: np.ndarray) -> np.ndarray:
+    """Keys of finest-lattice nodes (world-fixed integer coordinates)."""
+    k = ijk + (1 << (_BITS + _D - 1))
+    b = _BITS + _D
+    return (k[:, 0] << (2 * b)) | (k[:, 1] << b) | k[:, 2]
+
+
+def fits(i_lo, i_hi) -> bool:
+    """Whether lattice cells i_lo..i_hi (indices) can be keyed."""
+    lim = (1 << (_BITS - 1)) - 2
+    return bool(np.all(np.asarray(i_lo) > -lim) and np.all(np.asarray(i_hi) < lim))
+
+
+class Refinement:
+    """The slots of one light's cut cells (see the module docstring)."""
+
+    def __init__(self):
+        self.keys = np.zeros(0, np.int64)         # sorted cell keys
+        self.slot_of = np.zeros(0, np.int64)      # the slot of each key
+        self.nodes = np.zeros((0, _N ** 3), np.float32)
+        self.verdicts = np.zeros((0, int(_OFFSET[-1])), np.float32)
+        self.used = 0
+
+    def __len__(self) -> int:
+        return self.used
+
+    def answer(self, g: np.ndarray, i0: np.ndarray, corners: np.ndarray, compute):
+        """The visible fraction (n,) at drops with lattice coordinates g (n, 3) in cut cells
+        i0 (n, 3) with corner values corners (8, n) (light_shadow's order);
+        ``compute(cells i0 (m, 3), local ijk (m, 3)) -> (m,)`` gives new nodes' values.
+        Verdicts already known answer by the same arithmetic as the descent: the same bits."""
+        slot = self._slots(i0, corners)
+        lf = (g - i0) * float(1 << _D)            # in finest units within the cell: [0, 2^D)
+        out = np.full(len(g), np.nan)
+        # Every level's sub-cell at once; the first verdict that is not SPLIT answers.
+        q = np.minimum(np.floor(lf[:, None, :] / _SIZE[None, :, None]).astype(np.int64),
+                       (_COUNT - 1)[None, :, None])
+        sub = _OFFSET[None, :_D] + (q[..., 0] * _COUNT + q[..., 1]) * _COUNT + q[..., 2]
+        v = self.verdicts[slot[:, None], sub]                           # (n, D)
+        level = np.argmax(v != SPLIT, axis=1)
+        rows = np.arange(len(g))
+        vt = v[rows, level]
+        const = (vt == 0.0) | (vt == 1.0)
+        out[const] = vt[const]
+        kid = np.nonzero(vt == CHILD)[0]
+        if len(kid):
+            size = _SIZE[level[kid]]
+            out[kid] = self._child_value(slot[kid], lf[kid], q[kid, level[kid]] * size[:, None],
+                                         size[:, None])
+        rest = np.nonzero(np.isnan(out))[0]
+        if len(rest):
+            out[rest] = self._descend(slot[rest], lf[rest], i0[rest], compute)
+        return out
+
+    def _slots(self, i0, corners) -> np.ndarray:
+        """Each drop's slot, making slots (the eight corners filled in) for new cells."""
+        keys = _cell_keys(i0)
+        j = np.minimum(np.searchsorted(self.keys, keys), max(len(self.keys) - 1, 0))
+        hit = (self.keys[j] == keys) if len(self.keys) else np.zeros(len(keys), bool)
+        if not hit.all():
+            new, first = np.unique(keys[~hit], return_index=True)
+            idx = np.nonzero(~hit)[0][first]
+            slots = np.arange(self.used, self.used + len(new))
+            self._grow(self.used + len(new))
+            self.used += len(new)
+            corner_local = _C8 @ _STRIDE * (1 << _D)
+            self.nodes[slots[:, None], corner_local[None, :]] = corners[:, idx].T
+            pos = np.searchsorted(self.keys, new)
+            self.keys = np.insert(self.keys, pos, new)
+            self.slot_of = np.insert(self.slot_of, pos, slots)
+            j = np.searchsorted(self.keys, keys)
+        return self.slot_of[j]
+
+    def _grow(self, n: int) -> None:
+        if n > len(self.nodes):
+            m = max(n, 2 * len(self.nodes), 64)
+            for name in ("nodes", "verdicts"):
+                old = getattr(self, name)
+                new = np.full((m, old.shape[1]), np.nan, np.float32)
+                new[:len(old)] = old
+                setattr(self, name, new)
+
+    def _values(self, slot, local, i0, compute) -> np.ndarray:
+        """Node values at (slot, local (m, 3)), computing the unknown ones once."""
+        flat = slot * _N ** 3 + local @ _STRIDE
+        nodes = self.nodes.reshape(-1)
+        v = nodes[flat]
+        miss = np.isnan(v)
+        if miss.any():
+            self._from_neighbours(flat, local, i0, v)
+            miss = np.isnan(v)
+        if miss.any():
+            m = np.nonzero(miss)[0]
+            world = i0[m] * (_N - 1) + local[m]   # one node shared by cells: computed once
+            _, first, inv = np.unique(_node_keys(world), return_index=True,
+                                      return_inverse=True)
+            new = np.asarray(compute(i0[m[first]], local[m[first]]), np.float32)
+            nodes[flat[m]] = new[inv.reshape(-1)]
+            v = nodes[flat]
+        return v.astype(np.float64)
+
+    def _from_neighbours(self, flat, local, i0, v) -> None:
+        """Fill v (and the slots) where a missing node on a cell's face is known in the
+        slot of the cell across that face (the same world point: the same value)."""
+        nodes = self.nodes.reshape(-1)
+        for ax in range(3):
+            sel = np.nonzero(np.isnan(v) & ((local[:, ax] == 0) | (local[:, ax] == _N - 1)))[0]
+            if not len(sel):
+                continue
+            step = np.where(local[sel, ax] == 0, -1, 1)
+            cell, loc = i0[sel].copy(), local[sel].copy()
+            cell[:, ax] += step
+            loc[:, ax] -= step * (_N - 1)
+            keys = _cell_keys(cell)
+            j = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+            found = np.nonzero(self.keys[j] == keys)[0]
+            if len(found):
+                got = nodes[self.slot_of[j[found]] * _N ** 3 + loc[found] @ _STRIDE]
+                v[sel[found]] = got
+                nodes[flat[sel[found]]] = got
+
+    def _child_value(self, slot, lf, base, s) -> np.ndarray:
+        """The trilinear value in each drop's child of the sub-cells at ``base`` of size s
+        (m, 1)."""
+        f = (lf - base) / s * 2.0
+        o = np.minimum(f.astype(np.int64), 1)
+        half = s // 2
+        kid = base + o * half
+        local = (kid[:, None, :] + _C8[None, :, :] * half[:, :, None]).reshape(-1, 3)
+        flat = np.repeat(slot, 8) * _N ** 3 + local @ _STRIDE
+        corners = self.nodes.reshape(-1)[flat].astype(np.float64).reshape(len(lf), 8)
+        return _blend(f, o, corners)
+
+    def _descend(self, slot, lf, i0, compute) -> np.ndarray:
+        n = len(lf)
+        out = np.empty(n)
+        active = np.arange(n)
+        for level in range(_D):
+            if not len(active):
+                break
+            s = 1 << (_D - level)                 # the sub-cell's size, finest units
+            last = level == _D - 1
+            sl = slot[active]
+            q = np.minimum(np.floor(lf[active] / s).astype(np.int64), (1 << level) - 1)
+            base = q * s
+            local = (base[:, None, :] + _P27[None, :, :] * (s // 2)).reshape(-1, 3)
+            V = self._values(np.repeat(sl, 27), local, np.repeat(i0[active], 27, axis=0),
+                             compute).reshape(len(active), 27)
+            agree = V[:, _CORNERS].min(axis=1) == V[:, _CORNERS].max(axis=1)
+            smooth = np.abs(V - V[:, _CORNERS] @ _W27.T).max(axis=1) <= SMOOTH_TOL
+            verdict = np.where(agree, V[:, 0], np.where(smooth | last, CHILD, SPLIT))
+            self._record(sl, _sub(level, q), verdict)
+            out[active[agree]] = V[agree, 0]
+            f = (lf[active] - base) / s * 2.0
+            o = np.minimum(f.astype(np.int64), 1)
+            corners = np.take_along_axis(V, _CHILD[o @ np.array([4, 2, 1])], axis=1)
+            lo, hi = corners.min(axis=1), corners.max(axis=1)
+            done = ~agree & (smooth | last)
+            out[active[done]] = _blend(f[done], o[done], corners[done])
+            split = ~agree & ~done
+            kid_agree = split & (lo == hi)        # the child's verdict: its corners' value
+            if kid_agree.any():
+                self._record(sl[kid_agree], _sub(level + 1, 2 * q[kid_agree] + o[kid_agree]),
+                             lo[kid_agree])
+                out[active[kid_agree]] = lo[kid_agree]
+            active = active[split & ~kid_agree]
+        return out
+
+    def _record(self, slot, sub, verdict) -> None:
+        cur = self.verdicts[slot, sub]
+        new = np.isnan(cur)
+        self.verdicts[slot[new], sub[new]] = verdict[new]
+
+
+def _sub(level: int, q: np.ndarray) -> np.ndarray:
+    """Index in a slot's verdicts of the level's sub-cells at integer positions q (m, 3)."""
+    n = 1 << level
+    return _OFFSET[level] + (q[:, 0] * n + q[:, 1]) * n + q[:, 2]
+
+
+def _blend(f, o, corners) -> np.ndarray:
+    """Trilinear value in the child octant o at the cell's half-coordinates f, or the
+    corners' value where they agree (exactly)."""
+    lo, hi = corners.min(axis=1), corners.max(axis=1)
+    tri = trilinear(np.clip(f - o, 0.0, 1.0), corners.T)
+    return np.where(lo == hi, lo, tri)
+
+
+def trilinear(f: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Trilinear interpolation at fractions f (n, 3) in [0, 1] of corner values (8, n)."""
+    fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+    out = np.zeros(len(f))
+    for j, (a, b, c) in enumerate(_C8):
+        out += ((fx if a else 1 - fx) * (fy if b else 1 - fy) * (fz if c else 1 - fz)
+                * corners[j])
+    return out
