@@ -375,20 +375,24 @@ def run_spacing(n_points: int = 1500) -> None:
     want = [light_shadow.exact(lt_, Q, blocked) for lt_, Q in zip(lights, picks)]
     print(f"\n## Visibility lattice spacing ({len(lights)} lights x {len(picks[0])} drops of the "
           "night street's frame 3, |lattice - exact rays| of the visible fraction)\n")
-    print("| spacing | nodes | share of pairs in cut cells | RMS | p99 | max | pairs > 0.02 | "
-          "seconds |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
-    for fac in (0.5, 1.0):
+    print("| spacing | cut cells | nodes | finer nodes | share of pairs in cut cells | RMS | p99 "
+          "| max | pairs > 0.02 | seconds |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for fac, refine in ((0.5, True), (1.0, True), (1.0, False)):
         t0 = time.perf_counter()
-        errs, nodes, cut = [], 0, 0
+        errs, nodes, fine, cut = [], 0, 0, 0
         for lt_, Q, W in zip(lights, picks, want):
             sh = light_shadow.LightShadow(lt_, fac * p.lattice_spacing, blocked)
+            if not refine:
+                sh._refinable = lambda i0: False
             errs.append(np.abs(sh(Q) - W))
             nodes, cut = nodes + sh.counts["nodes"], cut + sh.counts["interpolated"]
+            fine += sh.counts["fine"]
         e = np.concatenate(errs)
-        print(f"| {fac:g} x map ({fac * p.lattice_spacing:g} m) | {nodes:,} | "
-              f"{cut / len(e):.1%} | {np.sqrt(np.mean(e ** 2)):.3f} | {np.quantile(e, 0.99):.3f} "
-              f"| {e.max():.3f} | {np.mean(e > 0.02):.1%} | {time.perf_counter() - t0:.1f} |")
+        print(f"| {fac:g} x map ({fac * p.lattice_spacing:g} m) | "
+              f"{'refined' if refine else 'blended (before)'} | {nodes:,} | {fine:,} | "
+              f"{cut / len(e):.1%} | {np.sqrt(np.mean(e ** 2)):.4f} | {np.quantile(e, 0.99):.3f} "
+              f"| {e.max():.3f} | {np.mean(e > 0.02):.2%} | {time.perf_counter() - t0:.1f} |")
 
 
 def frame_digest() -> str:
