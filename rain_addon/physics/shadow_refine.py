@@ -25,8 +25,10 @@ import numpy as np
 #: Halvings of a cut lattice cell: its finest cells are spacing / 2**REFINE_LEVELS wide.
 REFINE_LEVELS = 4
 #: A cut cell is interpolated when its 19 test points lie this close to its corners'
-#: interpolant (visible fraction: a fraction of the light's unoccluded illuminance).
-SMOOTH_TOL = 0.01
+#: interpolant (visible fraction: a fraction of the light's unoccluded illuminance). About
+#: the shadow rays' own error in a penumbra (128 points on the light): a tighter test refines
+#: on that noise (bench_lights --spacing compares).
+SMOOTH_TOL = 0.02
 #: Verdicts on sub-cells met by drops: SPLIT (descend to the drop's child), CHILD (answer
 #: the child's trilinear value), or the value all eight corners agree on (0 or 1).
 SPLIT, CHILD = 2.0, 3.0
