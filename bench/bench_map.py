@@ -2,7 +2,7 @@
 direction counts, and the default bake of the ~20k-triangle demo street.
 
     .venv/bin/python -m bench.bench_map
-    .venv/bin/python -m bench.bench_map --targets [--repeats 3]
+    .venv/bin/python -m bench.bench_map --targets [--repeats 3] [--only 1920]
 
 --targets (issue 14, target 2): the default bake (Scene.rain's defaults, Map Type Adaptive)
 against the uniform lattice of the same spacing, baked interleaved --repeats times in one
@@ -59,8 +59,9 @@ def _bake_pair(scene, bounds, repeats: int) -> dict:
     return {m: (float(np.median([t for t, _ in v])), v[-1][1]) for m, v in out.items()}
 
 
-def targets(repeats: int) -> None:
-    """The --targets table (see the module docstring)."""
+def targets(repeats: int, only: str = "") -> None:
+    """The --targets table (see the module docstring); ``only``: the cases whose name holds
+    it (e.g. "1920", "city")."""
     from tests.blender.city import build_city
     rain_addon.register()
     cases = [("demo street", r, None) for r in ((640, 360), (1280, 720), (1920, 1080))]
@@ -70,6 +71,8 @@ def targets(repeats: int) -> None:
           "points cast at query | time ratio | ray ratio |")
     print("|---|---|---|---:|---:|")
     for name, res, bounds in cases:
+        if only not in f"{name} {res[0]}x{res[1]}" if res else only not in name:
+            continue
         bpy.ops.wm.read_factory_settings(use_empty=True)
         scene = bpy.context.scene
         if res is None:
@@ -108,9 +111,10 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--targets", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--only", default="", help="with --targets: the cases whose name holds it")
     args = ap.parse_args()
     if args.targets:
-        return targets(args.repeats)
+        return targets(args.repeats, args.only)
     rain_addon.register()
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
