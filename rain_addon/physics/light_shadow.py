@@ -110,7 +110,7 @@ class LightShadow:
             out[cut] = exact(self.light, P[cut], self.blocked)
             self.counts["exact"] += len(cut)
         elif len(cut) and self._refinable(i0[cut]):
-            if len(self.fine) > MAX_NODES:       # a long camera move: start again
+            if len(self.fine) > shadow_refine.MAX_SLOTS:   # a long camera move: start again
                 self.fine = shadow_refine.Refinement()
             out[cut] = self.fine.answer(g[cut], i0[cut], corners[:, cut], self._fine_nodes)
             self.counts["interpolated"] += len(cut)

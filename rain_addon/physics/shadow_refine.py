@@ -31,7 +31,10 @@ REFINE_LEVELS = 4
 SMOOTH_TOL = 0.02
 #: Verdicts on sub-cells met by drops: SPLIT (descend to the drop's child), CHILD (answer
 #: the child's trilinear value), or the value all eight corners agree on (0 or 1).
-SPLIT, CHILD = 2.0, 3.0
+SPLIT, CHILD, UNKNOWN = 2, 3, -1
+#: A light's slots are dropped (and made again as drops need them) past this many: about
+#: 10 KB each (float16 node values: 1/2048 of the light, far below the lattice's error).
+MAX_SLOTS = 4096
 
 _D = REFINE_LEVELS
 _N = (1 << _D) + 1                               # nodes per axis in a slot
@@ -75,8 +78,8 @@ class Refinement:
     def __init__(self):
         self.keys = np.zeros(0, np.int64)         # sorted cell keys
         self.slot_of = np.zeros(0, np.int64)      # the slot of each key
-        self.nodes = np.zeros((0, _N ** 3), np.float32)
-        self.verdicts = np.zeros((0, int(_OFFSET[-1])), np.float32)
+        self.nodes = np.zeros((0, _N ** 3), np.float16)   # NaN: not known yet
+        self.verdicts = np.zeros((0, int(_OFFSET[-1])), np.int8)   # UNKNOWN: not judged yet
         self.used = 0
 
     def __len__(self) -> int:
@@ -131,10 +134,10 @@ class Refinement:
 
     def _grow(self, n: int) -> None:
         if n > len(self.nodes):
-            m = max(n, 2 * len(self.nodes), 64)
-            for name in ("nodes", "verdicts"):
+            m = max(n, len(self.nodes) * 3 // 2, 64)
+            for name, fill in (("nodes", np.nan), ("verdicts", UNKNOWN)):
                 old = getattr(self, name)
-                new = np.full((m, old.shape[1]), np.nan, np.float32)
+                new = np.full((m, old.shape[1]), fill, old.dtype)
                 new[:len(old)] = old
                 setattr(self, name, new)
 
@@ -226,7 +229,7 @@ class Refinement:
 
     def _record(self, slot, sub, verdict) -> None:
         cur = self.verdicts[slot, sub]
-        new = np.isnan(cur)
+        new = cur == UNKNOWN
         self.verdicts[slot[new], sub[new]] = verdict[new]
 
 

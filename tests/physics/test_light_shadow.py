@@ -145,13 +145,15 @@ def test_a_smooth_penumbra_is_interpolated_without_refining():
 
 def _descent_reference(light, blocked, h, P):
     """shadow_refine's descent written out per drop, recursively, from exact() at world
-    points (node values rounded to float32 as the store keeps them)."""
+    points (node values rounded as the lattice (float32) and the cells' slots (float16) keep
+    them)."""
     D, tol = shadow_refine.REFINE_LEVELS, shadow_refine.SMOOTH_TOL
     pts27 = np.array([(a, b, c) for a in range(3) for b in range(3) for c in range(3)]) / 2.0
     c8 = np.array([(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)], float)
 
-    def val(Q):
-        return light_shadow.exact(light, Q, blocked).astype(np.float32).astype(float)
+    def val(Q, dtype=np.float16):
+        return light_shadow.exact(light, Q, blocked).astype(np.float32).astype(dtype).astype(
+            float)
 
     def tri(t, corners):
         w = np.prod(np.where(c8 == 1, t, 1 - t), axis=1)
@@ -160,10 +162,11 @@ def _descent_reference(light, blocked, h, P):
     out = []
     for p in P:
         lo_corner, size = np.floor(p / h) * h, h
-        corners = val(lo_corner + c8 * size)
+        corners = val(lo_corner + c8 * size, np.float32)
         if corners.min() == corners.max():
             out.append(corners[0])
             continue
+        corners = corners.astype(np.float16).astype(float)
         for level in range(D):
             V = val(lo_corner + pts27 * size)
             pred = np.array([tri(q, corners) for q in pts27])
@@ -190,6 +193,22 @@ def test_refined_cells_answer_as_the_descent_written_out():
     assert sh.counts["interpolated"] > 100
     # Answered again from the verdicts the first call left: the same bits.
     np.testing.assert_array_equal(sh(P), got)
+
+
+def test_dropping_the_slots_changes_no_answer(monkeypatch):
+    # A long camera move fills the slots past MAX_SLOTS: they are dropped and made again, and
+    # since a node's value depends only on its place, every answer stays the same bits.
+    L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0, radius=0.3)
+    rng = np.random.default_rng(9)
+    frames = [np.c_[rng.uniform(-0.3, 0.3, 200) + 0.7 * k, rng.uniform(-1, 1, 200),
+                    rng.uniform(0.2, 0.95, 200)] for k in range(4)]
+    full = light_shadow.LightShadow(L, 0.5, plane_blocker(0.7))
+    want = [full(P) for P in frames]
+    monkeypatch.setattr(shadow_refine, "MAX_SLOTS", 3)
+    small = light_shadow.LightShadow(L, 0.5, plane_blocker(0.7))
+    for P, w in zip(frames + frames[:1], want + want[:1]):
+        np.testing.assert_array_equal(small(P), w)
+    assert len(full.fine) > 3 * shadow_refine.MAX_SLOTS and len(small.fine) < len(full.fine)
 
 
 def test_refinement_resolves_a_penumbra_narrower_than_a_cell():
