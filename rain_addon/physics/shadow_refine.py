@@ -46,6 +46,7 @@ _CHILD = np.array([[(o + c) @ np.array([9, 3, 1]) for c in _C8] for o in _C8])
 _W27 = np.prod(np.where(_C8[None, :, :] == 1, _P27[:, None, :] / 2.0,
                         1.0 - _P27[:, None, :] / 2.0), axis=2)
 _STRIDE = np.array([_N * _N, _N, 1])
+_CORNER_FLAT = _C8 @ _STRIDE                      # the corners' offsets, in unit steps
 #: Where each level's sub-cells start in a slot's verdicts: 1 + 8 + 64 + ...
 _OFFSET = np.cumsum([0] + [8 ** k for k in range(_D)])
 #: Each level's sub-cell size (finest units) and sub-cells per axis.
@@ -93,11 +94,13 @@ class Refinement:
         slot = self._slots(i0, corners)
         lf = (g - i0) * float(1 << _D)            # in finest units within the cell: [0, 2^D)
         out = np.full(len(g), np.nan)
-        # Every level's sub-cell at once; the first verdict that is not SPLIT answers.
-        q = np.minimum(np.floor(lf[:, None, :] / _SIZE[None, :, None]).astype(np.int64),
-                       (_COUNT - 1)[None, :, None])
+        # Every level's sub-cell at once (floor(lf / size) by shifts: lf >= 0, sizes powers
+        # of 2); the first verdict that is not SPLIT answers.
+        li = np.minimum(lf.astype(np.int64), (1 << _D) - 1)
+        q = li[:, None, :] >> (_D - np.arange(_D))[None, :, None]      # (n, D, 3)
         sub = _OFFSET[None, :_D] + (q[..., 0] * _COUNT + q[..., 1]) * _COUNT + q[..., 2]
-        v = self.verdicts[slot[:, None], sub]                           # (n, D)
+        width = self.verdicts.shape[1]
+        v = self.verdicts.reshape(-1)[slot[:, None] * width + sub]     # (n, D)
         level = np.argmax(v != SPLIT, axis=1)
         rows = np.arange(len(g))
         vt = v[rows, level]
@@ -187,10 +190,9 @@ class Refinement:
         o = np.minimum(f.astype(np.int64), 1)
         half = s // 2
         kid = base + o * half
-        local = (kid[:, None, :] + _C8[None, :, :] * half[:, :, None]).reshape(-1, 3)
-        flat = np.repeat(slot, 8) * _N ** 3 + local @ _STRIDE
-        corners = self.nodes.reshape(-1)[flat].astype(np.float64).reshape(len(lf), 8)
-        return _blend(f, o, corners)
+        flat = ((slot * _N ** 3 + kid @ _STRIDE)[:, None]
+                + _CORNER_FLAT[None, :] * half)                        # (m, 8)
+        return _blend(f, o, self.nodes.reshape(-1)[flat].astype(np.float64))
 
     def _descend(self, slot, lf, i0, compute) -> np.ndarray:
         n = len(lf)
@@ -240,18 +242,11 @@ def _sub(level: int, q: np.ndarray) -> np.ndarray:
 
 
 def _blend(f, o, corners) -> np.ndarray:
-    """Trilinear value in the child octant o at the cell's half-coordinates f, or the
-    corners' value where they agree (exactly)."""
-    lo, hi = corners.min(axis=1), corners.max(axis=1)
-    tri = trilinear(np.clip(f - o, 0.0, 1.0), corners.T)
-    return np.where(lo == hi, lo, tri)
-
-
-def trilinear(f: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """Trilinear interpolation at fractions f (n, 3) in [0, 1] of corner values (8, n)."""
-    fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-    out = np.zeros(len(f))
-    for j, (a, b, c) in enumerate(_C8):
-        out += ((fx if a else 1 - fx) * (fy if b else 1 - fy) * (fz if c else 1 - fz)
-                * corners[j])
-    return out
+    """Trilinear value (n,) of corners (n, 8) in the child octant o at the cell's
+    half-coordinates f (n, 3): lerps along z, then y, then x."""
+    t = np.clip(f - o, 0.0, 1.0)
+    c = corners.T                                     # (8, n), corner j = 4a + 2b + c
+    tz = t[:, 2]
+    z = c[0::2] + tz * (c[1::2] - c[0::2])            # (4, n): (a, b)
+    y = z[0::2] + t[:, 1] * (z[1::2] - z[0::2])       # (2, n): a
+    return y[0] + t[:, 0] * (y[1] - y[0])
