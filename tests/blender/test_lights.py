@@ -18,6 +18,7 @@ from rain_addon.blender.camera import camera_model
 from rain_addon.blender.geometry import Occluder, scene_triangles
 from rain_addon.physics.drop_phase import phase
 from rain_addon.physics import lights as lights_model
+from rain_addon.physics import shadow_refine
 from rain_addon.physics.errors import RainError
 from rain_addon.physics.lights import LUMA, blackbody_rgb
 from rain_addon.physics.photometry import LUMINOUS_EFFICACY
@@ -235,9 +236,11 @@ def test_a_wall_casts_the_lamps_shadow_on_the_rain(scene, exact_edges):
     lit = d["E_R_lights"][:, 0] > 0
     if exact_edges:           # every drop by its own ray where a shadow's edge is near
         np.testing.assert_array_equal(lit, ~shade)
-    else:                     # the lattice: right wherever a cell's corners agree
+    else:                     # the lattice: right wherever a finest cell's corners agree
         h = light_visibility.SPACING_FACTOR * scene.rain.lattice_spacing
-        far = np.abs(P[:, 0] - 0.3) > 1.5 * h            # the shadow's edge: the wall's plane
+        fine = h / 2 ** shadow_refine.REFINE_LEVELS     # the shadow's edge: the wall's plane
+        far = np.abs(P[:, 0] - 0.3) > 0.05 + 1.01 * fine
+        assert (np.abs(P[:, 0] - 0.3) < 1.5 * h).sum() > 20     # drops in the cut cells
         np.testing.assert_array_equal(lit[far], ~shade[far])
     st = light_visibility.frame_stats(scene)
     assert st["known"] > 0 and st["nodes"] > 0
