@@ -295,8 +295,10 @@ class Occluder:
 _JOB = None
 _POOL_OCC = None
 #: Inside Occluder.pool(), batches of at least this many rays go to the open pool (no fork to
-#: pay); smaller ones are cast in-process.
-POOL_MIN_RAYS = 20_000
+#: pay, a few hundred microseconds of pickling); smaller ones are cast in-process. A bake's
+#: paced steps are small: at 20,000 a quarter of the adaptive bake's rays ran on one core
+#: (bench_map --targets compares).
+POOL_MIN_RAYS = 2_000
 
 
 def _cast_pooled(job):
