@@ -37,6 +37,8 @@ MAX_NODES = 4_000_000
 #: The cells' agreed values (one look-up a drop) are kept while the grid has at most this many
 #: nodes per drop asking (they are redone, over the whole grid, after nodes are added).
 STATE_NODES_PER_DROP = 32
+#: The cells' state of a cut cell whose own corners' blend is the answer (shadow_refine SELF).
+WHOLE = 2.0
 #: The eight corners of a lattice cell, in the order of LightShadow's corner arrays.
 _OFFSETS = tuple((a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1))
 
@@ -82,6 +84,7 @@ class LightShadow:
         #: workers, while rain is set up); None: in this process.
         self.cast_nodes = None
         self._state = None             # the cells' agreed value (see _cell_state)
+        self._whole = np.zeros((0, 3), np.int64)   # cut cells blended as they are (WHOLE)
 
     def __call__(self, P) -> np.ndarray:
         P = np.asarray(P, np.float64).reshape(-1, 3)
@@ -93,8 +96,14 @@ class LightShadow:
         self.counts["known"] += len(P)
         if self.grid.size > STATE_NODES_PER_DROP * len(P):     # the cells' values cost more
             return self._corner_answer(P, g, i0)
-        # Most drops lie in cells whose eight known corners agree: one look-up each.
+        # Most drops lie in cells whose eight known corners agree: one look-up each; cut cells
+        # found smooth as they are (WHOLE) blend their corners.
         out = self._cell_state()[self._flat(i0)].astype(np.float64)
+        w = np.nonzero(out == WHOLE)[0]
+        if len(w):
+            out[w] = _trilinear(g[w] - i0[w], self._corners(i0[w]))
+            self.counts["interpolated"] += len(w)
+            self.counts["known"] -= len(w)
         rest = np.nonzero(np.isnan(out))[0]
         if len(rest):
             out[rest] = self._corner_answer(P[rest], g[rest], i0[rest])
@@ -112,7 +121,12 @@ class LightShadow:
         elif len(cut) and self._refinable(i0[cut]):
             if len(self.fine) > shadow_refine.MAX_SLOTS:   # a long camera move: start again
                 self.fine = shadow_refine.Refinement()
-            out[cut] = self.fine.answer(g[cut], i0[cut], corners[:, cut], self._fine_nodes)
+            vals, whole = self.fine.answer(g[cut], i0[cut], corners[:, cut], self._fine_nodes)
+            if whole.any():                      # smooth as they are: their corners' blend
+                w = cut[whole]
+                vals[whole] = _trilinear(g[w] - i0[w], corners[:, w])
+                self._add_whole(i0[w])
+            out[cut] = vals
             self.counts["interpolated"] += len(cut)
         elif len(cut):
             out[cut] = _trilinear(g[cut] - i0[cut], corners[:, cut])
@@ -132,6 +146,19 @@ class LightShadow:
     def _exact(self, P: np.ndarray) -> np.ndarray:
         return exact(self.light, P, self.blocked)
 
+    def _add_whole(self, i0: np.ndarray) -> None:
+        """Cut cells i0 (m, 3) the refinement found smooth as they are: marked WHOLE in the
+        cells' state (kept across grid changes: a fact about the nodes' values)."""
+        self._whole = np.unique(np.concatenate([self._whole, i0]), axis=0)
+        if self._state is not None:
+            self._mark_whole(self._state, i0)
+
+    def _mark_whole(self, state: np.ndarray, i0: np.ndarray) -> None:
+        r = i0 - self.lo
+        inside = np.all((r >= 0) & (r < np.array(self.grid.shape) - 1), axis=1)
+        if inside.any():
+            state[self._flat(i0[inside])] = WHOLE
+
     def changed(self) -> None:
         """Nodes were written into the grid (the cells' agreed values are out of date)."""
         self._state = None
@@ -143,7 +170,8 @@ class LightShadow:
 
     def _cell_state(self) -> np.ndarray:
         """Per cell, flat by its lowest corner's node: 1 where its eight corners are all 1, 0
-        where all 0, NaN where they differ or one is not known (float32, grid-sized)."""
+        where all 0, WHOLE where the refinement found a cut cell smooth as it is, NaN where they
+        differ otherwise or one is not known (float32, grid-sized)."""
         if self._state is None:
             G = self.grid
             lo, hi = G.copy(), G.copy()
@@ -155,6 +183,8 @@ class LightShadow:
                 np.maximum(hi, v, out=hi)
             self._state = np.where(lo == 1.0, 1.0, np.where(hi == 0.0, 0.0, np.nan)).astype(
                 np.float32).reshape(-1)
+            if len(self._whole):
+                self._mark_whole(self._state, self._whole)
         return self._state
 
     def bake(self, lo, hi, blocked=None) -> int:

@@ -4,7 +4,8 @@ A cell of the visibility lattice (light_shadow.LightShadow) whose eight corners 
 tested like a cell of the adaptive ambient map: its 19 other half-spacing points (the 27 of
 its 2 x 2 x 2 children, less the corners) are computed and compared with the corners'
 trilinear interpolant there. Where every one lies within SMOOTH_TOL of it (a penumbra wider
-than the cell) the drop takes the trilinear value of its child cell. Otherwise (a shadow's
+than the cell) the drop takes that interpolant (the caller's, SELF), a sub-cell's drop the
+trilinear value of its child. Otherwise (a shadow's
 edge narrower than the cell: a lamp post, an eave, a small light's penumbra) the drop's child
 cell is taken in turn: agreed corners answer at once, cut ones are tested again, down to
 REFINE_LEVELS halvings, where the finest cell's trilinear value is the answer. So the error
@@ -30,8 +31,9 @@ REFINE_LEVELS = 4
 #: on that noise (bench_lights --spacing compares).
 SMOOTH_TOL = 0.02
 #: Verdicts on sub-cells met by drops: SPLIT (descend to the drop's child), CHILD (answer
-#: the child's trilinear value), or the value all eight corners agree on (0 or 1).
-SPLIT, CHILD, UNKNOWN = 2, 3, -1
+#: the child's trilinear value), SELF (a lattice cell that is smooth as it is: the caller
+#: blends its corners), or the value all eight corners agree on (0 or 1).
+SPLIT, CHILD, SELF, UNKNOWN = 2, 3, 4, -1
 #: A light's slots are dropped (and made again as drops need them) past this many: about
 #: 10 KB each (float16 node values: 1/2048 of the light, far below the lattice's error).
 MAX_SLOTS = 4096
@@ -90,7 +92,9 @@ class Refinement:
         """The visible fraction (n,) at drops with lattice coordinates g (n, 3) in cut cells
         i0 (n, 3) with corner values corners (8, n) (light_shadow's order);
         ``compute(cells i0 (m, 3), local ijk (m, 3)) -> (m,)`` gives new nodes' values.
-        Verdicts already known answer by the same arithmetic as the descent: the same bits."""
+        Verdicts already known answer by the same arithmetic as the descent: the same bits.
+        Returns (values, whole): ``whole`` (n,) bool marks drops of cells whose own blend is
+        the answer (SELF; their values NaN, for the caller's blend)."""
         slot = self._slots(i0, corners)
         lf = (g - i0) * float(1 << _D)            # in finest units within the cell: [0, 2^D)
         out = np.full(len(g), np.nan)
@@ -111,10 +115,12 @@ class Refinement:
             size = _SIZE[level[kid]]
             out[kid] = self._child_value(slot[kid], lf[kid], q[kid, level[kid]] * size[:, None],
                                          size[:, None])
-        rest = np.nonzero(np.isnan(out))[0]
+        whole = vt == SELF
+        rest = np.nonzero(np.isnan(out) & ~whole)[0]
         if len(rest):
             out[rest] = self._descend(slot[rest], lf[rest], i0[rest], compute)
-        return out
+            whole[rest] = np.isnan(out[rest])
+        return out, whole
 
     def _slots(self, i0, corners) -> np.ndarray:
         """Each drop's slot, making slots (the eight corners filled in) for new cells."""
@@ -211,9 +217,17 @@ class Refinement:
                              compute).reshape(len(active), 27)
             agree = V[:, _CORNERS].min(axis=1) == V[:, _CORNERS].max(axis=1)
             smooth = np.abs(V - V[:, _CORNERS] @ _W27.T).max(axis=1) <= SMOOTH_TOL
-            verdict = np.where(agree, V[:, 0], np.where(smooth | last, CHILD, SPLIT))
+            verdict = np.where(agree, V[:, 0], np.where(
+                smooth, SELF if level == 0 else CHILD, np.where(last, CHILD, SPLIT)))
             self._record(sl, _sub(level, q), verdict)
             out[active[agree]] = V[agree, 0]
+            if level == 0:                        # smooth as it is: the caller blends it
+                whole = smooth & ~agree
+                out[active[whole]] = np.nan
+                keep = ~whole
+                active, V, sl, q, base, agree, smooth = (
+                    active[keep], V[keep], sl[keep], q[keep], base[keep], agree[keep],
+                    smooth[keep])
             f = (lf[active] - base) / s * 2.0
             o = np.minimum(f.astype(np.int64), 1)
             corners = np.take_along_axis(V, _CHILD[o @ np.array([4, 2, 1])], axis=1)

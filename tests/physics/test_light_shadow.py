@@ -166,6 +166,10 @@ def _descent_reference(light, blocked, h, P):
         if corners.min() == corners.max():
             out.append(corners[0])
             continue
+        V = val(lo_corner + pts27 * size)
+        if np.abs(V - [tri(q, corners) for q in pts27]).max() <= tol:   # smooth as it is
+            out.append(tri((p - lo_corner) / size, corners))
+            continue
         corners = corners.astype(np.float16).astype(float)
         for level in range(D):
             V = val(lo_corner + pts27 * size)
@@ -182,12 +186,16 @@ def _descent_reference(light, blocked, h, P):
 
 
 def test_refined_cells_answer_as_the_descent_written_out():
-    # A soft light (r 0.3) over the edge: penumbrae from 0 to 0.2 m wide in 0.5 m cells.
+    # A soft light (r 0.3) over the edge: penumbrae from 0 to 0.2 m wide in 0.5 m cells, and
+    # from 1.5 to 2.1 m wide further down (cells smooth as they are).
     L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0, radius=0.3)
     rng = np.random.default_rng(8)
     P = np.c_[rng.uniform(-0.3, 0.3, 150), rng.uniform(-1, 1, 150), rng.uniform(0.2, 0.95, 150)]
+    P = np.r_[P, np.c_[rng.uniform(-1.0, 1.0, 100), rng.uniform(-1, 1, 100),
+                       rng.uniform(-6.0, -4.0, 100)]]
     sh = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
     got = sh(P)
+    assert len(sh._whole) > 0                  # some cells were smooth as they are
     np.testing.assert_allclose(got, _descent_reference(L, plane_blocker(0.0), 0.5, P),
                                rtol=0, atol=1e-9)
     assert sh.counts["interpolated"] > 100
