@@ -168,12 +168,12 @@ def test_an_open_pool_gives_the_same_casts_and_closes(scene, monkeypatch):
     dirs = overcast_directions(384, 0)
     P = np.random.default_rng(1).uniform((-6, -6, 0), (6, 6, 6), (700, 3))
     n0 = occ.rays_cast
-    want = [occ.visibility(P[:n], dirs, workers=1) for n in (700, 30)]
+    want = [occ.visibility(P[:n], dirs, workers=1) for n in (700, 4)]
     n_want = occ.rays_cast - n0
     n0 = occ.rays_cast
     with occ.pool() as o:
         assert o is occ and occ._pool is not None
-        got = [occ.visibility(P[:n], dirs) for n in (700, 30)]  # pooled, then in-process
+        got = [occ.visibility(P[:n], dirs) for n in (700, 4)]  # pooled, then in-process
         n_got = occ.rays_cast - n0
         with occ.pool():  # nested: the same pool
             got.append(occ.visibility(P, dirs, max_dist=0.5))
@@ -183,4 +183,4 @@ def test_an_open_pool_gives_the_same_casts_and_closes(scene, monkeypatch):
         np.testing.assert_array_equal(gbk, bk)
     np.testing.assert_array_equal(got[2][0], occ.visibility(P, dirs, workers=1,
                                                              max_dist=0.5)[0])
-    assert n_got == n_want > 0 and 30 * 384 < geometry.POOL_MIN_RAYS < 700 * 384
+    assert n_got == n_want > 0 and 4 * 384 < geometry.POOL_MIN_RAYS < 700 * 384
