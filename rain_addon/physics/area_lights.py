@@ -121,16 +121,64 @@ def _area_rows(light, PT: np.ndarray):
         W[:, far] = -rel[:, far] / dd
     idx = np.nonzero(near)[0]
     if len(idx):
-        Q = PT if len(idx) == len(h) else PT[:, idx]
-        if light.spread >= math.pi:
-            J = L * _polygon_rows(outline(light), Q).astype(np.float64)
-            J *= -np.sign(n[0] * J[0] + n[1] * J[1] + n[2] * J[2])   # toward the light
+        every = len(idx) == len(h)
+        if light.spread >= math.pi and _is_rectangle(light):
+            m, w = _rectangle_rows(light, rel if every else rel[:, idx], h if every else h[idx])
+            m *= L
         else:
-            J = L * _spread_quadrature(light, Q.T).T
-        m = np.sqrt(J[0] * J[0] + J[1] * J[1] + J[2] * J[2])
+            Q = PT if every else PT[:, idx]
+            if light.spread >= math.pi:
+                J = L * _polygon_rows(outline(light), Q).astype(np.float64)
+                J *= -np.sign(n[0] * J[0] + n[1] * J[1] + n[2] * J[2])   # toward the light
+            else:
+                J = L * _spread_quadrature(light, Q.T).T
+            m = np.sqrt(J[0] * J[0] + J[1] * J[1] + J[2] * J[2])
+            w = np.where(m > 0, J / np.where(m > 0, m, 1.0), -n[:, None])
+        if every:
+            return m, w
         E[idx] = m
-        W[:, idx] = np.where(m > 0, J / np.where(m > 0, m, 1.0), -n[:, None])
+        W[:, idx] = w
     return E, W
+
+
+def _is_rectangle(light) -> bool:
+    """A square or rectangle light whose sides are at right angles (no shear)."""
+    _, u, v, _, _, _, _, _ = area_frame(light)
+    return light.shape in ("SQUARE", "RECTANGLE") and abs(float(u @ v)) < 1e-12
+
+
+def _rectangle_rows(light, rel: np.ndarray, h: np.ndarray):
+    """Lambert's formula for a rectangle of unit radiance in its own frame, in closed form:
+    (|J| (n,), J / |J| (3, n) toward the light) at points rel (3, n) from its centre, at
+    heights h > 0 (n,) in front of it. Each edge at distance rho from the point, its ends at
+    t1 < t2 along it, subtends atan(t2 / rho) - atan(t1 / rho), and the plane through it and
+    the point has the unit normal (h, 0, x) / rho for an edge along v at offset x = +-a - x_p
+    (u, v, n coordinates; likewise along u); float64 throughout."""
+    _, u, v, n, lu, lv, _, _ = area_frame(light)
+    a, b = 0.5 * lu, 0.5 * lv
+    x = u[0] * rel[0] + u[1] * rel[1] + u[2] * rel[2]
+    y = v[0] * rel[0] + v[1] * rel[1] + v[2] * rel[2]
+    h2 = h * h
+    gx = (a - x, -a - x)          # offsets of the edges along v (x = +a, x = -a)
+    gy = (b - y, -b - y)          # and of those along u (y = +b, y = -b)
+    Jx, Jy, Jz = np.zeros(len(h)), np.zeros(len(h)), np.zeros(len(h))
+    for k, sign in ((0, 1.0), (1, -1.0)):
+        rho = np.sqrt(h2 + gx[k] * gx[k])                 # the edge x = +-a, y from -b to b
+        t = sign * (np.arctan(gy[0] / rho) - np.arctan(gy[1] / rho)) / rho
+        Jx += t * h
+        Jz += t * gx[k]
+        rho = np.sqrt(h2 + gy[k] * gy[k])                 # the edge y = +-b, x from -a to a
+        t = sign * (np.arctan(gx[0] / rho) - np.arctan(gx[1] / rho)) / rho
+        Jy += t * h
+        Jz += t * gy[k]
+    m = 0.5 * np.sqrt(Jx * Jx + Jy * Jy + Jz * Jz)   # > 0: the point is in front
+    # J points away from the light here (Jz > 0); toward it: -J / |J|, in world axes.
+    s = -0.5 / m
+    Jx *= s
+    Jy *= s
+    Jz *= s
+    w = np.array([Jx * u[i] + Jy * v[i] + Jz * n[i] for i in range(3)])
+    return m, w
 
 
 def spread_factor(light, cos_a) -> np.ndarray:

@@ -26,8 +26,11 @@ import dataclasses
 import numpy as np
 
 from .drop_phase import phase
-from .lights import LUMA, Light, illuminance_rows
+from .lights import LUMA, Light, illuminance_rows, misses, points_rows
 from .photometry import LUMINOUS_EFFICACY
+
+#: Points per group whose bounding ball decides whether a light is evaluated there.
+GROUP = 256
 
 
 @dataclasses.dataclass
@@ -46,34 +49,92 @@ class DropLight:
 
 def unoccluded(lights, P: np.ndarray) -> np.ndarray:
     """(N, L) lux of white light: each light's unoccluded share at points P."""
-    return _unoccluded(lights, P, None)[0]
-
-
-def _unoccluded(lights, P: np.ndarray, view):
-    """unoccluded, and with the unit directions ``view`` (3, N) from the points to the camera
-    the cosines (N, L) of the scattering angles (each light's direction of travel against the
-    view; None without)."""
     PT = np.ascontiguousarray(np.asarray(P, np.float64).reshape(-1, 3).T)
-    E = np.empty((len(lights), PT.shape[1]))            # rows per light, (N, L) views out
-    C = None if view is None else np.empty(E.shape)
-    for i, light in enumerate(lights):
-        e, w = illuminance_rows(light, PT)
-        np.multiply(e, LUMINOUS_EFFICACY, out=E[i])
-        if view is not None:
-            C[i] = -(w[0] * view[0] + w[1] * view[1] + w[2] * view[2])
-    return E.T, (None if C is None else C.T)
+    return _shares(lights, PT, None)[0].T
+
+
+def _shares(lights, PT: np.ndarray, view):
+    """(E, C): the unoccluded shares E (L, N) lux of white light at points PT (3, N), and with
+    the unit directions ``view`` (3, N) from the points to the camera the cosines C (L, N) of
+    the scattering angles (each light's direction of travel against the view; None without).
+    Each light is evaluated only over the groups of GROUP points it can reach (lights.misses of
+    their bounding balls; 0 elsewhere, exactly its value); the point and spot lights that reach
+    every group together (lights.points_rows)."""
+    n = PT.shape[1]
+    E = np.zeros((len(lights), n))
+    C = None if view is None else np.zeros(E.shape)
+    if n == 0:
+        return E, C
+    centres, radii = _group_balls(PT)
+    reach = [~misses(lt, centres, radii) for lt in lights]
+    every = [i for i, r in enumerate(reach) if r.all() and lights[i].kind in ("POINT", "SPOT")]
+    jobs = []
+    if every:
+        e, w = points_rows([lights[i] for i in every], PT)
+        jobs += [(i, None, e[k], w[k]) for k, i in enumerate(every)]
+    for i, r in enumerate(reach):
+        if i in every or not r.any():
+            continue
+        idx = None if r.all() else np.flatnonzero(np.repeat(r, GROUP)[:n])
+        jobs.append((i, idx, *illuminance_rows(lights[i], PT if idx is None else PT[:, idx])))
+    for i, idx, e, w in jobs:
+        e = e * LUMINOUS_EFFICACY
+        v = view if idx is None or view is None else view[:, idx]
+        c = None if view is None else -(w[0] * v[0] + w[1] * v[1] + w[2] * v[2])
+        if idx is None:
+            E[i] = e
+            if c is not None:
+                C[i] = c
+        else:
+            E[i, idx] = e
+            if c is not None:
+                C[i, idx] = c
+    return E, C
+
+
+def _group_balls(PT: np.ndarray):
+    """Centres (3, G) and radii (G,) of balls holding each group of GROUP consecutive points
+    (the drops come cell by cell: neighbours in the list are near in space)."""
+    n = PT.shape[1]
+    full = n // GROUP * GROUP
+    parts = [PT[:, :full].reshape(3, -1, GROUP)] if full else []
+    if full < n:
+        parts.append(PT[:, None, full:])
+    lo = np.concatenate([q.min(axis=2) for q in parts], axis=1)
+    hi = np.concatenate([q.max(axis=2) for q in parts], axis=1)
+    return 0.5 * (lo + hi), 0.5 * np.sqrt(((hi - lo) ** 2).sum(axis=0))
 
 
 def skipped(E: np.ndarray, E_sky: np.ndarray, threshold: float) -> np.ndarray:
     """(N, L) True where a light is left out at a drop: its share E (N, L) (luminance, lux) is
     among the smallest whose running sum stays within threshold x (E_sky + sum of E), and
     wherever a share is 0."""
-    if E.shape[1] == 0:
-        return np.zeros(E.shape, bool)
-    total = np.asarray(E_sky, np.float64).reshape(-1) + E @ np.ones(E.shape[1])
+    E = np.asarray(E, np.float64)
+    return _skipped_rows(np.ascontiguousarray(E.T), E_sky, threshold).T
+
+
+def _skipped_rows(Y: np.ndarray, E_sky, threshold: float) -> np.ndarray:
+    """``skipped`` of shares as rows per light, Y (L, N) -> (L, N). Where the shares at or
+    below the limit threshold x total add up to less than it (most drops) they are exactly
+    the skipped ones; the other drops sort their shares."""
+    L, n = Y.shape
+    total = np.array(E_sky, np.float64).reshape(-1) + (Y.sum(axis=0) if L else 0.0)
+    lim = float(threshold) * total
+    skip = Y <= lim
+    small = np.where(skip, Y, 0.0).sum(axis=0) if L else np.zeros(n)
+    # 1e-12: far beyond the rounding of a running sum of L shares, so a drop taken as easy
+    # is one whose sorted running sum stays within the limit too.
+    hard = np.flatnonzero(small > lim * (1.0 - 1e-12))
+    if len(hard):
+        skip[:, hard] = _sorted_rule(np.ascontiguousarray(Y[:, hard].T), lim[hard]).T
+    return skip
+
+
+def _sorted_rule(E: np.ndarray, lim: np.ndarray) -> np.ndarray:
+    """The rule by sorting: (N, L) shares, (N,) limits."""
     order = np.argsort(E, axis=1, kind="stable")
     run = np.cumsum(np.take_along_axis(E, order, axis=1), axis=1)
-    k = (run <= float(threshold) * total[:, None]).sum(axis=1)       # a prefix: run grows
+    k = (run <= lim[:, None]).sum(axis=1)                            # a prefix: run grows
     # The k-th smallest share and its light (ties in the stable order, by light index).
     rows = np.arange(len(E))
     last = order[rows, np.maximum(k - 1, 0)]
@@ -92,24 +153,34 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     n = len(P)
     if n == 0 or not lights:
         return DropLight.none(n)
-    view = np.asarray(camera_position, np.float64)[:, None] - P.T
+    PT = np.ascontiguousarray(P.T)
+    view = np.asarray(camera_position, np.float64)[:, None] - PT
     view /= np.maximum(np.sqrt(view[0] ** 2 + view[1] ** 2 + view[2] ** 2), 1e-12)
-    E, cos_theta = _unoccluded(lights, P, view)
-    colours = np.array([lt.color for lt in lights], np.float64)        # (L, 3)
-    skip = skipped(E * (colours @ LUMA), E_sky, threshold)
-    E[skip] = 0.0
+    E, cos_theta = _shares(lights, PT, view)
+    luma = np.array([[float(LUMA[0] * r + LUMA[1] * g + LUMA[2] * b)] for r, g, b in
+                     (lt.color for lt in lights)])
+    skip = _skipped_rows(E * luma, E_sky, threshold)
+    # V E and V E p(Theta) at the kept pairs (0 elsewhere), then their sums over the lights
+    # per channel, E c and E p(Theta) c (einsum: no threaded BLAS for an (L, 3) product).
+    EV, EP = np.zeros(E.shape), np.zeros(E.shape)
     pairs = 0
     for i in range(len(lights)):
-        keep = np.nonzero(~skip[:, i])[0]
+        keep = np.flatnonzero(~skip[i])
+        if not len(keep):
+            continue
         pairs += len(keep)
-        if len(keep) and visibility is not None:
-            E[keep, i] *= np.asarray(visibility(i, P[keep]), np.float64)
-    # The sums over lights per channel: E c and E p(Theta) c, as (N, L) @ (L, 3).
-    lit = E > 0.0
-    ph = np.zeros_like(E)
-    ph[lit] = phase(cos_theta[lit])
-    out = DropLight(E=E @ colours, I=(E * ph) @ colours, pairs=pairs, skipped=int(skip.sum()))
-    return out
+        every = len(keep) == n
+        e = E[i] if every else E[i, keep]
+        if visibility is not None:
+            e = e * np.asarray(visibility(i, P if every else P[keep]), np.float64)
+        ep = e * phase(cos_theta[i] if every else cos_theta[i, keep])
+        if every:
+            EV[i], EP[i] = e, ep
+        else:
+            EV[i, keep], EP[i, keep] = e, ep
+    c = np.array([lt.color for lt in lights], np.float64)                   # (L, 3)
+    return DropLight(E=np.einsum("ln,lc->nc", EV, c), I=np.einsum("ln,lc->nc", EP, c),
+                     pairs=pairs, skipped=len(lights) * n - pairs)
 
 
 def strength_and_colour(emission) -> tuple[np.ndarray, np.ndarray]:

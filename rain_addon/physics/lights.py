@@ -174,6 +174,31 @@ def illuminance_rows(light: Light, PT: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return E, np.ascontiguousarray(w.T)
 
 
+def misses(light: Light, centres, radii) -> np.ndarray:
+    """(K,) True where the light lights no point within radii (K,) m of centres (3, K): its
+    illuminance there is exactly 0, as it does not emit, the ball lies behind an area light's
+    emitting side or outside a spot's cone (a rotation times a uniform scale; 1e-9 margins)."""
+    q = np.asarray(centres, np.float64).reshape(3, -1) - light.centre[:, None]
+    R = np.asarray(radii, np.float64).reshape(-1)
+    out = np.zeros(len(R), bool)
+    if not light.emits:
+        return ~out
+    dist = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+    slack = 1e-9 * (1.0 + dist + R)
+    if light.kind == "AREA":
+        n = area_frame(light)[3]
+        return n[0] * q[0] + n[1] * q[1] + n[2] * q[2] + R < -slack
+    axis = _uniform_axis(tuple(light.axes)) if light.kind == "SPOT" else None
+    if axis is None:
+        return out
+    apart = dist > R + slack                      # the apex outside the ball
+    beta = np.arccos(np.clip((axis[0] * q[0] + axis[1] * q[1] + axis[2] * q[2])
+                             / np.where(apart, dist, 1.0), -1.0, 1.0))
+    spread = np.arcsin(np.clip(R / np.where(apart, dist, 1.0), 0.0, 1.0))
+    half = min(0.5 * float(light.spot_size), math.pi / 2)
+    return apart & (beta - spread > half + 1e-9)
+
+
 def _default_dirs(light: Light, n: int) -> np.ndarray:
     out = np.zeros((n, 3))
     out[:, 2] = 1.0
@@ -193,21 +218,32 @@ def _point(light: Light, P: np.ndarray):
 
 
 def _point_rows(light: Light, PT: np.ndarray):
-    v = light.centre[:, None] - PT                 # (3, N): toward the light
-    d2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    E, v = points_rows([light], PT)
+    return E[0], v[0]
+
+
+def points_rows(lights, PT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(E (K, N) W/m^2, W (K, 3, N) unit directions toward the lights) of K point or spot
+    lights at points as rows of components PT (3, N), in one evaluation over all of them."""
+    c = np.array([lt.position for lt in lights], np.float64).reshape(-1, 3, 1)
+    v = c - PT[None]                                # (K, 3, N): toward the lights
+    d2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2]
     d = np.sqrt(d2)
-    r = float(light.radius)
-    if r > 0.0 and light.soft_falloff:
-        E = _intensity(light) / (d2 + r * r)
-    else:
-        E = _intensity(light) / np.maximum(d2, max(r, MIN_DISTANCE) ** 2)
+    # Soft falloff with a radius: I / (d^2 + r^2); else I / max(d, r, MIN_DISTANCE)^2.
+    soft = [lt.radius > 0.0 and lt.soft_falloff for lt in lights]
+    add = np.array([[lt.radius ** 2 if s else 0.0] for lt, s in zip(lights, soft)])
+    low = np.array([[0.0 if s else max(float(lt.radius), MIN_DISTANCE) ** 2]
+                    for lt, s in zip(lights, soft)])
+    inten = np.array([[_intensity(lt)] for lt in lights])
+    E = inten / np.maximum(d2 + add, low)
     near = d < 1e-12
-    v /= np.where(near, 1.0, d)
-    if near.any():   # at the light's centre: the direction the light points, reversed
-        v[:, near] = (_default_dirs(light, 1)[0] if light.kind == "POINT"
-                      else -_axis(light))[:, None]
-    if light.kind == "SPOT":
-        E *= _spot_rows(light, -v)
+    v /= np.where(near, 1.0, d)[:, None]
+    for k, light in enumerate(lights):
+        if near[k].any():   # at the light's centre: the direction the light points, reversed
+            v[k][:, near[k]] = (_default_dirs(light, 1)[0] if light.kind == "POINT"
+                                else -_axis(light))[:, None]
+        if light.kind == "SPOT":
+            E[k] *= _spot_rows(light, -v[k])
     return E, v
 
 
