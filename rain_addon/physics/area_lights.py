@@ -111,6 +111,9 @@ def _area_rows(light, PT: np.ndarray):
     # The far field where the near field does not hold (a point of intensity L A cos(a) f(a);
     # a zero-size light keeps its power P / pi), then the near field.
     LA = L * A if A > 0 else float(light.power) / math.pi
+    idx = np.nonzero(near)[0]
+    if len(idx) == len(h):
+        return _near_rows(light, PT, rel, h, L)
     E = np.zeros(len(h))
     W = np.repeat(-n[:, None], len(h), axis=1)
     far = np.nonzero(front & ~near)[0]
@@ -119,26 +122,25 @@ def _area_rows(light, PT: np.ndarray):
         cos_e = h[far] / dd
         E[far] = LA * cos_e * spread_factor(light, cos_e) / (dd * dd)
         W[:, far] = -rel[:, far] / dd
-    idx = np.nonzero(near)[0]
     if len(idx):
-        every = len(idx) == len(h)
-        if light.spread >= math.pi and _is_rectangle(light):
-            m, w = _rectangle_rows(light, rel if every else rel[:, idx], h if every else h[idx])
-            m *= L
-        else:
-            Q = PT if every else PT[:, idx]
-            if light.spread >= math.pi:
-                J = L * _polygon_rows(outline(light), Q).astype(np.float64)
-                J *= -np.sign(n[0] * J[0] + n[1] * J[1] + n[2] * J[2])   # toward the light
-            else:
-                J = L * _spread_quadrature(light, Q.T).T
-            m = np.sqrt(J[0] * J[0] + J[1] * J[1] + J[2] * J[2])
-            w = np.where(m > 0, J / np.where(m > 0, m, 1.0), -n[:, None])
-        if every:
-            return m, w
-        E[idx] = m
-        W[:, idx] = w
+        E[idx], W[:, idx] = _near_rows(light, PT[:, idx], rel[:, idx], h[idx], L)
     return E, W
+
+
+def _near_rows(light, PT: np.ndarray, rel: np.ndarray, h: np.ndarray, L: float):
+    """(E, W) at points in front of the area light of radiance L, near it: PT (3, n), their
+    offsets from its centre rel (3, n) and heights h (n,)."""
+    n = area_frame(light)[3]
+    if light.spread >= math.pi and _is_rectangle(light):
+        m, w = _rectangle_rows(light, rel, h)
+        return L * m, w
+    if light.spread >= math.pi:
+        J = L * _polygon_rows(outline(light), PT).astype(np.float64)
+        J *= -np.sign(n[0] * J[0] + n[1] * J[1] + n[2] * J[2])   # toward the light
+    else:
+        J = L * _spread_quadrature(light, PT.T).T
+    m = np.sqrt(J[0] * J[0] + J[1] * J[1] + J[2] * J[2])
+    return m, np.where(m > 0, J / np.where(m > 0, m, 1.0), -n[:, None])
 
 
 def _is_rectangle(light) -> bool:
@@ -148,37 +150,37 @@ def _is_rectangle(light) -> bool:
 
 
 def _rectangle_rows(light, rel: np.ndarray, h: np.ndarray):
-    """Lambert's formula for a rectangle of unit radiance in its own frame, in closed form:
-    (|J| (n,), J / |J| (3, n) toward the light) at points rel (3, n) from its centre, at
-    heights h > 0 (n,) in front of it. Each edge at distance rho from the point, its ends at
-    t1 < t2 along it, subtends atan(t2 / rho) - atan(t1 / rho), and the plane through it and
-    the point has the unit normal (h, 0, x) / rho for an edge along v at offset x = +-a - x_p
-    (u, v, n coordinates; likewise along u); float64 throughout."""
+    """Lambert's formula for a rectangle of unit radiance in closed form, in its own frame
+    (u, v, n): (|J| (n,), J / |J| (3, n) toward the light) at points rel (3, n) from its
+    centre at heights h > 0 (n,) in front of it. An edge at distance rho from the point whose
+    ends lie at g1 < g0 along it subtends theta = atan2((g0 - g1) rho, rho^2 + g0 g1), and the
+    plane through it and the point has the unit normal (h, 0, g) / rho for the edge along v at
+    u-offset g from the point (likewise along u); float64 throughout."""
     _, u, v, n, lu, lv, _, _ = area_frame(light)
     a, b = 0.5 * lu, 0.5 * lv
     x = u[0] * rel[0] + u[1] * rel[1] + u[2] * rel[2]
     y = v[0] * rel[0] + v[1] * rel[1] + v[2] * rel[2]
     h2 = h * h
-    gx = (a - x, -a - x)          # offsets of the edges along v (x = +a, x = -a)
-    gy = (b - y, -b - y)          # and of those along u (y = +b, y = -b)
-    Jx, Jy, Jz = np.zeros(len(h)), np.zeros(len(h)), np.zeros(len(h))
-    for k, sign in ((0, 1.0), (1, -1.0)):
-        rho = np.sqrt(h2 + gx[k] * gx[k])                 # the edge x = +-a, y from -b to b
-        t = sign * (np.arctan(gy[0] / rho) - np.arctan(gy[1] / rho)) / rho
-        Jx += t * h
-        Jz += t * gx[k]
-        rho = np.sqrt(h2 + gy[k] * gy[k])                 # the edge y = +-b, x from -a to a
-        t = sign * (np.arctan(gx[0] / rho) - np.arctan(gx[1] / rho)) / rho
-        Jy += t * h
-        Jz += t * gy[k]
-    m = 0.5 * np.sqrt(Jx * Jx + Jy * Jy + Jz * Jz)   # > 0: the point is in front
-    # J points away from the light here (Jz > 0); toward it: -J / |J|, in world axes.
-    s = -0.5 / m
+    gx, gy = (a - x, -a - x), (b - y, -b - y)     # offsets of the edges u = +-a, v = +-b
+    Gx, Gy = gx[0] * gx[1], gy[0] * gy[1]
+    t = []
+    for g, G, span in ((gx, Gy, lv), (gy, Gx, lu)):
+        for k in (0, 1):               # the edge at offset g[k], spanning the other axis
+            r2 = h2 + g[k] * g[k]
+            rho = np.sqrt(r2)
+            t.append(np.arctan2(span * rho, r2 + G) / rho)
+    tx0, tx1, ty0, ty1 = t
+    Jx = h * (tx0 - tx1)
+    Jy = h * (ty0 - ty1)
+    Jz = tx0 * gx[0] - tx1 * gx[1] + ty0 * gy[0] - ty1 * gy[1]
+    m = np.sqrt(Jx * Jx + Jy * Jy + Jz * Jz)      # > 0: the point is in front
+    # J is away from the light here (Jz > 0); toward it: -J / |J|, in world axes.
+    s = -1.0 / m
     Jx *= s
     Jy *= s
     Jz *= s
     w = np.array([Jx * u[i] + Jy * v[i] + Jz * n[i] for i in range(3)])
-    return m, w
+    return 0.5 * m, w
 
 
 def spread_factor(light, cos_a) -> np.ndarray:

@@ -26,11 +26,14 @@ import dataclasses
 import numpy as np
 
 from .drop_phase import phase
-from .lights import LUMA, Light, illuminance_rows, misses, points_rows
+from .lights import LUMA, Light, illuminance_rows, misses
 from .photometry import LUMINOUS_EFFICACY
 
 #: Points per group whose bounding ball decides whether a light is evaluated there.
-GROUP = 256
+GROUP = 32
+#: Points per block of the elementwise work (its arrays stay small: numpy's temporaries of
+#: more than 128 KiB cost fresh pages from the system each time).
+BLOCK = 4096
 
 
 @dataclasses.dataclass
@@ -66,42 +69,30 @@ def _shares(lights, PT: np.ndarray, view):
     if n == 0:
         return E, C
     centres, radii = _group_balls(PT)
-    reach = [~misses(lt, centres, radii) for lt in lights]
-    every = [i for i, r in enumerate(reach) if r.all() and lights[i].kind in ("POINT", "SPOT")]
-    jobs = []
-    if every:
-        e, w = points_rows([lights[i] for i in every], PT)
-        jobs += [(i, None, e[k], w[k]) for k, i in enumerate(every)]
-    for i, r in enumerate(reach):
-        if i in every or not r.any():
+    for i, light in enumerate(lights):
+        reach = ~misses(light, centres, radii)
+        if not reach.any():
             continue
-        idx = None if r.all() else np.flatnonzero(np.repeat(r, GROUP)[:n])
-        jobs.append((i, idx, *illuminance_rows(lights[i], PT if idx is None else PT[:, idx])))
-    for i, idx, e, w in jobs:
-        e = e * LUMINOUS_EFFICACY
-        v = view if idx is None or view is None else view[:, idx]
-        c = None if view is None else -(w[0] * v[0] + w[1] * v[1] + w[2] * v[2])
-        if idx is None:
-            E[i] = e
-            if c is not None:
-                C[i] = c
-        else:
-            E[i, idx] = e
-            if c is not None:
-                C[i, idx] = c
+        idx = None
+        if not reach.all():           # the points of the groups it reaches, in order
+            idx = (np.flatnonzero(reach)[:, None] * GROUP + np.arange(GROUP)).ravel()
+            idx = idx[idx < n] if reach[-1] else idx
+        m = n if idx is None else len(idx)
+        for s in range(0, m, BLOCK):
+            cols = slice(s, s + BLOCK) if idx is None else idx[s:s + BLOCK]
+            e, w = illuminance_rows(light, PT[:, cols])
+            E[i, cols] = e * LUMINOUS_EFFICACY
+            if view is not None:
+                v = view[:, cols]
+                C[i, cols] = -(w[0] * v[0] + w[1] * v[1] + w[2] * v[2])
     return E, C
 
 
 def _group_balls(PT: np.ndarray):
     """Centres (3, G) and radii (G,) of balls holding each group of GROUP consecutive points
-    (the drops come cell by cell: neighbours in the list are near in space)."""
-    n = PT.shape[1]
-    full = n // GROUP * GROUP
-    parts = [PT[:, :full].reshape(3, -1, GROUP)] if full else []
-    if full < n:
-        parts.append(PT[:, None, full:])
-    lo = np.concatenate([q.min(axis=2) for q in parts], axis=1)
-    hi = np.concatenate([q.max(axis=2) for q in parts], axis=1)
+    (the drops come cell by cell: neighbours in the list are mostly near in space)."""
+    starts = np.arange(0, PT.shape[1], GROUP)
+    lo, hi = np.minimum.reduceat(PT, starts, axis=1), np.maximum.reduceat(PT, starts, axis=1)
     return 0.5 * (lo + hi), 0.5 * np.sqrt(((hi - lo) ** 2).sum(axis=0))
 
 
@@ -160,9 +151,9 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     luma = np.array([[float(LUMA[0] * r + LUMA[1] * g + LUMA[2] * b)] for r, g, b in
                      (lt.color for lt in lights)])
     skip = _skipped_rows(E * luma, E_sky, threshold)
-    # V E and V E p(Theta) at the kept pairs (0 elsewhere), then their sums over the lights
-    # per channel, E c and E p(Theta) c (einsum: no threaded BLAS for an (L, 3) product).
-    EV, EP = np.zeros(E.shape), np.zeros(E.shape)
+    # V E and V E p(Theta) at the kept pairs, summed over the lights of each colour, then
+    # times the colour (no BLAS: a threaded product for (N, L) @ (L, 3) costs more than it does).
+    sums: dict = {}
     pairs = 0
     for i in range(len(lights)):
         keep = np.flatnonzero(~skip[i])
@@ -170,17 +161,24 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
             continue
         pairs += len(keep)
         every = len(keep) == n
-        e = E[i] if every else E[i, keep]
+        e = E[i] if every else E[i].take(keep)
         if visibility is not None:
-            e = e * np.asarray(visibility(i, P if every else P[keep]), np.float64)
-        ep = e * phase(cos_theta[i] if every else cos_theta[i, keep])
+            e = e * np.asarray(visibility(i, P if every else P.take(keep, axis=0)), np.float64)
+        ep = e * phase(cos_theta[i] if every else cos_theta[i].take(keep))
+        tot_e, tot_ep = sums.setdefault(tuple(lights[i].color), (np.zeros(n), np.zeros(n)))
         if every:
-            EV[i], EP[i] = e, ep
+            tot_e += e
+            tot_ep += ep
         else:
-            EV[i, keep], EP[i, keep] = e, ep
-    c = np.array([lt.color for lt in lights], np.float64)                   # (L, 3)
-    return DropLight(E=np.einsum("ln,lc->nc", EV, c), I=np.einsum("ln,lc->nc", EP, c),
-                     pairs=pairs, skipped=len(lights) * n - pairs)
+            tot_e[keep] += e
+            tot_ep[keep] += ep
+    out = DropLight.none(n)
+    for colour, (e, ep) in sums.items():
+        c = np.asarray(colour, np.float64)[None, :]
+        out.E += e[:, None] * c
+        out.I += ep[:, None] * c
+    out.pairs, out.skipped = pairs, len(lights) * n - pairs
+    return out
 
 
 def strength_and_colour(emission) -> tuple[np.ndarray, np.ndarray]:

@@ -218,32 +218,25 @@ def _point(light: Light, P: np.ndarray):
 
 
 def _point_rows(light: Light, PT: np.ndarray):
-    E, v = points_rows([light], PT)
-    return E[0], v[0]
-
-
-def points_rows(lights, PT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(E (K, N) W/m^2, W (K, 3, N) unit directions toward the lights) of K point or spot
-    lights at points as rows of components PT (3, N), in one evaluation over all of them."""
-    c = np.array([lt.position for lt in lights], np.float64).reshape(-1, 3, 1)
-    v = c - PT[None]                                # (K, 3, N): toward the lights
-    d2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2]
+    v = light.centre[:, None] - PT                 # (3, N): toward the light
+    d2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
     d = np.sqrt(d2)
-    # Soft falloff with a radius: I / (d^2 + r^2); else I / max(d, r, MIN_DISTANCE)^2.
-    soft = [lt.radius > 0.0 and lt.soft_falloff for lt in lights]
-    add = np.array([[lt.radius ** 2 if s else 0.0] for lt, s in zip(lights, soft)])
-    low = np.array([[0.0 if s else max(float(lt.radius), MIN_DISTANCE) ** 2]
-                    for lt, s in zip(lights, soft)])
-    inten = np.array([[_intensity(lt)] for lt in lights])
-    E = inten / np.maximum(d2 + add, low)
+    r = float(light.radius)
+    if r > 0.0 and light.soft_falloff:
+        E = _intensity(light) / (d2 + r * r)
+    else:
+        E = _intensity(light) / np.maximum(d2, max(r, MIN_DISTANCE) ** 2)
     near = d < 1e-12
-    v /= np.where(near, 1.0, d)[:, None]
-    for k, light in enumerate(lights):
-        if near[k].any():   # at the light's centre: the direction the light points, reversed
-            v[k][:, near[k]] = (_default_dirs(light, 1)[0] if light.kind == "POINT"
-                                else -_axis(light))[:, None]
-        if light.kind == "SPOT":
-            E[k] *= _spot_rows(light, -v[k])
+    v /= np.where(near, 1.0, d)
+    if near.any():   # at the light's centre: the direction the light points, reversed
+        v[:, near] = (_default_dirs(light, 1)[0] if light.kind == "POINT"
+                      else -_axis(light))[:, None]
+    if light.kind == "SPOT":
+        axis = _uniform_axis(tuple(light.axes))
+        if axis is None or light.spot_size <= 0.0:
+            E *= _spot_rows(light, -v)
+        else:           # v is a unit vector: the cosine to the axis directly
+            E *= _cone(light, -(axis[0] * v[0] + axis[1] * v[1] + axis[2] * v[2]))
     return E, v
 
 
@@ -295,7 +288,12 @@ def _spot_rows(light: Light, rays: np.ndarray) -> np.ndarray:
         local = _inverse_axes(tuple(light.axes)) @ rays                          # (3, N)
         n = np.sqrt(local[0] * local[0] + local[1] * local[1] + local[2] * local[2])
         cos_phi = -local[2] / np.where(n > 0, n, 1.0)
-    cos_half = math.cos(min(half, math.pi / 2))
+    return _cone(light, cos_phi)
+
+
+def _cone(light: Light, cos_phi: np.ndarray) -> np.ndarray:
+    """The spot's cone and blend at cosines cos_phi of the angle from its axis."""
+    cos_half = math.cos(min(0.5 * float(light.spot_size), math.pi / 2))
     width = (1.0 - cos_half) * float(light.spot_blend)
     if width <= 0.0:
         return (cos_phi > cos_half).astype(np.float64)
