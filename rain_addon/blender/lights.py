@@ -13,6 +13,7 @@ rain: the way to make an emissive mesh such as a lit shop window count, see docs
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 
@@ -100,8 +101,10 @@ def scene_lights(scene, depsgraph=None) -> list[Light]:
     return out
 
 
+@functools.lru_cache(maxsize=1024)
 def light_digest(light: Light) -> str:
-    """A hash of everything about a light that its visibility depends on."""
+    """A hash of everything about a light that its visibility depends on (kept per light: a
+    frame's lights equal the last frame's)."""
     vals = (light.kind, light.position, light.axes, light.radius, light.shape, light.size,
             light.size_y, light.spread, light.angle, light.cast_shadow)
     return hashlib.sha1(repr(tuple(round(v, 9) if isinstance(v, float) else v

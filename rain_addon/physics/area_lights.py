@@ -168,7 +168,8 @@ def _rectangle_rows(light, rel: np.ndarray, h: np.ndarray):
         for k in (0, 1):               # the edge at offset g[k], spanning the other axis
             r2 = h2 + g[k] * g[k]
             rho = np.sqrt(r2)
-            t.append(np.arctan2(span * rho, r2 + G) / rho)
+            r2 += G
+            t.append(np.arctan2(span * rho, r2) / rho)
     tx0, tx1, ty0, ty1 = t
     Jx = h * (tx0 - tx1)
     Jy = h * (ty0 - ty1)
@@ -179,8 +180,13 @@ def _rectangle_rows(light, rel: np.ndarray, h: np.ndarray):
     Jx *= s
     Jy *= s
     Jz *= s
-    w = np.array([Jx * u[i] + Jy * v[i] + Jz * n[i] for i in range(3)])
-    return 0.5 * m, w
+    w = np.empty((3, len(h)))
+    for i in range(3):
+        np.multiply(Jx, u[i], out=w[i])
+        w[i] += Jy * v[i]
+        w[i] += Jz * n[i]
+    m *= 0.5
+    return m, w
 
 
 def spread_factor(light, cos_a) -> np.ndarray:

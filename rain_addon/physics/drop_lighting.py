@@ -81,10 +81,14 @@ def _shares(lights, PT: np.ndarray, view):
         for s in range(0, m, BLOCK):
             cols = slice(s, s + BLOCK) if idx is None else idx[s:s + BLOCK]
             e, w = illuminance_rows(light, PT[:, cols])
-            E[i, cols] = e * LUMINOUS_EFFICACY
+            e *= LUMINOUS_EFFICACY
+            E[i, cols] = e
             if view is not None:
                 v = view[:, cols]
-                C[i, cols] = -(w[0] * v[0] + w[1] * v[1] + w[2] * v[2])
+                w[0] *= v[0]
+                w[0] += w[1] * v[1]
+                w[0] += w[2] * v[2]
+                C[i, cols] = -w[0]
     return E, C
 
 
@@ -112,7 +116,7 @@ def _skipped_rows(Y: np.ndarray, E_sky, threshold: float) -> np.ndarray:
     total = np.array(E_sky, np.float64).reshape(-1) + (Y.sum(axis=0) if L else 0.0)
     lim = float(threshold) * total
     skip = Y <= lim
-    small = np.where(skip, Y, 0.0).sum(axis=0) if L else np.zeros(n)
+    small = Y.sum(axis=0, where=skip) if L else np.zeros(n)
     # 1e-12: far beyond the rounding of a running sum of L shares, so a drop taken as easy
     # is one whose sorted running sum stays within the limit too.
     hard = np.flatnonzero(small > lim * (1.0 - 1e-12))
@@ -160,18 +164,20 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
         if not len(keep):
             continue
         pairs += len(keep)
-        every = len(keep) == n
-        e = E[i] if every else E[i].take(keep)
-        if visibility is not None:
-            e = e * np.asarray(visibility(i, P if every else P.take(keep, axis=0)), np.float64)
-        ep = e * phase(cos_theta[i] if every else cos_theta[i].take(keep))
         tot_e, tot_ep = sums.setdefault(tuple(lights[i].color), (np.zeros(n), np.zeros(n)))
-        if every:
+        if 2 * len(keep) > n:         # most drops: whole rows, 0 at the skipped pairs
+            V = np.zeros(n)
+            V[keep] = 1.0 if visibility is None else visibility(
+                i, P if len(keep) == n else P.take(keep, axis=0))
+            e = E[i] * V
             tot_e += e
-            tot_ep += ep
+            tot_ep += e * phase(cos_theta[i])
         else:
+            e = E[i].take(keep)
+            if visibility is not None:
+                e *= np.asarray(visibility(i, P.take(keep, axis=0)), np.float64)
             tot_e[keep] += e
-            tot_ep[keep] += ep
+            tot_ep[keep] += e * phase(cos_theta[i].take(keep))
     out = DropLight.none(n)
     for colour, (e, ep) in sums.items():
         c = np.asarray(colour, np.float64)[None, :]

@@ -102,11 +102,21 @@ def phase(cos_theta, n: float = WATER_IOR, polarized: bool = True) -> np.ndarray
     camera. Linear in Theta between bin centres."""
     total = _totals(float(n), bool(polarized))
     # Bins are uniform in Theta: index and fraction directly (np.interp's search is slower).
-    x = np.arccos(np.clip(np.asarray(cos_theta, np.float64), -1.0, 1.0)) * (BINS / math.pi) - 0.5
-    x = np.clip(x, 0.0, BINS - 1.0)
-    i = np.minimum(x.astype(np.int64), BINS - 2)
+    c = np.asarray(cos_theta, np.float64)
+    x = np.clip(c.reshape(-1), -1.0, 1.0)
+    np.arccos(x, out=x)
+    x *= BINS / math.pi
+    x -= 0.5
+    np.clip(x, 0.0, BINS - 1.0, out=x)
+    i = x.astype(np.int64)
+    np.minimum(i, BINS - 2, out=i)
     f = x - i
-    return total[i] * (1.0 - f) + total[i + 1] * f
+    out = total.take(i)
+    out *= 1.0 - f
+    i += 1
+    f *= total.take(i)
+    out += f
+    return out.reshape(c.shape)[()]
 
 
 @functools.lru_cache(maxsize=8)

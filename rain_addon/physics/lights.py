@@ -178,11 +178,13 @@ def misses(light: Light, centres, radii) -> np.ndarray:
     """(K,) True where the light lights no point within radii (K,) m of centres (3, K): its
     illuminance there is exactly 0, as it does not emit, the ball lies behind an area light's
     emitting side or outside a spot's cone (a rotation times a uniform scale; 1e-9 margins)."""
-    q = np.asarray(centres, np.float64).reshape(3, -1) - light.centre[:, None]
     R = np.asarray(radii, np.float64).reshape(-1)
     out = np.zeros(len(R), bool)
     if not light.emits:
         return ~out
+    if light.kind in ("POINT", "SUN"):
+        return out
+    q = np.asarray(centres, np.float64).reshape(3, -1) - light.centre[:, None]
     dist = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
     slack = 1e-9 * (1.0 + dist + R)
     if light.kind == "AREA":
