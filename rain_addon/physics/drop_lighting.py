@@ -121,7 +121,19 @@ def _skipped_rows(Y: np.ndarray, E_sky, threshold: float) -> np.ndarray:
     # is one whose sorted running sum stays within the limit too.
     hard = np.flatnonzero(small > lim * (1.0 - 1e-12))
     if len(hard):
-        skip[:, hard] = _sorted_rule(np.ascontiguousarray(Y[:, hard].T), lim[hard]).T
+        # Two shares in (0, limit] (the usual hard case): the smaller goes (the lower index
+        # at a tie), the larger only if their sum fits. More: sort.
+        cand = skip[:, hard] & (Y[:, hard] > 0.0)
+        two = cand.sum(axis=0) == 2
+        cols = hard[two]
+        if len(cols):
+            c2 = cand[:, two]
+            j = np.argmin(np.where(c2, Y[:, cols], np.inf), axis=0)
+            c2[j, np.arange(len(cols))] = False              # the other one, the larger
+            skip[:, cols] &= ~(c2 & (small[cols] > lim[cols]))
+        rest = hard[~two]
+        if len(rest):
+            skip[:, rest] = _sorted_rule(np.ascontiguousarray(Y[:, rest].T), lim[rest]).T
     return skip
 
 
@@ -178,13 +190,22 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
                 e *= np.asarray(visibility(i, P.take(keep, axis=0)), np.float64)
             tot_e[keep] += e
             tot_ep[keep] += e * phase(cos_theta[i].take(keep))
-    out = DropLight.none(n)
-    for colour, (e, ep) in sums.items():
-        c = np.asarray(colour, np.float64)[None, :]
-        out.E += e[:, None] * c
-        out.I += ep[:, None] * c
-    out.pairs, out.skipped = pairs, len(lights) * n - pairs
-    return out
+    if not sums:
+        return dataclasses.replace(DropLight.none(n), skipped=len(lights) * n)
+    groups = [(np.asarray(colour, np.float64), e, ep) for colour, (e, ep) in sums.items()]
+    return DropLight(E=_by_channel([(c, e) for c, e, _ in groups]),
+                     I=_by_channel([(c, ep) for c, _, ep in groups]),
+                     pairs=pairs, skipped=len(lights) * n - pairs)
+
+
+def _by_channel(terms) -> np.ndarray:
+    """sum of colour (3,) times row (N,) over terms, as (N, 3), channel by channel."""
+    out = np.empty((3, len(terms[0][1])))
+    for ch in range(3):
+        np.multiply(terms[0][1], terms[0][0][ch], out=out[ch])
+        for c, row in terms[1:]:
+            out[ch] += row * c[ch]
+    return out.T.copy()
 
 
 def strength_and_colour(emission) -> tuple[np.ndarray, np.ndarray]:
