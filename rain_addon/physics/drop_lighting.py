@@ -34,6 +34,9 @@ GROUP = 32
 #: Points per block of the elementwise work (its arrays stay small: numpy's temporaries of
 #: more than 128 KiB cost fresh pages from the system each time).
 BLOCK = 4096
+#: A light is evaluated over the groups it reaches only where they are fewer than this share
+#: of all (else gathering them costs more than the points it spares).
+SPARSE = 0.25
 
 
 @dataclasses.dataclass
@@ -74,12 +77,13 @@ def _shares(lights, PT: np.ndarray, view):
         if not reach.any():
             continue
         idx = None
-        if not reach.all():           # the points of the groups it reaches, in order
+        if reach.mean() < SPARSE:     # the points of the groups it reaches, in order
             idx = (np.flatnonzero(reach)[:, None] * GROUP + np.arange(GROUP)).ravel()
             idx = idx[idx < n] if reach[-1] else idx
         m = n if idx is None else len(idx)
-        for s in range(0, m, BLOCK):
-            cols = slice(s, s + BLOCK) if idx is None else idx[s:s + BLOCK]
+        step = BLOCK if light.kind == "AREA" else m
+        for s in range(0, m, step):
+            cols = slice(s, s + step) if idx is None else idx[s:s + step]
             e, w = illuminance_rows(light, PT[:, cols])
             e *= LUMINOUS_EFFICACY
             E[i, cols] = e
