@@ -306,8 +306,8 @@ MUTANTS: tuple[Mutant, ...] = (
                "test_cells_agreed_values_answer_as_the_corners_do")),
     Mutant("skip-threshold-x2", "lights skipped up to twice the threshold",
            "rain_addon/physics/drop_lighting.py",
-           "k = (run <= float(threshold) * total[:, None]).sum(axis=1)",
-           "k = (run <= 2.0 * float(threshold) * total[:, None]).sum(axis=1)",
+           "lim = float(threshold) * total",
+           "lim = 2.0 * float(threshold) * total",
            _in("tests/physics/test_light_shadow.py",
                "test_skipping_bounds_the_error_by_the_threshold")),
 )

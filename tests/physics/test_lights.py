@@ -120,8 +120,8 @@ def test_square_on_axis_and_rectangle_corner_closed_forms(d):
     Sq = area("SQUARE", size=2 * a, z=d)
     L = 100.0 / (math.pi * (2 * a) ** 2)
     q = a / math.sqrt(a * a + d * d)
-    # Lambert's formula is exact; it runs in float32 (1e-6 relative).
-    assert E_at(Sq, (0, 0, 0))[0][0] == pytest.approx(4 * L * q * math.atan(q), rel=2e-6)
+    # Lambert's formula is exact; for a rectangle in closed form in float64 (rounding).
+    assert E_at(Sq, (0, 0, 0))[0][0] == pytest.approx(4 * L * q * math.atan(q), rel=1e-13)
     # Above a corner of a 2a x 2b rectangle the plane parallel to it gets
     # (L / 2) [a' atan(b / sqrt(a'^2 ...)) ...]: the unit-square corner view factor.
     A, B = 1.0, 0.4
@@ -131,7 +131,7 @@ def test_square_on_axis_and_rectangle_corner_closed_forms(d):
     normal = E[0] * w[0][2]                      # the component along +z, toward the light
     x, y = A / math.hypot(A, d), B / math.hypot(B, d)
     want = 0.5 * Lr * (x * math.atan(B / math.hypot(A, d)) + y * math.atan(A / math.hypot(B, d)))
-    assert normal == pytest.approx(want, rel=2e-6)
+    assert normal == pytest.approx(want, rel=1e-13)
     assert E[0] >= normal
 
 
