@@ -2,8 +2,9 @@
 the models' summary) for Blender's square, rectangle, disk and ellipse lights with spread.
 
 A one-sided Lambertian emitter of radiance L = P / (pi A) (Normalize off: P / pi) over its
-world shape; Lambert's polygon formula near it, a point beyond FAR_FIELD half-diagonals, Cycles'
-soft-box spread by Gauss-Legendre quadrature, spread 0 a beam. ``light`` is a lights.Light.
+world shape; Lambert's polygon formula near it (in closed form for a rectangle), a point beyond
+FAR_FIELD half-diagonals, Cycles' soft-box spread by Gauss-Legendre quadrature, spread 0 a beam.
+``light`` is a lights.Light.
 """
 
 from __future__ import annotations

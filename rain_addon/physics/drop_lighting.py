@@ -16,7 +16,14 @@ sum stays within ``threshold`` x E_R, E_R being the drop's sky illuminance plus 
 unoccluded share (luminances, Rec.709 Y). So the lights skipped at a drop change its E_R by at
 most that fraction: the same kind of bound as the map's tolerance, a fraction of the light the
 drop is lit by. A light that adds nothing (zero power, outside its cone, behind an area light)
-is always skipped, and no shadow ray is cast for a skipped pair.
+is always skipped, and no shadow ray is cast for a skipped pair. The rule exactly: sort a
+drop's shares by (value, light index); the skipped ones are the longest prefix whose running
+sum is <= threshold x E_R, and every zero share (most drops need no sort: see _skipped_rows).
+
+The work per frame: the shares as rows per light (L, N); a light is evaluated only over the
+groups of GROUP consecutive drops whose bounding balls it can reach (lights.misses: 0 there
+exactly, so the numbers do not depend on the grouping or the drops' order); each drop's sums
+over the lights in a fixed order, without BLAS.
 """
 
 from __future__ import annotations
@@ -63,9 +70,9 @@ def _shares(lights, PT: np.ndarray, view):
     """(E, C): the unoccluded shares E (L, N) lux of white light at points PT (3, N), and with
     the unit directions ``view`` (3, N) from the points to the camera the cosines C (L, N) of
     the scattering angles (each light's direction of travel against the view; None without).
-    Each light is evaluated only over the groups of GROUP points it can reach (lights.misses of
-    their bounding balls; 0 elsewhere, exactly its value); the point and spot lights that reach
-    every group together (lights.points_rows)."""
+    A light is evaluated only over the groups of GROUP points it can reach (lights.misses of
+    their bounding balls; 0 elsewhere, exactly its value) when they are few (SPARSE), an area
+    light in blocks of BLOCK points."""
     n = PT.shape[1]
     E = np.zeros((len(lights), n))
     C = None if view is None else np.zeros(E.shape)
@@ -171,8 +178,9 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     luma = np.array([[float(LUMA[0] * r + LUMA[1] * g + LUMA[2] * b)] for r, g, b in
                      (lt.color for lt in lights)])
     skip = _skipped_rows(E * luma, E_sky, threshold)
-    # V E and V E p(Theta) at the kept pairs, summed over the lights of each colour, then
-    # times the colour (no BLAS: a threaded product for (N, L) @ (L, 3) costs more than it does).
+    # V E and V E p(Theta) at the kept pairs, summed over the lights of each colour (in the
+    # lights' order), then times the colour: explicit sums, the same in any process, and no
+    # BLAS threads woken (they spin on after a product) for an (N, L) @ (L, 3).
     sums: dict = {}
     pairs = 0
     for i in range(len(lights)):

@@ -22,8 +22,8 @@ The models follow Cycles (measured against its renders in bench/bench_lights.py)
   the light's own (scaled) frame, a step when blend = 0; a 0-degree cone lights nothing.
 - area: a one-sided Lambertian emitter of radiance L = P / (pi A) (Normalize off: P / pi) over
   its world-space shape (size times the object's scale); square and rectangle exactly
-  (Lambert's polygon formula), disk and ellipse as an area-preserving POLYGON_EDGES-gon, and
-  beyond FAR_FIELD half-diagonals as a point of intensity L A cos. Spread s < 180 degrees:
+  (Lambert's formula in closed form), disk and ellipse as an area-preserving POLYGON_EDGES-gon,
+  and beyond FAR_FIELD half-diagonals as a point of intensity L A cos. Spread s < 180 degrees:
   Cycles' soft-box grid, L(a) = L max(0, tan(s/2) - tan a) / (tan(s/2) - s/2) at angle a from
   the normal (the same total power), integrated by Gauss-Legendre quadrature near the light;
   spread 0 is a beam of P / A along the normal.
