@@ -181,6 +181,8 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     # V E and V E p(Theta) at the kept pairs, summed over the lights of each colour (in the
     # lights' order), then times the colour: explicit sums, the same in any process, and no
     # BLAS threads woken (they spin on after a product) for an (N, L) @ (L, 3).
+    # The kept drops go to ``visibility`` as (n, 3) column-major (views of (3, n) rows): the
+    # look-ups' per-axis work runs down contiguous columns (half the time of 3-wide rows).
     sums: dict = {}
     pairs = 0
     for i in range(len(lights)):
@@ -192,14 +194,14 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
         if 2 * len(keep) > n:         # most drops: whole rows, 0 at the skipped pairs
             V = np.zeros(n)
             V[keep] = 1.0 if visibility is None else visibility(
-                i, P if len(keep) == n else P.take(keep, axis=0))
+                i, PT.T if len(keep) == n else PT.take(keep, axis=1).T)
             e = E[i] * V
             tot_e += e
             tot_ep += e * phase(cos_theta[i])
         else:
             e = E[i].take(keep)
             if visibility is not None:
-                e *= np.asarray(visibility(i, P.take(keep, axis=0)), np.float64)
+                e *= np.asarray(visibility(i, PT.take(keep, axis=1).T), np.float64)
             tot_e[keep] += e
             tot_ep[keep] += e * phase(cos_theta[i].take(keep))
     if not sums:
