@@ -67,22 +67,25 @@ def unoccluded(lights, P: np.ndarray) -> np.ndarray:
 
 
 def _shares(lights, PT: np.ndarray, view):
-    """(E, C): the unoccluded shares E (L, N) lux of white light at points PT (3, N), and with
-    the unit directions ``view`` (3, N) from the points to the camera the cosines C (L, N) of
-    the scattering angles (each light's direction of travel against the view; None without).
+    """(E, C, live): the unoccluded shares E (L, N) lux of white light at points PT (3, N), and
+    with the unit directions ``view`` (3, N) from the points to the camera the cosines C (L, N)
+    of the scattering angles (each light's direction of travel against the view; None
+    without); live, the lights that reach any point (the others' rows are 0).
     A light is evaluated only over the groups of GROUP points it can reach (lights.misses of
     their bounding balls; 0 elsewhere, exactly its value) when they are few (SPARSE), an area
     light in blocks of BLOCK points."""
     n = PT.shape[1]
     E = np.zeros((len(lights), n))
     C = None if view is None else np.zeros(E.shape)
+    live = []
     if n == 0:
-        return E, C
+        return E, C, live
     centres, radii = _group_balls(PT)
     for i, light in enumerate(lights):
         reach = ~misses(light, centres, radii)
         if not reach.any():
             continue
+        live.append(i)
         idx = None
         if reach.mean() < SPARSE:     # the points of the groups it reaches, in order
             idx = (np.flatnonzero(reach)[:, None] * GROUP + np.arange(GROUP)).ravel()
@@ -92,15 +95,20 @@ def _shares(lights, PT: np.ndarray, view):
         for s in range(0, m, step):
             cols = slice(s, s + step) if idx is None else idx[s:s + step]
             e, w = illuminance_rows(light, PT[:, cols])
-            e *= LUMINOUS_EFFICACY
-            E[i, cols] = e
+            if idx is None:
+                np.multiply(e, LUMINOUS_EFFICACY, out=E[i, cols])
+            else:
+                E[i, cols] = e * LUMINOUS_EFFICACY
             if view is not None:
                 v = view[:, cols]
                 w[0] *= v[0]
                 w[0] += w[1] * v[1]
                 w[0] += w[2] * v[2]
-                C[i, cols] = -w[0]
-    return E, C
+                if idx is None:
+                    np.negative(w[0], out=C[i, cols])
+                else:
+                    C[i, cols] = -w[0]
+    return E, C, live
 
 
 def _group_balls(PT: np.ndarray):
@@ -174,10 +182,13 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     PT = np.ascontiguousarray(P.T)
     view = np.asarray(camera_position, np.float64)[:, None] - PT
     view /= np.maximum(np.sqrt(view[0] ** 2 + view[1] ** 2 + view[2] ** 2), 1e-12)
-    E, cos_theta = _shares(lights, PT, view)
+    E, cos_theta, live = _shares(lights, PT, view)
     luma = np.array([[float(LUMA[0] * r + LUMA[1] * g + LUMA[2] * b)] for r, g, b in
-                     (lt.color for lt in lights)])
-    skip = _skipped_rows(E * luma, E_sky, threshold)
+                     (lights[i].color for i in live)])
+    # The rule over the lights that reach a drop (the others' 0 shares change no sum).
+    skip = np.ones(E.shape, bool)
+    if live:
+        skip[live] = _skipped_rows(E[live] * luma, E_sky, threshold)
     # V E and V E p(Theta) at the kept pairs, summed over the lights of each colour (in the
     # lights' order), then times the colour: explicit sums, the same in any process, and no
     # BLAS threads woken (they spin on after a product) for an (N, L) @ (L, 3).
@@ -191,10 +202,14 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
             continue
         pairs += len(keep)
         tot_e, tot_ep = sums.setdefault(tuple(lights[i].color), (np.zeros(n), np.zeros(n)))
-        if 2 * len(keep) > n:         # most drops: whole rows, 0 at the skipped pairs
+        if len(keep) == n:
+            e = E[i] if visibility is None else E[i] * np.asarray(visibility(i, PT.T),
+                                                                  np.float64)
+            tot_e += e
+            tot_ep += e * phase(cos_theta[i])
+        elif 2 * len(keep) > n:       # most drops: whole rows, 0 at the skipped pairs
             V = np.zeros(n)
-            V[keep] = 1.0 if visibility is None else visibility(
-                i, PT.T if len(keep) == n else PT.take(keep, axis=1).T)
+            V[keep] = 1.0 if visibility is None else visibility(i, PT.take(keep, axis=1).T)
             e = E[i] * V
             tot_e += e
             tot_ep += e * phase(cos_theta[i])
