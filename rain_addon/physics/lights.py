@@ -228,11 +228,13 @@ def _point_rows(light: Light, PT: np.ndarray):
         E = _intensity(light) / (d2 + r * r)
     else:
         E = _intensity(light) / np.maximum(d2, max(r, MIN_DISTANCE) ** 2)
-    near = d < 1e-12
-    v /= np.where(near, 1.0, d)
-    if near.any():   # at the light's centre: the direction the light points, reversed
+    if len(d) and d.min() < 1e-12:   # at the light's centre: the direction it points, reversed
+        near = d < 1e-12
+        v /= np.where(near, 1.0, d)
         v[:, near] = (_default_dirs(light, 1)[0] if light.kind == "POINT"
                       else -_axis(light))[:, None]
+    else:
+        v /= d
     if light.kind == "SPOT":
         axis = _uniform_axis(tuple(light.axes))
         if axis is None or light.spot_size <= 0.0:
