@@ -189,13 +189,24 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     skip = np.ones(E.shape, bool)
     if live:
         skip[live] = _skipped_rows(E[live] * luma, E_sky, threshold)
-    # V E and V E p(Theta) at the kept pairs, summed over the lights of each colour (in the
-    # lights' order), then times the colour: explicit sums, the same in any process, and no
-    # BLAS threads woken (they spin on after a product) for an (N, L) @ (L, 3).
-    # The kept drops go to ``visibility`` as (n, 3) column-major (views of (3, n) rows): the
-    # look-ups' per-axis work runs down contiguous columns (half the time of 3-wide rows).
+    sums, pairs = _kept_sums(lights, PT, E, cos_theta, skip, visibility)
+    if not sums:
+        return dataclasses.replace(DropLight.none(n), skipped=len(lights) * n)
+    groups = [(np.asarray(colour, np.float64), e, ep) for colour, (e, ep) in sums.items()]
+    return DropLight(E=_by_channel([(c, e) for c, e, _ in groups]),
+                     I=_by_channel([(c, ep) for c, _, ep in groups]),
+                     pairs=pairs, skipped=len(lights) * n - pairs)
+
+
+def _kept_sums(lights, PT, E, cos_theta, skip, visibility):
+    """({colour: (V E, V E p(Theta)) (N,) each, summed over the kept pairs of the lights of
+    that colour in the lights' order}, pairs kept). The caller multiplies by the colours:
+    explicit sums, the same in any process, and no BLAS threads woken (they spin on after a
+    product) for an (N, L) @ (L, 3). The kept drops go to ``visibility`` as (n, 3)
+    column-major (views of (3, n) rows): the look-ups' per-axis work runs down contiguous
+    columns (half the time of 3-wide rows)."""
     sums: dict = {}
-    pairs = 0
+    pairs, n = 0, PT.shape[1]
     for i in range(len(lights)):
         keep = np.flatnonzero(~skip[i])
         if not len(keep):
@@ -219,12 +230,7 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
                 e *= np.asarray(visibility(i, PT.take(keep, axis=1).T), np.float64)
             tot_e[keep] += e
             tot_ep[keep] += e * phase(cos_theta[i].take(keep))
-    if not sums:
-        return dataclasses.replace(DropLight.none(n), skipped=len(lights) * n)
-    groups = [(np.asarray(colour, np.float64), e, ep) for colour, (e, ep) in sums.items()]
-    return DropLight(E=_by_channel([(c, e) for c, e, _ in groups]),
-                     I=_by_channel([(c, ep) for c, _, ep in groups]),
-                     pairs=pairs, skipped=len(lights) * n - pairs)
+    return sums, pairs
 
 
 def _by_channel(terms) -> np.ndarray:
