@@ -16,7 +16,14 @@ sum stays within ``threshold`` x E_R, E_R being the drop's sky illuminance plus 
 unoccluded share (luminances, Rec.709 Y). So the lights skipped at a drop change its E_R by at
 most that fraction: the same kind of bound as the map's tolerance, a fraction of the light the
 drop is lit by. A light that adds nothing (zero power, outside its cone, behind an area light)
-is always skipped, and no shadow ray is cast for a skipped pair.
+is always skipped, and no shadow ray is cast for a skipped pair. The rule exactly: sort a
+drop's shares by (value, light index); the skipped ones are the longest prefix whose running
+sum is <= threshold x E_R, and every zero share (most drops need no sort: see _skipped_rows).
+
+The work per frame: the shares as rows per light (L, N); a light is evaluated only over the
+groups of GROUP consecutive drops whose bounding balls it can reach (lights.misses: 0 there
+exactly, so the numbers do not depend on the grouping or the drops' order); each drop's sums
+over the lights in a fixed order, without BLAS.
 """
 
 from __future__ import annotations
@@ -26,8 +33,17 @@ import dataclasses
 import numpy as np
 
 from .drop_phase import phase
-from .lights import LUMA, Light, illuminance_rows
+from .lights import LUMA, Light, illuminance_rows, misses
 from .photometry import LUMINOUS_EFFICACY
+
+#: Points per group whose bounding ball decides whether a light is evaluated there.
+GROUP = 32
+#: Points per block of the elementwise work (its arrays stay small: numpy's temporaries of
+#: more than 128 KiB cost fresh pages from the system each time).
+BLOCK = 4096
+#: A light is evaluated over the groups it reaches only where they are fewer than this share
+#: of all (else gathering them costs more than the points it spares).
+SPARSE = 0.25
 
 
 @dataclasses.dataclass
@@ -46,34 +62,105 @@ class DropLight:
 
 def unoccluded(lights, P: np.ndarray) -> np.ndarray:
     """(N, L) lux of white light: each light's unoccluded share at points P."""
-    return _unoccluded(lights, P, None)[0]
-
-
-def _unoccluded(lights, P: np.ndarray, view):
-    """unoccluded, and with the unit directions ``view`` (3, N) from the points to the camera
-    the cosines (N, L) of the scattering angles (each light's direction of travel against the
-    view; None without)."""
     PT = np.ascontiguousarray(np.asarray(P, np.float64).reshape(-1, 3).T)
-    E = np.empty((len(lights), PT.shape[1]))            # rows per light, (N, L) views out
-    C = None if view is None else np.empty(E.shape)
+    return _shares(lights, PT, None)[0].T
+
+
+def _shares(lights, PT: np.ndarray, view):
+    """(E, C, live): the unoccluded shares E (L, N) lux of white light at points PT (3, N), and
+    with the unit directions ``view`` (3, N) from the points to the camera the cosines C (L, N)
+    of the scattering angles (each light's direction of travel against the view; None
+    without); live, the lights that reach any point (the others' rows are 0).
+    A light is evaluated only over the groups of GROUP points it can reach (lights.misses of
+    their bounding balls; 0 elsewhere, exactly its value) when they are few (SPARSE), an area
+    light in blocks of BLOCK points."""
+    n = PT.shape[1]
+    E = np.zeros((len(lights), n))
+    C = None if view is None else np.zeros(E.shape)
+    live = []
+    if n == 0:
+        return E, C, live
+    centres, radii = _group_balls(PT)
     for i, light in enumerate(lights):
-        e, w = illuminance_rows(light, PT)
-        np.multiply(e, LUMINOUS_EFFICACY, out=E[i])
-        if view is not None:
-            C[i] = -(w[0] * view[0] + w[1] * view[1] + w[2] * view[2])
-    return E.T, (None if C is None else C.T)
+        reach = ~misses(light, centres, radii)
+        if not reach.any():
+            continue
+        live.append(i)
+        idx = None
+        if reach.mean() < SPARSE:     # the points of the groups it reaches, in order
+            idx = (np.flatnonzero(reach)[:, None] * GROUP + np.arange(GROUP)).ravel()
+            idx = idx[idx < n] if reach[-1] else idx
+        m = n if idx is None else len(idx)
+        step = BLOCK if light.kind == "AREA" else m
+        for s in range(0, m, step):
+            cols = slice(s, s + step) if idx is None else idx[s:s + step]
+            e, w = illuminance_rows(light, PT[:, cols])
+            if idx is None:
+                np.multiply(e, LUMINOUS_EFFICACY, out=E[i, cols])
+            else:
+                E[i, cols] = e * LUMINOUS_EFFICACY
+            if view is not None:
+                v = view[:, cols]
+                w[0] *= v[0]
+                w[0] += w[1] * v[1]
+                w[0] += w[2] * v[2]
+                if idx is None:
+                    np.negative(w[0], out=C[i, cols])
+                else:
+                    C[i, cols] = -w[0]
+    return E, C, live
+
+
+def _group_balls(PT: np.ndarray):
+    """Centres (3, G) and radii (G,) of balls holding each group of GROUP consecutive points
+    (the drops come cell by cell: neighbours in the list are mostly near in space)."""
+    starts = np.arange(0, PT.shape[1], GROUP)
+    lo, hi = np.minimum.reduceat(PT, starts, axis=1), np.maximum.reduceat(PT, starts, axis=1)
+    return 0.5 * (lo + hi), 0.5 * np.sqrt(((hi - lo) ** 2).sum(axis=0))
 
 
 def skipped(E: np.ndarray, E_sky: np.ndarray, threshold: float) -> np.ndarray:
     """(N, L) True where a light is left out at a drop: its share E (N, L) (luminance, lux) is
     among the smallest whose running sum stays within threshold x (E_sky + sum of E), and
     wherever a share is 0."""
-    if E.shape[1] == 0:
-        return np.zeros(E.shape, bool)
-    total = np.asarray(E_sky, np.float64).reshape(-1) + E @ np.ones(E.shape[1])
+    E = np.asarray(E, np.float64)
+    return _skipped_rows(np.ascontiguousarray(E.T), E_sky, threshold).T
+
+
+def _skipped_rows(Y: np.ndarray, E_sky, threshold: float) -> np.ndarray:
+    """``skipped`` of shares as rows per light, Y (L, N) -> (L, N). Where the shares at or
+    below the limit threshold x total add up to less than it (most drops) they are exactly
+    the skipped ones; the other drops sort their shares."""
+    L, n = Y.shape
+    total = np.array(E_sky, np.float64).reshape(-1) + (Y.sum(axis=0) if L else 0.0)
+    lim = float(threshold) * total
+    skip = Y <= lim
+    small = Y.sum(axis=0, where=skip) if L else np.zeros(n)
+    # 1e-12: far beyond the rounding of a running sum of L shares, so a drop taken as easy
+    # is one whose sorted running sum stays within the limit too.
+    hard = np.flatnonzero(small > lim * (1.0 - 1e-12))
+    if len(hard):
+        # Two shares in (0, limit] (the usual hard case): the smaller goes (the lower index
+        # at a tie), the larger only if their sum fits. More: sort.
+        cand = skip[:, hard] & (Y[:, hard] > 0.0)
+        two = cand.sum(axis=0) == 2
+        cols = hard[two]
+        if len(cols):
+            c2 = cand[:, two]
+            j = np.argmin(np.where(c2, Y[:, cols], np.inf), axis=0)
+            c2[j, np.arange(len(cols))] = False              # the other one, the larger
+            skip[:, cols] &= ~(c2 & (small[cols] > lim[cols]))
+        rest = hard[~two]
+        if len(rest):
+            skip[:, rest] = _sorted_rule(np.ascontiguousarray(Y[:, rest].T), lim[rest]).T
+    return skip
+
+
+def _sorted_rule(E: np.ndarray, lim: np.ndarray) -> np.ndarray:
+    """The rule by sorting: (N, L) shares, (N,) limits."""
     order = np.argsort(E, axis=1, kind="stable")
     run = np.cumsum(np.take_along_axis(E, order, axis=1), axis=1)
-    k = (run <= float(threshold) * total[:, None]).sum(axis=1)       # a prefix: run grows
+    k = (run <= lim[:, None]).sum(axis=1)                            # a prefix: run grows
     # The k-th smallest share and its light (ties in the stable order, by light index).
     rows = np.arange(len(E))
     last = order[rows, np.maximum(k - 1, 0)]
@@ -92,24 +179,68 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     n = len(P)
     if n == 0 or not lights:
         return DropLight.none(n)
-    view = np.asarray(camera_position, np.float64)[:, None] - P.T
+    PT = np.ascontiguousarray(P.T)
+    view = np.asarray(camera_position, np.float64)[:, None] - PT
     view /= np.maximum(np.sqrt(view[0] ** 2 + view[1] ** 2 + view[2] ** 2), 1e-12)
-    E, cos_theta = _unoccluded(lights, P, view)
-    colours = np.array([lt.color for lt in lights], np.float64)        # (L, 3)
-    skip = skipped(E * (colours @ LUMA), E_sky, threshold)
-    E[skip] = 0.0
-    pairs = 0
+    E, cos_theta, live = _shares(lights, PT, view)
+    luma = np.array([[float(LUMA[0] * r + LUMA[1] * g + LUMA[2] * b)] for r, g, b in
+                     (lights[i].color for i in live)])
+    # The rule over the lights that reach a drop (the others' 0 shares change no sum).
+    skip = np.ones(E.shape, bool)
+    if live:
+        skip[live] = _skipped_rows(E[live] * luma, E_sky, threshold)
+    sums, pairs = _kept_sums(lights, PT, E, cos_theta, skip, visibility)
+    if not sums:
+        return dataclasses.replace(DropLight.none(n), skipped=len(lights) * n)
+    groups = [(np.asarray(colour, np.float64), e, ep) for colour, (e, ep) in sums.items()]
+    return DropLight(E=_by_channel([(c, e) for c, e, _ in groups]),
+                     I=_by_channel([(c, ep) for c, _, ep in groups]),
+                     pairs=pairs, skipped=len(lights) * n - pairs)
+
+
+def _kept_sums(lights, PT, E, cos_theta, skip, visibility):
+    """({colour: (V E, V E p(Theta)) (N,) each, summed over the kept pairs of the lights of
+    that colour in the lights' order}, pairs kept). The caller multiplies by the colours:
+    explicit sums, the same in any process, and no BLAS threads woken (they spin on after a
+    product) for an (N, L) @ (L, 3). The kept drops go to ``visibility`` as (n, 3)
+    column-major (views of (3, n) rows): the look-ups' per-axis work runs down contiguous
+    columns (half the time of 3-wide rows)."""
+    sums: dict = {}
+    pairs, n = 0, PT.shape[1]
     for i in range(len(lights)):
-        keep = np.nonzero(~skip[:, i])[0]
+        keep = np.flatnonzero(~skip[i])
+        if not len(keep):
+            continue
         pairs += len(keep)
-        if len(keep) and visibility is not None:
-            E[keep, i] *= np.asarray(visibility(i, P[keep]), np.float64)
-    # The sums over lights per channel: E c and E p(Theta) c, as (N, L) @ (L, 3).
-    lit = E > 0.0
-    ph = np.zeros_like(E)
-    ph[lit] = phase(cos_theta[lit])
-    out = DropLight(E=E @ colours, I=(E * ph) @ colours, pairs=pairs, skipped=int(skip.sum()))
-    return out
+        tot_e, tot_ep = sums.setdefault(tuple(lights[i].color), (np.zeros(n), np.zeros(n)))
+        if len(keep) == n:
+            e = E[i] if visibility is None else E[i] * np.asarray(visibility(i, PT.T),
+                                                                  np.float64)
+            tot_e += e
+            tot_ep += e * phase(cos_theta[i])
+        elif 2 * len(keep) > n:       # most drops: whole rows, 0 at the skipped pairs
+            V = np.zeros(n)
+            V[keep] = 1.0 if visibility is None else visibility(i, PT.take(keep, axis=1).T)
+            e = E[i] * V
+            tot_e += e
+            tot_ep += e * phase(cos_theta[i])
+        else:
+            e = E[i].take(keep)
+            if visibility is not None:
+                e *= np.asarray(visibility(i, PT.take(keep, axis=1).T), np.float64)
+            tot_e[keep] += e
+            tot_ep[keep] += e * phase(cos_theta[i].take(keep))
+    return sums, pairs
+
+
+def _by_channel(terms) -> np.ndarray:
+    """sum of colour (3,) times row (N,) over terms, as (N, 3), channel by channel."""
+    out = np.empty((3, len(terms[0][1])))
+    for ch in range(3):
+        np.multiply(terms[0][1], terms[0][0][ch], out=out[ch])
+        for c, row in terms[1:]:
+            out[ch] += row * c[ch]
+    return out.T.copy()
 
 
 def strength_and_colour(emission) -> tuple[np.ndarray, np.ndarray]:

@@ -22,8 +22,8 @@ The models follow Cycles (measured against its renders in bench/bench_lights.py)
   the light's own (scaled) frame, a step when blend = 0; a 0-degree cone lights nothing.
 - area: a one-sided Lambertian emitter of radiance L = P / (pi A) (Normalize off: P / pi) over
   its world-space shape (size times the object's scale); square and rectangle exactly
-  (Lambert's polygon formula), disk and ellipse as an area-preserving POLYGON_EDGES-gon, and
-  beyond FAR_FIELD half-diagonals as a point of intensity L A cos. Spread s < 180 degrees:
+  (Lambert's formula in closed form), disk and ellipse as an area-preserving POLYGON_EDGES-gon,
+  and beyond FAR_FIELD half-diagonals as a point of intensity L A cos. Spread s < 180 degrees:
   Cycles' soft-box grid, L(a) = L max(0, tan(s/2) - tan a) / (tan(s/2) - s/2) at angle a from
   the normal (the same total power), integrated by Gauss-Legendre quadrature near the light;
   spread 0 is a beam of P / A along the normal.
@@ -174,6 +174,33 @@ def illuminance_rows(light: Light, PT: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return E, np.ascontiguousarray(w.T)
 
 
+def misses(light: Light, centres, radii) -> np.ndarray:
+    """(K,) True where the light lights no point within radii (K,) m of centres (3, K): its
+    illuminance there is exactly 0, as it does not emit, the ball lies behind an area light's
+    emitting side or outside a spot's cone (a rotation times a uniform scale; 1e-9 margins)."""
+    R = np.asarray(radii, np.float64).reshape(-1)
+    out = np.zeros(len(R), bool)
+    if not light.emits:
+        return ~out
+    if light.kind in ("POINT", "SUN"):
+        return out
+    q = np.asarray(centres, np.float64).reshape(3, -1) - light.centre[:, None]
+    dist = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+    slack = 1e-9 * (1.0 + dist + R)
+    if light.kind == "AREA":
+        n = area_frame(light)[3]
+        return n[0] * q[0] + n[1] * q[1] + n[2] * q[2] + R < -slack
+    axis = _uniform_axis(tuple(light.axes)) if light.kind == "SPOT" else None
+    if axis is None:
+        return out
+    apart = dist > R + slack                      # the apex outside the ball
+    beta = np.arccos(np.clip((axis[0] * q[0] + axis[1] * q[1] + axis[2] * q[2])
+                             / np.where(apart, dist, 1.0), -1.0, 1.0))
+    spread = np.arcsin(np.clip(R / np.where(apart, dist, 1.0), 0.0, 1.0))
+    half = min(0.5 * float(light.spot_size), math.pi / 2)
+    return apart & (beta - spread > half + 1e-9)
+
+
 def _default_dirs(light: Light, n: int) -> np.ndarray:
     out = np.zeros((n, 3))
     out[:, 2] = 1.0
@@ -201,13 +228,19 @@ def _point_rows(light: Light, PT: np.ndarray):
         E = _intensity(light) / (d2 + r * r)
     else:
         E = _intensity(light) / np.maximum(d2, max(r, MIN_DISTANCE) ** 2)
-    near = d < 1e-12
-    v /= np.where(near, 1.0, d)
-    if near.any():   # at the light's centre: the direction the light points, reversed
+    if len(d) and d.min() < 1e-12:   # at the light's centre: the direction it points, reversed
+        near = d < 1e-12
+        v /= np.where(near, 1.0, d)
         v[:, near] = (_default_dirs(light, 1)[0] if light.kind == "POINT"
                       else -_axis(light))[:, None]
+    else:
+        v /= d
     if light.kind == "SPOT":
-        E *= _spot_rows(light, -v)
+        axis = _uniform_axis(tuple(light.axes))
+        if axis is None or light.spot_size <= 0.0:
+            E *= _spot_rows(light, -v)
+        else:           # v is a unit vector: the cosine to the axis directly
+            E *= _cone(light, -(axis[0] * v[0] + axis[1] * v[1] + axis[2] * v[2]))
     return E, v
 
 
@@ -259,7 +292,12 @@ def _spot_rows(light: Light, rays: np.ndarray) -> np.ndarray:
         local = _inverse_axes(tuple(light.axes)) @ rays                          # (3, N)
         n = np.sqrt(local[0] * local[0] + local[1] * local[1] + local[2] * local[2])
         cos_phi = -local[2] / np.where(n > 0, n, 1.0)
-    cos_half = math.cos(min(half, math.pi / 2))
+    return _cone(light, cos_phi)
+
+
+def _cone(light: Light, cos_phi: np.ndarray) -> np.ndarray:
+    """The spot's cone and blend at cosines cos_phi of the angle from its axis."""
+    cos_half = math.cos(min(0.5 * float(light.spot_size), math.pi / 2))
     width = (1.0 - cos_half) * float(light.spot_blend)
     if width <= 0.0:
         return (cos_phi > cos_half).astype(np.float64)
