@@ -32,6 +32,14 @@ in it: occlusion would then need a depth test in the compositor), and L4, the ea
 samples (ViewLayer.samples). With --no-streaks, H is C with the streak object hidden from the
 render (the haze, the world's camera-ray airlight, the passes and the slot without the
 streaks: what the streaks themselves cost is C - H). Nothing is asserted.
+
+Where the streaks' own cost goes (issue 14): --cases A,C,C-inst,... times C with one thing
+changed (_c_variant: an instance, no camera visibility, a bare shader, spatial splits, another
+streak count, no spare quads, ...) and H less parts (_ablate); a case named X@N renders with N
+bounces (X@0: camera rays and their transparent steps only). --border F renders the middle F x F
+of the frame (the whole frame's streaks, fewer pixels) and --prime an untimed render first. Each
+case also prints the least sampling time over the rounds (the render least disturbed by other
+processes) and the CPU time of the render threads (read from /proc in the render_stats handler).
 """
 
 from __future__ import annotations
@@ -49,7 +57,8 @@ import numpy as np  # noqa: E402
 
 import rain_addon  # noqa: E402
 from rain_addon import api  # noqa: E402
-from rain_addon.blender import compositor, streak_slot, streaks, world  # noqa: E402
+from rain_addon.blender import (compositor, keys, streak_layer, streak_slot,  # noqa: E402
+                                streaks, world)
 
 from . import legacy_layer  # noqa: E402
 
@@ -81,18 +90,22 @@ def _settings(scene, a) -> None:
     scene.cycles.use_adaptive_sampling = False
     scene.cycles.use_denoising = False
     scene.cycles.seed = 0
-    scene.cycles.max_bounces = 4
+    scene.cycles.max_bounces = _BOUNCES
     scene.eevee.taa_render_samples = a.samples
     r.resolution_x, r.resolution_y = a.res
     r.resolution_percentage = 100
     if a.threads:
         r.threads_mode, r.threads = "FIXED", a.threads
+    if a.border < 1.0:   # the middle of the frame only; the streaks are still the whole frame's
+        r.use_border, r.use_crop_to_border = True, True
+        r.border_min_x = r.border_min_y = 0.5 - 0.5 * a.border
+        r.border_max_x = r.border_max_y = 0.5 + 0.5 * a.border
     r.use_motion_blur = False
     r.motion_blur_shutter = 0.001 * r.fps / r.fps_base
     r.image_settings.media_type = "IMAGE"
     r.image_settings.file_format = "OPEN_EXR"
     r.image_settings.color_depth = "32"
-    scene.rain.rain_rate = a.rate
+    scene.rain.rain_rate = _RATE[0] = a.rate
 
 
 def build(a):
@@ -131,6 +144,8 @@ def _file_output(scene, out, prefix, sources):
 
 
 _STATS: list = []
+_BOUNCES = 4
+_RATE = [25.0]
 _BENCH = "rain_bench_frame_output"
 
 
@@ -141,8 +156,32 @@ def _drop_outputs(scene) -> None:
         tree.nodes.remove(n)
 
 
+def _thread_times() -> dict:
+    """CPU seconds (user + system) of each thread of this process but its main one (Linux
+    /proc; empty elsewhere)."""
+    out, me = {}, str(os.getpid())
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f"/proc/self/task/{tid}/stat") as f:
+                parts = f.read().rsplit(")", 1)[1].split()
+            if tid != me:
+                out[tid] = (int(parts[11]) + int(parts[12])) / _TICK
+        except (OSError, IndexError, ValueError):
+            pass
+    return out
+
+
+_TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+_THREADS: dict = {}
+
+
 def _on_stats(msg) -> None:
     _STATS.append((time.perf_counter(), str(msg)))
+    _THREADS.update(_thread_times())     # the render threads end with the render: read them now
 
 
 def _render(scene, path) -> tuple[float, ...]:
@@ -151,22 +190,29 @@ def _render(scene, path) -> tuple[float, ...]:
     'Finished', summed over the view layers)."""
     scene.render.filepath = path
     _STATS.clear()
+    _THREADS.clear()
+    before = _thread_times()
     t, c = time.perf_counter(), time.process_time()
     bpy.ops.render.render(write_still=True)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
+    threads = sum(v - before.get(k, 0.0) for k, v in _THREADS.items())
     sampling, start, last = 0.0, None, t
     for ts, m in _STATS:
         if "| Sample 0/" in m and start is None:
             start = ts
         elif m.endswith("| Finished") and start is not None:
             sampling, start, last = sampling + ts - start, None, ts
-    return wall, cpu, sampling, t + wall - last
+    return wall, cpu, sampling, t + wall - last, threads
 
 
 def _prepare(scene, case: str, out: str, last: bool) -> None:
     """Set the scene up for a case (with the pass outputs on the last round)."""
     _drop_outputs(scene)
+    scene.cycles.debug_use_spatial_splits = False
+    case, _, bounces = case.partition("@")      # A@0: A with that many bounces
+    scene.cycles.max_bounces = int(bounces) if bounces else _BOUNCES
     api.remove_streaks(scene)                  # also converts the earlier layer away
+    scene.rain.rain_rate = _RATE[0]
     api.remove_haze(scene)
     assert len(scene.view_layers) == 1, "the earlier streak layer was left"
     if case == "A":
@@ -188,6 +234,8 @@ def _prepare(scene, case: str, out: str, last: bool) -> None:
     elif case[0] == "H":           # all of C but the streaks themselves
         streaks._object(scene).hide_render = True
         _ablate(scene, case[2:], rl)
+    elif case.startswith("C-"):
+        _c_variant(scene, case[2:])
     if scene.render.engine != "CYCLES":
         streaks._object(scene).data.update()  # EEVEE culls by the bounds (until they follow)
 
@@ -210,6 +258,66 @@ def _ablate(scene, what: str, rl) -> None:
             world.unlink_camera_sky(scene)
         elif part == "comp":
             scene.render.use_compositing = False
+
+
+def _streak_count() -> int:
+    """Streaks the last mesh update wrote."""
+    return int(streaks.LAST_TIMINGS.get("count", -1))
+
+
+def _c_variant(scene, what: str) -> None:
+    """C-<what>[+<what>...]: C changed where the streaks' cost might be (--cases): 'away' the
+    streak object moved 10 km below (its quads in the BVH, no ray near them), 'inst' a second
+    object sharing the streak mesh, 10 km below (Cycles then keeps the mesh an instance with
+    its own BVH, masked at the instance, instead of flattening it into the scene's), 'plain'
+    the render material a bare Transparent BSDF (no AOVs), 'nocam' the streaks visible to
+    volume-scatter rays only (in the BVH every ray traverses, hit by none), 'split' Cycles'
+    spatial splits (Embree's high build quality), 'rate<R>' the streaks of rain rate R mm/h
+    (another count), 'tight' the mesh exactly as many quads as streaks (no collapsed spare
+    quads), 'tb' the transparent-bounce limit as it was before the set-up."""
+    ob = streaks._object(scene)
+    for part in what.split("+"):
+        if part == "away":
+            ob.delta_location = (0.0, 0.0, -1.0e4)
+        elif part == "inst":
+            g = bpy.data.objects.new("bench ghost", ob.data)
+            g[keys.OWNED], g[keys.OWNER] = True, scene
+            ob.users_collection[0].objects.link(g)
+            g.delta_location = (0.0, 0.0, -1.0e4)
+            g.material_slots[0].link = "OBJECT"
+            g.material_slots[0].material = ob.material_slots[0].material
+            for flag in streak_layer._VISIBILITY:
+                setattr(g, flag, False)
+        elif part == "nocam":      # traversed by every ray, hit by none
+            ob.visible_camera = False
+            ob.visible_volume_scatter = True
+        elif part == "plain":
+            mat = bpy.data.materials.new("bench plain transparent")
+            mat[keys.OWNED], mat[keys.OWNER] = True, scene
+            nt = mat.node_tree
+            nt.nodes.clear()
+            out = nt.nodes.new("ShaderNodeOutputMaterial")
+            tr = nt.nodes.new("ShaderNodeBsdfTransparent")
+            nt.links.new(tr.outputs["BSDF"], out.inputs["Surface"])
+            ob.material_slots[0].material = mat
+        elif part == "split":
+            scene.cycles.debug_use_spatial_splits = True
+        elif part.startswith("rate"):   # another rain rate (mm/h): another streak count
+            scene.rain.rain_rate = float(part[4:])
+            streaks.update(scene)
+            print(f"    {what}: {len(ob.data.polygons)} quads, "
+                  f"{_streak_count()} streaks", flush=True)
+        elif part == "tight":   # the mesh exactly as large as the frame's streaks
+            n = _streak_count()
+            streaks._set_capacity(ob.data, n)
+            streaks._BUFFERS.clear()
+            streaks.update(scene)
+            print(f"    {what}: {len(ob.data.polygons)} quads, {n} streaks", flush=True)
+        elif part == "tb":
+            scene.cycles.transparent_max_bounces = int(
+                scene[keys.STREAKS_STATE]["transparent_max_bounces"])
+        else:
+            raise SystemExit(f"unknown C variant {part!r}")
 
 
 def _stats(d, mask) -> tuple[float, float]:
@@ -272,6 +380,12 @@ def _options(argv):
                     "H-aov+tr+z): H less those parts")
     ap.add_argument("--no-legacy", action="store_true",
                     help="time A and C only (no earlier layer B, so no pixel comparison)")
+    ap.add_argument("--border", type=float, default=1.0,
+                    help="render only the middle of the frame, this fraction of its width and "
+                    "height (a quicker render with the whole frame's streaks)")
+    ap.add_argument("--prime", action="store_true",
+                    help="one untimed render of A before the rounds (the process's first "
+                    "render is slower than the later ones)")
     ap.add_argument("--warm", type=int, default=0,
                     help="untimed renders of each case before its timed one (EEVEE compiles "
                     "its shaders on the first render after a set-up; an animation does so once)")
@@ -282,17 +396,24 @@ def _report(a, times: dict, out: str) -> None:
     med = {k: np.median(np.array(v), axis=0) for k, v in times.items()}
     best = {k: np.min(np.array(v), axis=0) for k, v in times.items()}
     per = {k: np.array(v)[:, 1] / np.array(times["A"])[:, 1] for k, v in times.items()}
-    for k, label in (("A", "no rain"), ("B", "earlier streak layer"), ("C", "streak passes"),
-                     ("L0", "layer, streaks only"), ("L4", "layer, 4 samples"),
-                     ("H", "C, streaks hidden"), *((k, f"H less {k[2:]}") for k in med
-                                                    if k.startswith("H-"))):
-        if k not in med:
-            continue
+    thr = {k: np.array(v)[:, 4] / np.array(times["A"])[:, 4] for k, v in times.items()}
+    labels = {"A": "no rain", "B": "earlier streak layer", "C": "streak passes",
+              "L0": "layer, streaks only", "L4": "layer, 4 samples", "H": "C, streaks hidden"}
+    for k in med:
+        base, _, bounces = k.partition("@")
+        label = labels.get(base) or (f"H less {base[2:]}" if base.startswith("H-")
+                                     else f"C with {base[2:]}")
+        label += f", {bounces} bounces" if bounces else ""
         print(f"  {k:<5} {label:<22} wall {med[k][0]:7.2f} s ({med[k][0] / med['A'][0]:.3f})   "
               f"CPU {med[k][1]:7.2f} s ({med[k][1] / med['A'][1]:.3f})   best CPU "
               f"{best[k][1]:7.2f} s ({best[k][1] / best['A'][1]:.3f})   CPU / A's in the same "
               f"round {np.median(per[k]):.3f} [{per[k].min():.3f}-{per[k].max():.3f}]   sampling "
-              f"{med[k][2]:7.2f} s, after it {med[k][3]:.2f} s")
+              f"{med[k][2]:7.2f} s, before it {med[k][0] - med[k][2] - med[k][3]:.2f} s, after it "
+              f"{med[k][3]:.2f} s (best sampling {best[k][2]:.2f} s: "
+              f"{best[k][2] / best['A'][2]:.3f})"
+              f"   render threads' CPU {med[k][4]:.2f} s "
+              f"({med[k][4] / med['A'][4]:.3f}), best {best[k][4]:.2f} s "
+              f"({best[k][4] / best['A'][4]:.3f}), same round {np.median(thr[k]):.3f}")
     if "B" not in times:
         return
     p = pixels(out, a.rounds - 1, a.engine != "CYCLES")    # B and C of the last round
@@ -313,6 +434,9 @@ def main(argv=None) -> None:
     cases += ("H",) if a.no_streaks else ()
     cases = tuple(a.cases.split(",")) if a.cases else cases
     times = {k: [] for k in cases}
+    if a.prime:             # the process's first render is slower (kernels, caches): untimed
+        _prepare(scene, "A", out, False)
+        _render(scene, os.path.join(out, "prime.exr"))
     for i in range(a.rounds):
         for k in cases:
             last = i == a.rounds - 1
