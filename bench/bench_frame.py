@@ -274,11 +274,15 @@ def _c_variant(scene, what: str) -> None:
     volume-scatter rays only (in the BVH every ray traverses, hit by none), 'split' Cycles'
     spatial splits (Embree's high build quality), 'rate<R>' the streaks of rain rate R mm/h
     (another count), 'tight' the mesh exactly as many quads as streaks (no collapsed spare
-    quads), 'tb' the transparent-bounce limit as it was before the set-up."""
+    quads), 'shift' the streak object moved 1 cm (with and without 'inst', the pixels tell
+    whether Cycles flattened the mesh: the same transform applied at the vertices or at the
+    rays), 'tb' the transparent-bounce limit as it was before the set-up."""
     ob = streaks._object(scene)
     for part in what.split("+"):
         if part == "away":
             ob.delta_location = (0.0, 0.0, -1.0e4)
+        elif part == "shift":      # a transform Cycles applies when it flattens the mesh
+            ob.delta_location = (0.01, 0.0, 0.0)
         elif part == "inst":
             g = bpy.data.objects.new("bench ghost", ob.data)
             g[keys.OWNED], g[keys.OWNER] = True, scene
