@@ -274,9 +274,10 @@ def _c_variant(scene, what: str) -> None:
     volume-scatter rays only (in the BVH every ray traverses, hit by none), 'split' Cycles'
     spatial splits (Embree's high build quality), 'rate<R>' the streaks of rain rate R mm/h
     (another count), 'tight' the mesh exactly as many quads as streaks (no collapsed spare
-    quads), 'shift' the streak object moved 1 cm (with and without 'inst', the pixels tell
-    whether Cycles flattened the mesh: the same transform applied at the vertices or at the
-    rays), 'tb' the transparent-bounce limit as it was before the set-up."""
+    quads), 'shift' the streak object moved 1 cm (C-shift against C-shift+inst: a transform
+    applied to the vertices against one applied to the rays; they differ only by float
+    rounding at the quads' edges, if at all), 'tb' the transparent-bounce limit as it was
+    before the set-up."""
     ob = streaks._object(scene)
     for part in what.split("+"):
         if part == "away":
