@@ -142,3 +142,15 @@ def camera_track(scene):
             P[i] = ev.matrix_world.translation
             clip[i] = ev.data.clip_end
     return frames, units.to_m(scene, P), clip
+
+
+def frame_time(scene, frame) -> float:
+    """Seconds of a frame: frame / (fps / fps_base)."""
+    r = scene.render
+    return float(frame) * float(r.fps_base) / float(r.fps)
+
+
+def exposure(scene) -> float:
+    """Shutter time T (s) = motion_blur_shutter (frames) / fps; 0 is allowed."""
+    r = scene.render
+    return max(0.0, float(r.motion_blur_shutter)) * float(r.fps_base) / float(r.fps)

@@ -34,8 +34,9 @@ from ..physics import drops as drops_mod
 from ..physics.drop_lighting import strength_and_colour
 from ..physics.errors import RainError
 from ..physics.photometry import LUMINOUS_EFFICACY
-from ..physics.sky import open_sky_illuminance
+from ..physics.sky import open_sky_sampler
 from . import camera as cam_mod
+from .camera import exposure, frame_time  # noqa: F401 - read by tests as streaks.*
 from . import handlers, keys, light_visibility, map_store, settings, units
 from .bake_common import near_box, near_region_bounds
 from . import rain_shadow_bake
@@ -61,35 +62,7 @@ _WRITTEN: dict = {}
 _BUFFERS: dict = {}
 
 
-# --- Reading the scene -----------------------------------------------------------------------
-
-def frame_time(scene, frame) -> float:
-    """Seconds of a frame: frame / (fps / fps_base)."""
-    r = scene.render
-    return float(frame) * float(r.fps_base) / float(r.fps)
-
-
-def exposure(scene) -> float:
-    """Shutter time T (s) = motion_blur_shutter (frames) / fps; 0 is allowed."""
-    r = scene.render
-    return max(0.0, float(r.motion_blur_shutter)) * float(r.fps_base) / float(r.fps)
-
-
 # --- The drops of a frame --------------------------------------------------------------------
-
-def _sky_sampler(p, step: float = 0.25):
-    """Open-sky E(z) (lux), linear between heights at multiples of ``step`` metres (the closed
-    form costs a quadrature per point; world-fixed nodes keep a drop's value independent of
-    which other drops are in the frame)."""
-    def sky_E(z):
-        z = np.asarray(z, np.float64)
-        if len(z) == 0:
-            return z
-        k0, k1 = int(np.floor(z.min() / step)), int(np.ceil(z.max() / step)) + 1
-        zs = np.arange(k0, k1 + 1) * step
-        return np.interp(z, zs, open_sky_illuminance(zs, p))
-    return sky_E
-
 
 def _layer(scene, frame, depsgraph=None, cam=None) -> drops_mod.StreakLayer:
     t0 = time.perf_counter()
@@ -102,7 +75,7 @@ def _layer(scene, frame, depsgraph=None, cam=None) -> drops_mod.StreakLayer:
     t1 = time.perf_counter()
     L = drops_mod.streak_layer(p, cam, frame_time(scene, frame), exposure(scene), shadow=sh,
                                sample_E=map_light(scene, amap, p) if amap is not None else None,
-                               sky_E=_sky_sampler(p), timings=LAST_TIMINGS, lights=lights,
+                               sky_E=open_sky_sampler(p), timings=LAST_TIMINGS, lights=lights,
                                light_visibility=vis)
     LAST_TIMINGS.update(inputs=t1 - t0, layer=time.perf_counter() - t1)
     return L

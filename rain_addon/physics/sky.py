@@ -156,6 +156,20 @@ def open_sky_illuminance(z, p: RainParams, n_quad: int = 256) -> np.ndarray:
     return cloud_base_illuminance(p) * _open_fraction(z, p, n_quad)
 
 
+def open_sky_sampler(p: RainParams, step: float = 0.25):
+    """``sky_E(z) -> lux``: open_sky_illuminance linear between heights at multiples of
+    ``step`` metres (the closed form costs a quadrature per point; world-fixed nodes keep a
+    drop's value independent of which other drops are in the frame)."""
+    def sky_E(z):
+        z = np.asarray(z, np.float64)
+        if len(z) == 0:
+            return z
+        k0, k1 = int(np.floor(z.min() / step)), int(np.ceil(z.max() / step)) + 1
+        zs = np.arange(k0, k1 + 1) * step
+        return np.interp(z, zs, open_sky_illuminance(zs, p))
+    return sky_E
+
+
 @functools.lru_cache(maxsize=8)
 def _gauss_legendre_01(n: int) -> tuple[np.ndarray, np.ndarray]:
     x, w = np.polynomial.legendre.leggauss(n)
