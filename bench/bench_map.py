@@ -71,7 +71,8 @@ def targets(repeats: int, only: str = "") -> None:
           "points cast at query | time ratio | ray ratio |")
     print("|---|---|---|---:|---:|")
     for name, res, bounds in cases:
-        if only not in f"{name} {res[0]}x{res[1]}" if res else only not in name:
+        name = f"{name} {res[0]}x{res[1]}" if res else name
+        if only not in name:
             continue
         bpy.ops.wm.read_factory_settings(use_empty=True)
         scene = bpy.context.scene
@@ -81,7 +82,6 @@ def targets(repeats: int, only: str = "") -> None:
         else:
             build_street_scene(scene)
             scene.render.resolution_x, scene.render.resolution_y = res
-            name = f"{name} {res[0]}x{res[1]}"
         scene.rain.max_bake_minutes = 600.0
         p = api.params_from_scene(scene)
         occ = api.occluder(scene)

@@ -36,7 +36,7 @@ from ..physics.errors import RainError
 from ..physics.photometry import LUMINOUS_EFFICACY
 from ..physics.sky import open_sky_sampler
 from . import camera as cam_mod
-from .camera import exposure, frame_time  # noqa: F401 - read by tests as streaks.*
+from .camera import exposure, frame_time
 from . import handlers, keys, light_visibility, map_store, settings, units
 from .bake_common import near_box, near_region_bounds
 from . import rain_shadow_bake

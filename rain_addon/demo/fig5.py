@@ -318,8 +318,8 @@ class _Demo:
 
 def _shutter_s(scene) -> float:
     """The shutter time (s) the streak layer reads from the scene (blender/streaks.py)."""
-    from ..blender import streaks as streaks_mod
-    return streaks_mod.exposure(scene)
+    from ..blender.camera import exposure
+    return exposure(scene)
 
 
 def _bake(scene) -> dict:

@@ -23,6 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .adaptive_lattice import _C8, _P27, _trilinear27
+from .adaptive_lattice import _CORNER27 as _CORNERS   # the eight corners among the 27
+
 #: Halvings of a cut lattice cell: its finest cells are spacing / 2**REFINE_LEVELS wide.
 REFINE_LEVELS = 4
 #: A cut cell is interpolated when its 19 test points lie this close to its corners'
@@ -40,13 +43,7 @@ MAX_SLOTS = 4096
 
 _D = REFINE_LEVELS
 _N = (1 << _D) + 1                               # nodes per axis in a slot
-_P27 = np.array([(a, b, c) for a in range(3) for b in range(3) for c in range(3)], np.int64)
-_C8 = np.array([(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)], np.int64)
-_CORNERS = (_C8 * 2) @ np.array([9, 3, 1])        # the eight corners among the 27 points
 _CHILD = np.array([[(o + c) @ np.array([9, 3, 1]) for c in _C8] for o in _C8])
-#: Trilinear weights of the eight corners at the 27 points (27, 8).
-_W27 = np.prod(np.where(_C8[None, :, :] == 1, _P27[:, None, :] / 2.0,
-                        1.0 - _P27[:, None, :] / 2.0), axis=2)
 _STRIDE = np.array([_N * _N, _N, 1])
 _CORNER_FLAT = _C8 @ _STRIDE                      # the corners' offsets, in unit steps
 #: Where each level's sub-cells start in a slot's verdicts: 1 + 8 + 64 + ...
@@ -216,7 +213,7 @@ class Refinement:
             V = self._values(np.repeat(sl, 27), local, np.repeat(i0[active], 27, axis=0),
                              compute).reshape(len(active), 27)
             agree = V[:, _CORNERS].min(axis=1) == V[:, _CORNERS].max(axis=1)
-            smooth = np.abs(V - V[:, _CORNERS] @ _W27.T).max(axis=1) <= SMOOTH_TOL
+            smooth = np.abs(V - _trilinear27(V[:, _CORNERS])).max(axis=1) <= SMOOTH_TOL
             verdict = np.where(agree, V[:, 0], np.where(
                 smooth, SELF if level == 0 else CHILD, np.where(last, CHILD, SPLIT)))
             self._record(sl, _sub(level, q), verdict)

@@ -354,15 +354,21 @@ def test_haze_deleted_then_set_up_again(scene):
     assert snap(scene) == before
 
 
+def _switch_camera(scene):
+    """A second camera of the user's, made the scene camera (after set-up)."""
+    cam2 = bpy.data.objects.new("Camera 2", bpy.data.cameras.new("Camera 2"))
+    scene.collection.objects.link(cam2)
+    cam2.location = (0, -4, 3)
+    scene.camera = cam2
+    return cam2
+
+
 def test_scene_camera_changed(scene):
     _rain_scene(scene)
     before = snap(scene)
     cam = scene.camera
     _set_up(scene)
-    cam2 = bpy.data.objects.new("Camera 2", bpy.data.cameras.new("Camera 2"))
-    scene.collection.objects.link(cam2)
-    cam2.location = (0, -4, 3)
-    scene.camera = cam2
+    cam2 = _switch_camera(scene)
     api.remove_rain(scene)
     _removed(scene)
     assert scene.camera == cam2                   # the user's choice stays
@@ -632,10 +638,7 @@ def test_streaks_scene_camera_changed(scene):
     before = snap(scene)
     cam = scene.camera
     _set_up_streaks(scene)
-    cam2 = bpy.data.objects.new("Camera 2", bpy.data.cameras.new("Camera 2"))
-    scene.collection.objects.link(cam2)
-    cam2.location = (0, -4, 3)
-    scene.camera = cam2
+    cam2 = _switch_camera(scene)
     scene.frame_set(2)                            # the handler draws for the new camera
     api.remove_rain(scene)
     _removed(scene)

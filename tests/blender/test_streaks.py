@@ -15,7 +15,7 @@ import pytest
 from rain_addon import api
 from rain_addon.blender import map_store, streak_layer, streaks
 from rain_addon.blender.streak_slot import AOV_ALPHA, AOV_LIGHT
-from rain_addon.blender.camera import camera_model
+from rain_addon.blender.camera import camera_model, exposure, frame_time
 from rain_addon.blender import keys
 from rain_addon.blender.geometry import RAIN_COLLECTION
 from rain_addon.physics import drops as dr
@@ -170,8 +170,8 @@ def test_no_drops_inside_a_closed_box_or_under_eaves_with_wind(scene):
     sh = streaks.load_shadow(scene)
     # With wind the small drops fall more slanted: several maps, one per slope class.
     assert len(sh.maps) > 1 and sh.directions[:, 0].max() > 0.5
-    bare = dr.field_drops(p, camera_model(scene), streaks.frame_time(scene, 7),
-                          streaks.exposure(scene))
+    bare = dr.field_drops(p, camera_model(scene), frame_time(scene, 7),
+                          exposure(scene))
     gone = ~np.isin(bare.ids, d["ids"])
     assert gone.sum() > 200
     bins = bare.bins
@@ -301,7 +301,7 @@ def test_conventional_mode_is_constant_white_light(scene, tmp_path):
     np.testing.assert_allclose(d["opacity"], np.minimum(1, 0.5 * d["diameters"] / d["widths"]),
                                rtol=1e-12)
     speed = np.linalg.norm(d["velocities"], axis=1)
-    a = dr.time_coverage(d["diameters"], speed, streaks.exposure(scene))
+    a = dr.time_coverage(d["diameters"], speed, exposure(scene))
     assert a.max() < 0.05  # what the physical method would have multiplied it by
     # Rendered: every pixel of the streak passes is e * alpha with e = k E / 110
     # (premultiplied; overlapping streaks add, both sides alike)
