@@ -277,8 +277,8 @@ MUTANTS: tuple[Mutant, ...] = (
     # Issue 15: the scene's lights.
     Mutant("spot-blend-linear", "spot blend as a linear ramp instead of Cycles' smoothstep",
            "rain_addon/physics/lights.py",
-           "return smoothstep((cos_phi - cos_half) / width)",
-           "return np.clip((cos_phi - cos_half) / width, 0.0, 1.0)",
+           "return smoothstep((q_half - q) / width)",
+           "return np.clip((q_half - q) / width, 0.0, 1.0)",
            _in("tests/physics/test_lights.py", "test_spot_cone_blend_and_extreme_cones")),
     Mutant("soft-falloff-off", "soft falloff E = I / (d^2 + r^2) without the radius",
            "rain_addon/physics/lights.py",
@@ -324,8 +324,8 @@ MUTANTS: tuple[Mutant, ...] = (
                "test_refined_cells_answer_as_the_descent_written_out")),
     Mutant("skip-threshold-x2", "lights skipped up to twice the threshold",
            "rain_addon/physics/drop_lighting.py",
-           "lim = float(threshold) * total",
-           "lim = 2.0 * float(threshold) * total",
+           "lim = (float(threshold) * total).astype(Y.dtype)",
+           "lim = (2.0 * float(threshold) * total).astype(Y.dtype)",
            _in("tests/physics/test_light_shadow.py",
                "test_skipping_bounds_the_error_by_the_threshold")),
 )

@@ -18,6 +18,9 @@ import numpy as np
 FAR_FIELD = 20.0
 #: Edges of the polygon that stands in for a disk or ellipse light (area-preserving).
 POLYGON_EDGES = 48
+#: In float32, a rectangle light's closed form is taken in float64 at points nearer its plane
+#: than this fraction of its shorter side (float32 there: 1e-3 of E; beyond it 1e-5).
+NEAR_PLANE = 0.01
 #: Gauss-Legendre nodes per axis for an area light with spread < 180 degrees near it.
 SPREAD_NODES = 12
 
@@ -97,15 +100,19 @@ def _area(light, P: np.ndarray):
     return E, W.T
 
 
-def _area_rows(light, PT: np.ndarray):
-    """(E (N,), W (3, N)) of an area light at points as rows of components PT (3, N)."""
+def _area_rows(light, PT: np.ndarray, origin=None):
+    """(E (N,), W (3, N)) of an area light at points as rows of components PT (3, N), taken
+    from ``origin`` (None: the world's origin), in PT's dtype."""
     c, u, v, n, lu, lv, A, scale = area_frame(light)
+    dt = PT.dtype
+    o = np.zeros(3) if origin is None else np.asarray(origin, np.float64)
     L = float(light.power) * scale
-    rel = PT - c[:, None]
-    h = n[0] * rel[0] + n[1] * rel[1] + n[2] * rel[2]     # height above the emitting side
+    rel = PT - (c - o).astype(dt)[:, None]
+    nx, ny, nz = (float(x) for x in n)
+    h = nx * rel[0] + ny * rel[1] + nz * rel[2]          # height above the emitting side
     if light.spread <= 0.0:
-        E, w = _beam(light, PT.T, rel.T, h, u, v, n, lu, lv, A)
-        return E, np.ascontiguousarray(w.T)
+        E, w = _beam(light, rel.T.astype(np.float64), h, u, v, n, lu, lv, A)
+        return E.astype(dt), np.ascontiguousarray(w.T, dt)
     d = np.sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2])
     front = h > 0
     near = front & (d <= FAR_FIELD * 0.5 * math.hypot(lu, lv)) & (A > 0.0)
@@ -114,9 +121,9 @@ def _area_rows(light, PT: np.ndarray):
     LA = L * A if A > 0 else float(light.power) / math.pi
     idx = np.nonzero(near)[0]
     if len(idx) == len(h):
-        return _near_rows(light, PT, rel, h, L)
-    E = np.zeros(len(h))
-    W = np.repeat(-n[:, None], len(h), axis=1)
+        return _near_rows(light, PT, rel, h, L, o)
+    E = np.zeros(len(h), dt)
+    W = np.repeat(-n.astype(dt)[:, None], len(h), axis=1)
     far = np.nonzero(front & ~near)[0]
     if len(far):
         dd = np.where(d[far] > 0, d[far], 1.0)
@@ -124,24 +131,27 @@ def _area_rows(light, PT: np.ndarray):
         E[far] = LA * cos_e * spread_factor(light, cos_e) / (dd * dd)
         W[:, far] = -rel[:, far] / dd
     if len(idx):
-        E[idx], W[:, idx] = _near_rows(light, PT[:, idx], rel[:, idx], h[idx], L)
+        E[idx], W[:, idx] = _near_rows(light, PT[:, idx], rel[:, idx], h[idx], L, o)
     return E, W
 
 
-def _near_rows(light, PT: np.ndarray, rel: np.ndarray, h: np.ndarray, L: float):
-    """(E, W) at points in front of the area light of radiance L, near it: PT (3, n), their
-    offsets from its centre rel (3, n) and heights h (n,)."""
+def _near_rows(light, PT: np.ndarray, rel: np.ndarray, h: np.ndarray, L: float, o):
+    """(E, W) at points in front of the area light of radiance L, near it: PT (3, n) taken
+    from o (3,), their offsets from its centre rel (3, n) and heights h (n,)."""
     n = area_frame(light)[3]
+    dt = PT.dtype
     if light.spread >= math.pi and _is_rectangle(light):
         m, w = _rectangle_rows(light, rel, h)
         return L * m, w
     if light.spread >= math.pi:
-        J = L * _polygon_rows(outline(light), PT).astype(np.float64)
-        J *= -np.sign(n[0] * J[0] + n[1] * J[1] + n[2] * J[2])   # toward the light
+        # The outline runs counter-clockwise about n: the formula's J points away from the
+        # light at every point in front (n.J > 0; its sign is not read per point, where n.J
+        # is lost in rounding beside the light's plane).
+        J = -L * _polygon_rows(outline(light) - o, PT).astype(dt)
     else:
-        J = L * _spread_quadrature(light, PT.T).T
+        J = L * _spread_quadrature(light, PT.T.astype(np.float64) + o).T.astype(dt)
     m = np.sqrt(J[0] * J[0] + J[1] * J[1] + J[2] * J[2])
-    return m, np.where(m > 0, J / np.where(m > 0, m, 1.0), -n[:, None])
+    return m, np.where(m > 0, J / np.where(m > 0, m, 1.0), -n.astype(dt)[:, None])
 
 
 def _is_rectangle(light) -> bool:
@@ -156,11 +166,15 @@ def _rectangle_rows(light, rel: np.ndarray, h: np.ndarray):
     centre at heights h > 0 (n,) in front of it. An edge at distance rho from the point whose
     ends lie at g1 < g0 along it subtends theta = atan2((g0 - g1) rho, rho^2 + g0 g1), and the
     plane through it and the point has the unit normal (h, 0, g) / rho for the edge along v at
-    u-offset g from the point (likewise along u); float64 throughout."""
+    u-offset g from the point (likewise along u). In rel's dtype; in float32, points nearer
+    the plane than NEAR_PLANE of the shorter side are redone in float64 (there the edges'
+    terms cancel: 1e-3 of E in float32)."""
     _, u, v, n, lu, lv, _, _ = area_frame(light)
     a, b = 0.5 * lu, 0.5 * lv
-    x = u[0] * rel[0] + u[1] * rel[1] + u[2] * rel[2]
-    y = v[0] * rel[0] + v[1] * rel[1] + v[2] * rel[2]
+    ux, uy, uz = (float(c) for c in u)
+    vx, vy, vz = (float(c) for c in v)
+    x = ux * rel[0] + uy * rel[1] + uz * rel[2]
+    y = vx * rel[0] + vy * rel[1] + vz * rel[2]
     h2 = h * h
     gx, gy = (a - x, -a - x), (b - y, -b - y)     # offsets of the edges u = +-a, v = +-b
     Gx, Gy = gx[0] * gx[1], gy[0] * gy[1]
@@ -181,12 +195,17 @@ def _rectangle_rows(light, rel: np.ndarray, h: np.ndarray):
     Jx *= s
     Jy *= s
     Jz *= s
-    w = np.empty((3, len(h)))
+    w = np.empty((3, len(h)), h.dtype)
     for i in range(3):
-        np.multiply(Jx, u[i], out=w[i])
-        w[i] += Jy * v[i]
-        w[i] += Jz * n[i]
+        np.multiply(Jx, float(u[i]), out=w[i])
+        w[i] += Jy * float(v[i])
+        w[i] += Jz * float(n[i])
     m *= 0.5
+    if h.dtype != np.float64:
+        low = np.flatnonzero(h < NEAR_PLANE * min(lu, lv))
+        if len(low):
+            m[low], w[:, low] = _rectangle_rows(light, rel[:, low].astype(np.float64),
+                                                h[low].astype(np.float64))
     return m, w
 
 
@@ -241,7 +260,7 @@ def _spread_quadrature(light, P: np.ndarray) -> np.ndarray:
     return np.einsum("nq,nqj->nj", k, R)
 
 
-def _beam(light, P, rel, h, u, v, n, lu, lv, A):
+def _beam(light, rel, h, u, v, n, lu, lv, A):
     """Spread 0: the power leaves along the normal only, a beam of P / A over the shape."""
     x, y = (rel @ u) / (0.5 * lu if lu > 0 else 1.0), (rel @ v) / (0.5 * lv if lv > 0 else 1.0)
     if light.shape in ("DISK", "ELLIPSE"):
@@ -250,7 +269,7 @@ def _beam(light, P, rel, h, u, v, n, lu, lv, A):
         inside = (np.abs(x) <= 1.0) & (np.abs(y) <= 1.0)
     flux = float(light.power) / A if light.normalize and A > 0 else float(light.power)
     E = np.where(inside & (h > 0), flux, 0.0)
-    return E, np.tile(-n, (len(P), 1))
+    return E, np.tile(-n, (len(rel), 1))
 
 
 def sunflower(n: int) -> np.ndarray:

@@ -61,28 +61,30 @@ class DropLight:
 
 
 def unoccluded(lights, P: np.ndarray) -> np.ndarray:
-    """(N, L) lux of white light: each light's unoccluded share at points P."""
+    """(N, L) lux of white light: each light's unoccluded share at points P (float64)."""
     PT = np.ascontiguousarray(np.asarray(P, np.float64).reshape(-1, 3).T)
     return _shares(lights, PT, None)[0].T
 
 
-def _shares(lights, PT: np.ndarray, view):
-    """(E, C, live): the unoccluded shares E (L, N) lux of white light at points PT (3, N), and
-    with the unit directions ``view`` (3, N) from the points to the camera the cosines C (L, N)
-    of the scattering angles (each light's direction of travel against the view; None
-    without); live, the lights that reach any point (the others' rows are 0).
+def _shares(lights, PT: np.ndarray, view, origin=None):
+    """(E, C, live): the unoccluded shares E (L, N) lux of white light at points PT (3, N)
+    taken from ``origin`` (None: the world's), in PT's dtype, and with the unit directions
+    ``view`` (3, N) from the points to the camera the cosines C (L, N) of the scattering
+    angles (each light's direction of travel against the view; None without); live, the
+    lights that reach any point (the others' rows are 0).
     A light is evaluated only over the groups of GROUP points it can reach (lights.misses of
     their bounding balls; 0 elsewhere, exactly its value) when they are few (SPARSE), an area
     light in blocks of BLOCK points."""
     n = PT.shape[1]
-    E = np.zeros((len(lights), n))
-    C = None if view is None else np.zeros(E.shape)
+    E = np.zeros((len(lights), n), PT.dtype)
+    C = None if view is None else np.zeros(E.shape, PT.dtype)
     live = []
     if n == 0:
         return E, C, live
-    centres, radii = _group_balls(PT)
+    # The balls in float64 (of points exactly as PT has them): they hold every point.
+    centres, radii = _group_balls(PT.astype(np.float64, copy=False))
     for i, light in enumerate(lights):
-        reach = ~misses(light, centres, radii)
+        reach = ~misses(light, centres, radii, origin)
         if not reach.any():
             continue
         live.append(i)
@@ -94,7 +96,7 @@ def _shares(lights, PT: np.ndarray, view):
         step = BLOCK if light.kind == "AREA" else m
         for s in range(0, m, step):
             cols = slice(s, s + step) if idx is None else idx[s:s + step]
-            e, w = illuminance_rows(light, PT[:, cols])
+            e, w = illuminance_rows(light, PT[:, cols], origin)
             if idx is None:
                 np.multiply(e, LUMINOUS_EFFICACY, out=E[i, cols])
             else:
@@ -133,12 +135,13 @@ def _skipped_rows(Y: np.ndarray, E_sky, threshold: float) -> np.ndarray:
     the skipped ones; the other drops sort their shares."""
     L, n = Y.shape
     total = np.array(E_sky, np.float64).reshape(-1) + (Y.sum(axis=0) if L else 0.0)
-    lim = float(threshold) * total
+    lim = (float(threshold) * total).astype(Y.dtype)
     skip = Y <= lim
-    small = Y.sum(axis=0, where=skip) if L else np.zeros(n)
-    # 1e-12: far beyond the rounding of a running sum of L shares, so a drop taken as easy
-    # is one whose sorted running sum stays within the limit too.
-    hard = np.flatnonzero(small > lim * (1.0 - 1e-12))
+    small = Y.sum(axis=0, where=skip) if L else np.zeros(n, Y.dtype)
+    # Far beyond the rounding of a running sum of L shares (float64 1e-12, float32 1e-5), so
+    # a drop taken as easy is one whose sorted running sum stays within the limit too.
+    margin = 1e-12 if Y.dtype == np.float64 else 1e-5
+    hard = np.flatnonzero(small > lim * (1.0 - margin))
     if len(hard):
         # Two shares in (0, limit] (the usual hard case): the smaller goes (the lower index
         # at a tie), the larger only if their sum fits. More: sort.
@@ -174,22 +177,24 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
                visibility=None) -> DropLight:
     """The lights' part of the light of drops at P (N, 3) seen from camera_position, with the
     drops' sky illuminance E_sky (N,) lux for the skipping rule. ``visibility(i, points)`` ->
-    (n,) visible fractions of light i at those points (None: nothing blocks)."""
+    (n,) visible fractions of light i at those points (world, float64; None: nothing blocks).
+    The shares, the rule and the sums run in float32 on the drops' offsets from the camera
+    (metres: 1e-7 of them; the streaks' attributes are float32), E and I come back float64."""
     P = np.asarray(P, np.float64).reshape(-1, 3)
     n = len(P)
     if n == 0 or not lights:
         return DropLight.none(n)
-    PT = np.ascontiguousarray(P.T)
-    view = np.asarray(camera_position, np.float64)[:, None] - PT
-    view /= np.maximum(np.sqrt(view[0] ** 2 + view[1] ** 2 + view[2] ** 2), 1e-12)
-    E, cos_theta, live = _shares(lights, PT, view)
+    cam = np.asarray(camera_position, np.float64).reshape(3)
+    PT = np.ascontiguousarray((P - cam).T, np.float32)     # (3, N) offsets
+    view = -PT / np.maximum(np.sqrt(PT[0] ** 2 + PT[1] ** 2 + PT[2] ** 2), 1e-12)
+    E, cos_theta, live = _shares(lights, PT, view, cam)
     luma = np.array([[float(LUMA[0] * r + LUMA[1] * g + LUMA[2] * b)] for r, g, b in
-                     (lights[i].color for i in live)])
+                     (lights[i].color for i in live)], np.float32)
     # The rule over the lights that reach a drop (the others' 0 shares change no sum).
     skip = np.ones(E.shape, bool)
     if live:
         skip[live] = _skipped_rows(E[live] * luma, E_sky, threshold)
-    sums, pairs = _kept_sums(lights, PT, E, cos_theta, skip, visibility)
+    sums, pairs = _kept_sums(lights, np.ascontiguousarray(P.T), E, cos_theta, skip, visibility)
     if not sums:
         return dataclasses.replace(DropLight.none(n), skipped=len(lights) * n)
     groups = [(np.asarray(colour, np.float64), e, ep) for colour, (e, ep) in sums.items()]
@@ -200,26 +205,26 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
 
 def _kept_sums(lights, PT, E, cos_theta, skip, visibility):
     """({colour: (V E, V E p(Theta)) (N,) each, summed over the kept pairs of the lights of
-    that colour in the lights' order}, pairs kept). The caller multiplies by the colours:
-    explicit sums, the same in any process, and no BLAS threads woken (they spin on after a
-    product) for an (N, L) @ (L, 3). The kept drops go to ``visibility`` as (n, 3)
-    column-major (views of (3, n) rows): the look-ups' per-axis work runs down contiguous
-    columns (half the time of 3-wide rows)."""
+    that colour in the lights' order}, pairs kept), in E's dtype. The caller multiplies by the
+    colours: explicit sums, the same in any process, and no BLAS threads woken (they spin on
+    after a product) for an (N, L) @ (L, 3). The kept drops go to ``visibility`` as world
+    points (n, 3) column-major (views of PT's (3, n) rows, float64): the look-ups' per-axis
+    work runs down contiguous columns (half the time of 3-wide rows)."""
     sums: dict = {}
-    pairs, n = 0, PT.shape[1]
+    pairs, n, dt = 0, PT.shape[1], E.dtype
     for i in range(len(lights)):
         keep = np.flatnonzero(~skip[i])
         if not len(keep):
             continue
         pairs += len(keep)
-        tot_e, tot_ep = sums.setdefault(tuple(lights[i].color), (np.zeros(n), np.zeros(n)))
+        tot_e, tot_ep = sums.setdefault(tuple(lights[i].color), (np.zeros(n, dt),
+                                                                 np.zeros(n, dt)))
         if len(keep) == n:
-            e = E[i] if visibility is None else E[i] * np.asarray(visibility(i, PT.T),
-                                                                  np.float64)
+            e = E[i] if visibility is None else E[i] * np.asarray(visibility(i, PT.T), dt)
             tot_e += e
             tot_ep += e * phase(cos_theta[i])
         elif 2 * len(keep) > n:       # most drops: whole rows, 0 at the skipped pairs
-            V = np.zeros(n)
+            V = np.zeros(n, dt)
             V[keep] = 1.0 if visibility is None else visibility(i, PT.take(keep, axis=1).T)
             e = E[i] * V
             tot_e += e
@@ -227,7 +232,7 @@ def _kept_sums(lights, PT, E, cos_theta, skip, visibility):
         else:
             e = E[i].take(keep)
             if visibility is not None:
-                e *= np.asarray(visibility(i, PT.take(keep, axis=1).T), np.float64)
+                e *= np.asarray(visibility(i, PT.take(keep, axis=1).T), dt)
             tot_e[keep] += e
             tot_ep[keep] += e * phase(cos_theta[i].take(keep))
     return sums, pairs

@@ -99,18 +99,19 @@ def phase_table(n: float = WATER_IOR, polarized: bool = True, orders: int = ORDE
 def phase(cos_theta, n: float = WATER_IOR, polarized: bool = True) -> np.ndarray:
     """p(Theta) in 1/sr at scattering-angle cosines cos_theta: cos_theta = 1 when the light
     shines straight through the drop into the camera, -1 when it comes from behind the
-    camera. Linear in Theta between bin centres."""
-    total = _totals(float(n), bool(polarized))
+    camera. Linear in Theta between bin centres; float32 for float32 cosines (else float64)."""
+    c = np.asarray(cos_theta)
+    dt = np.float32 if c.dtype == np.float32 else np.float64
+    total = _totals(float(n), bool(polarized), dt)
     # Bins are uniform in Theta: index and fraction directly (np.interp's search is slower).
-    c = np.asarray(cos_theta, np.float64)
-    x = np.clip(c.reshape(-1), -1.0, 1.0)
+    x = np.clip(c.reshape(-1).astype(dt, copy=False), -1.0, 1.0)
     np.arccos(x, out=x)
     x *= BINS / math.pi
     x -= 0.5
     np.clip(x, 0.0, BINS - 1.0, out=x)
     i = x.astype(np.int64)
     np.minimum(i, BINS - 2, out=i)
-    f = x - i
+    f = x - i.astype(dt)
     out = total.take(i)
     out *= 1.0 - f
     i += 1
@@ -120,8 +121,8 @@ def phase(cos_theta, n: float = WATER_IOR, polarized: bool = True) -> np.ndarray
 
 
 @functools.lru_cache(maxsize=8)
-def _totals(n: float, polarized: bool) -> np.ndarray:
-    return phase_table(n, polarized)[1].sum(axis=1)
+def _totals(n: float, polarized: bool, dtype=np.float64) -> np.ndarray:
+    return phase_table(n, polarized)[1].sum(axis=1).astype(dtype)
 
 
 def cap_average(theta, half_angle: float, n: float = WATER_IOR, polarized: bool = True,

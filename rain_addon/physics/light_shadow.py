@@ -24,6 +24,8 @@ geometry) is visible everywhere.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from . import shadow_refine
@@ -85,6 +87,8 @@ class LightShadow:
         self.cast_nodes = None
         self._state = None             # the cells' agreed value (see _cell_state)
         self._whole = np.zeros((0, 3), np.int64)   # cut cells blended as they are (WHOLE)
+        self._keyed = True             # the last call's cells fit shadow_refine's keys
+        self.refine = True             # False: cut cells blend their corners (a comparison)
 
     def __call__(self, P) -> np.ndarray:
         P = np.asarray(P, np.float64).reshape(-1, 3)
@@ -92,7 +96,9 @@ class LightShadow:
             return np.ones(len(P))
         g = P / self.h
         i0 = np.floor(g).astype(np.int64)
-        self._cover(i0.min(axis=0), i0.max(axis=0) + 1)
+        lo, hi = i0.min(axis=0), i0.max(axis=0) + 1
+        self._cover(lo, hi)
+        self._keyed = shadow_refine.fits(lo, hi)         # the refinement can key these cells
         self.counts["known"] += len(P)
         if self.grid.size > STATE_NODES_PER_DROP * len(P):     # the cells' values cost more
             return self._corner_answer(P, g, i0)
@@ -113,12 +119,12 @@ class LightShadow:
         """The answer at drops in cells whose corners disagree or are not all known yet."""
         corners = self._corners(i0)                                   # (8, n)
         lo, hi = np.minimum.reduce(corners), np.maximum.reduce(corners)
-        out = np.where(lo == 1.0, 1.0, 0.0)
+        out = (lo == 1.0).astype(np.float64)
         cut = np.nonzero((lo < 1.0) & (hi > 0.0))[0]
         if len(cut) and self.exact_edges:
             out[cut] = exact(self.light, P[cut], self.blocked)
             self.counts["exact"] += len(cut)
-        elif len(cut) and self._refinable(i0[cut]):
+        elif len(cut) and self.refine and self._keyed:
             if len(self.fine) > shadow_refine.MAX_SLOTS:   # a long camera move: start again
                 self.fine = shadow_refine.Refinement()
             vals, whole = self.fine.answer(g[cut], i0[cut], corners[:, cut], self._fine_nodes)
@@ -133,9 +139,6 @@ class LightShadow:
             self.counts["interpolated"] += len(cut)
         self.counts["known"] -= len(cut)          # __call__ counted every drop as known
         return out
-
-    def _refinable(self, i0) -> bool:
-        return shadow_refine.fits(i0.min(axis=0), i0.max(axis=0))
 
     def _fine_nodes(self, cells: np.ndarray, local: np.ndarray) -> np.ndarray:
         """``exact`` at finest-lattice nodes: lattice cells (m, 3), local ijk (m, 3)."""
@@ -227,11 +230,7 @@ class LightShadow:
 
     def _corners(self, i0: np.ndarray) -> np.ndarray:
         """(8, N) node values around each drop, computing the nodes not yet known."""
-        sy, sz = self.grid.shape[1], self.grid.shape[2]
-        r = i0 - self.lo
-        base = (r[:, 0] * sy + r[:, 1]) * sz + r[:, 2]
-        offs = np.array([(a * sy + b) * sz + c for a, b, c in _OFFSETS])
-        flat = offs[:, None] + base[None, :]
+        flat = _corner_offsets(self.grid.shape)[:, None] + self._flat(i0)[None, :]
         grid = self.grid.reshape(-1)
         vals = grid[flat]
         missing = np.isnan(vals)
@@ -243,6 +242,13 @@ class LightShadow:
             self.changed()
             vals = grid[flat]
         return vals
+
+
+@functools.lru_cache(maxsize=64)
+def _corner_offsets(shape) -> np.ndarray:
+    """The eight corners' offsets in a grid of this shape, flat, in _OFFSETS' order."""
+    sy, sz = shape[1], shape[2]
+    return np.array([(a * sy + b) * sz + c for a, b, c in _OFFSETS], np.int64)
 
 
 def _trilinear(f: np.ndarray, corners: np.ndarray) -> np.ndarray:

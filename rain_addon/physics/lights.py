@@ -159,32 +159,42 @@ def illuminance(light: Light, points) -> tuple[np.ndarray, np.ndarray]:
     return E, W.T
 
 
-def illuminance_rows(light: Light, PT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def illuminance_rows(light: Light, PT: np.ndarray, origin=None) -> tuple[np.ndarray, np.ndarray]:
     """``illuminance`` with points and directions as rows of components, PT (3, N) and W
-    (3, N) (numpy is slow over 3-wide rows: the per-drop sums use this)."""
+    (3, N) (numpy is slow over 3-wide rows: the per-drop sums use this). The work runs in PT's
+    dtype (float32 for the frames' drops); ``origin`` (3,) is the point the PT are taken from
+    (None: the world's origin), so float32 holds offsets of metres, not world coordinates."""
     n = PT.shape[1]
+    dt = PT.dtype
     if not light.emits or n == 0:
-        return np.zeros(n), _default_dirs(light, n).T.copy()
+        return np.zeros(n, dt), _default_dirs(light, n).T.astype(dt)
     if light.kind in ("POINT", "SPOT"):
-        return _point_rows(light, PT)
+        return _point_rows(light, PT, origin)
     if light.kind == "SUN":
         z = light.matrix[:, 2]
-        return np.full(n, float(light.power)), np.repeat((z / np.linalg.norm(z))[:, None], n, 1)
-    E, w = _area(light, PT.T)
-    return E, np.ascontiguousarray(w.T)
+        return (np.full(n, float(light.power), dt),
+                np.repeat((z / np.linalg.norm(z)).astype(dt)[:, None], n, 1))
+    return _area_rows(light, PT, origin)
 
 
-def misses(light: Light, centres, radii) -> np.ndarray:
-    """(K,) True where the light lights no point within radii (K,) m of centres (3, K): its
-    illuminance there is exactly 0, as it does not emit, the ball lies behind an area light's
-    emitting side or outside a spot's cone (a rotation times a uniform scale; 1e-9 margins)."""
+def _centre(light: Light, origin, dtype) -> np.ndarray:
+    """The light's centre from ``origin`` (None: the world's), in float64, then in dtype."""
+    c = light.centre if origin is None else light.centre - np.asarray(origin, np.float64)
+    return c.astype(dtype)
+
+
+def misses(light: Light, centres, radii, origin=None) -> np.ndarray:
+    """(K,) True where the light lights no point within radii (K,) m of centres (3, K) (taken
+    from ``origin``, None: the world's): its illuminance there is exactly 0, as it does not
+    emit, the ball lies behind an area light's emitting side or outside a spot's cone (a
+    rotation times a uniform scale; 1e-9 margins)."""
     R = np.asarray(radii, np.float64).reshape(-1)
     out = np.zeros(len(R), bool)
     if not light.emits:
         return ~out
     if light.kind in ("POINT", "SUN"):
         return out
-    q = np.asarray(centres, np.float64).reshape(3, -1) - light.centre[:, None]
+    q = np.asarray(centres, np.float64).reshape(3, -1) - _centre(light, origin, np.float64)[:, None]
     dist = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
     slack = 1e-9 * (1.0 + dist + R)
     if light.kind == "AREA":
@@ -219,8 +229,9 @@ def _point(light: Light, P: np.ndarray):
     return E, v.T
 
 
-def _point_rows(light: Light, PT: np.ndarray):
-    v = light.centre[:, None] - PT                 # (3, N): toward the light
+def _point_rows(light: Light, PT: np.ndarray, origin=None):
+    dt = PT.dtype
+    v = _centre(light, origin, dt)[:, None] - PT       # (3, N): toward the light
     d2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
     d = np.sqrt(d2)
     r = float(light.radius)
@@ -239,8 +250,9 @@ def _point_rows(light: Light, PT: np.ndarray):
         axis = _uniform_axis(tuple(light.axes))
         if axis is None or light.spot_size <= 0.0:
             E *= _spot_rows(light, -v)
-        else:           # v is a unit vector: the cosine to the axis directly
-            E *= _cone(light, -(axis[0] * v[0] + axis[1] * v[1] + axis[2] * v[2]))
+        else:           # v is a unit vector: 1 - cos(phi) = |v + axis|^2 / 2 directly
+            qx, qy, qz = v[0] + float(axis[0]), v[1] + float(axis[1]), v[2] + float(axis[2])
+            E *= _cone_q(light, 0.5 * (qx * qx + qy * qy + qz * qz))
     return E, v
 
 
@@ -282,26 +294,34 @@ def _spot_rows(light: Light, rays: np.ndarray) -> np.ndarray:
     """spot_attenuation of rays as rows of components (3, N)."""
     half = 0.5 * float(light.spot_size)
     if half <= 0.0:
-        return np.zeros(rays.shape[1])
+        return np.zeros(rays.shape[1], rays.dtype)
     axis = _uniform_axis(tuple(light.axes))
     if axis is not None:        # a rotation times a uniform scale: the angle in world space
         n = np.sqrt(rays[0] * rays[0] + rays[1] * rays[1] + rays[2] * rays[2])
-        cos_phi = (axis[0] * rays[0] + axis[1] * rays[1] + axis[2] * rays[2]) / np.where(
+        ax, ay, az = (float(a) for a in axis)
+        cos_phi = (ax * rays[0] + ay * rays[1] + az * rays[2]) / np.where(
             n > 0, n, 1.0)
     else:
-        local = _inverse_axes(tuple(light.axes)) @ rays                          # (3, N)
+        local = (_inverse_axes(tuple(light.axes)) @ rays).astype(rays.dtype)     # (3, N)
         n = np.sqrt(local[0] * local[0] + local[1] * local[1] + local[2] * local[2])
         cos_phi = -local[2] / np.where(n > 0, n, 1.0)
     return _cone(light, cos_phi)
 
 
+def _cone_q(light: Light, q: np.ndarray) -> np.ndarray:
+    """``_cone`` at q = 1 - cos(phi) (full precision near the axis and at a narrow cone's edge,
+    where 1 - cos(phi) in float32 would keep one digit)."""
+    half = min(0.5 * float(light.spot_size), math.pi / 2)
+    q_half = 2.0 * math.sin(0.5 * half) ** 2                 # 1 - cos(half), to the last bit
+    width = q_half * float(light.spot_blend)
+    if width <= 0.0:
+        return (q < q_half).astype(q.dtype)
+    return smoothstep((q_half - q) / width)
+
+
 def _cone(light: Light, cos_phi: np.ndarray) -> np.ndarray:
     """The spot's cone and blend at cosines cos_phi of the angle from its axis."""
-    cos_half = math.cos(min(0.5 * float(light.spot_size), math.pi / 2))
-    width = (1.0 - cos_half) * float(light.spot_blend)
-    if width <= 0.0:
-        return (cos_phi > cos_half).astype(np.float64)
-    return smoothstep((cos_phi - cos_half) / width)
+    return _cone_q(light, 1.0 - cos_phi)
 
 
 # --- Colour temperature -----------------------------------------------------------------------

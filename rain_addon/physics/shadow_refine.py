@@ -103,8 +103,7 @@ class Refinement:
         width = self.verdicts.shape[1]
         v = self.verdicts.reshape(-1)[slot[:, None] * width + sub]     # (n, D)
         level = np.argmax(v != SPLIT, axis=1)
-        rows = np.arange(len(g))
-        vt = v[rows, level]
+        vt = v.reshape(-1).take(np.arange(0, v.size, _D) + level)
         const = (vt == 0.0) | (vt == 1.0)
         out[const] = vt[const]
         kid = np.nonzero(vt == CHILD)[0]

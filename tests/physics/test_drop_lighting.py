@@ -140,9 +140,16 @@ def test_drop_light_is_the_sum_over_every_pair_and_independent_of_the_order():
     V = np.stack(vis, axis=1) * keep * E
     view = (cam - P) / np.linalg.norm(cam - P, axis=1)[:, None]
     ph = phase(-np.einsum("nlj,nj->nl", W, view))
-    # Sums of up to ten terms in another order: rounding, 1e-13 relative.
-    np.testing.assert_allclose(out.E, V @ c, rtol=1e-13, atol=0)
-    np.testing.assert_allclose(out.I, (V * ph) @ c, rtol=1e-13, atol=0)
+    # drop_light works in float32 on the drops' offsets from the camera: each share within
+    # 1e-4 of its light's value there without a spot's cone (float32's 6e-8 on the cone's
+    # cosine moves a smoothstep edge by up to 2e-4 of a faint share; the polygon's edge
+    # terms 1e-4 beside a disk's plane; 1e-6 elsewhere); the phase within 2e-3 of its value
+    # (the direction's rounding, 1e-5 for a disk's float32 polygon, times the steepest bins,
+    # the rainbow's edge: 1e-3).
+    bare = [dataclasses.replace(L, kind="POINT") if L.kind == "SPOT" else L for L in lights]
+    bound = np.stack(vis, axis=1) * keep * dl.unoccluded(bare, P)
+    assert np.all(np.abs(out.E - V @ c) <= 1e-4 * (bound @ c))
+    assert np.all(np.abs(out.I - (V * ph) @ c) <= 2e-3 * ((bound * ph) @ c))
     assert out.pairs == keep.sum() and out.skipped == keep.size - keep.sum()
     # The drops in another order give the same numbers, bit for bit, in that order.
     perm = np.random.default_rng(2).permutation(len(P))

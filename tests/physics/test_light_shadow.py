@@ -237,7 +237,7 @@ def test_refinement_resolves_a_penumbra_narrower_than_a_cell():
     sh = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
     rms = np.sqrt(np.mean((sh(P) - want) ** 2))
     coarse = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
-    coarse._refinable = lambda i0: False
+    coarse.refine = False
     assert rms < 0.015 and np.sqrt(np.mean((coarse(P) - want) ** 2)) > 0.2
 
 
