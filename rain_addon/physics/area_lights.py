@@ -122,8 +122,14 @@ def _area_rows(light, PT: np.ndarray, origin=None):
     idx = np.nonzero(near)[0]
     if len(idx) == len(h):
         return _near_rows(light, PT, rel, h, L, o)
-    E = np.zeros(len(h), dt)
-    W = np.repeat(-n.astype(dt)[:, None], len(h), axis=1)
+    if 2 * len(idx) > len(h):     # mostly near: every point's near rows (no gathers), then
+        E, W = _near_rows(light, PT, rel, np.where(front, h, 1.0).astype(dt), L, o)
+        E[~near] = 0.0            # the others' (any height stands in behind the light)
+        W[:, ~near] = -n.astype(dt)[:, None]
+        idx = idx[:0]
+    else:
+        E = np.zeros(len(h), dt)
+        W = np.repeat(-n.astype(dt)[:, None], len(h), axis=1)
     far = np.nonzero(front & ~near)[0]
     if len(far):
         dd = np.where(d[far] > 0, d[far], 1.0)

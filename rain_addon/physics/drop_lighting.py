@@ -38,8 +38,8 @@ from .photometry import LUMINOUS_EFFICACY
 
 #: Points per group whose bounding ball decides whether a light is evaluated there.
 GROUP = 32
-#: Points per block of the elementwise work (its arrays stay small: numpy's temporaries of
-#: more than 128 KiB cost fresh pages from the system each time).
+#: Points per block of an area light's float64 work (its arrays stay small: numpy's
+#: temporaries of more than 128 KiB cost fresh pages from the system each time).
 BLOCK = 4096
 #: A light is evaluated over the groups it reaches only where they are fewer than this share
 #: of all (else gathering them costs more than the points it spares).
@@ -93,7 +93,7 @@ def _shares(lights, PT: np.ndarray, view, origin=None):
             idx = (np.flatnonzero(reach)[:, None] * GROUP + np.arange(GROUP)).ravel()
             idx = idx[idx < n] if reach[-1] else idx
         m = n if idx is None else len(idx)
-        step = BLOCK if light.kind == "AREA" else m
+        step = BLOCK if light.kind == "AREA" and PT.dtype == np.float64 else m
         for s in range(0, m, step):
             cols = slice(s, s + step) if idx is None else idx[s:s + step]
             e, w = illuminance_rows(light, PT[:, cols], origin)

@@ -170,6 +170,31 @@ def test_area_light_is_one_sided_and_zero_and_huge_sizes():
     assert E_at(huge, (3.0, -2.0, 0.0))[0][0] == pytest.approx(math.pi * L, rel=1e-6)
 
 
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("shape,spread", [("RECTANGLE", math.pi), ("DISK", math.pi),
+                                          ("SQUARE", 1.0)])
+def test_area_light_at_a_point_does_not_depend_on_the_points_beside_it(shape, spread, dtype):
+    # Points near it, beyond its far field, behind it and on its plane, evaluated together
+    # (mostly near, mostly not) and one by one: the same bits (each takes one path of its own).
+    A = area(shape, size=1.0, size_y=0.6, z=1.0, spread=spread)
+    rng = np.random.default_rng(7)
+    near = rng.uniform([-2, -2, -1.0], [2, 2, 0.99], (40, 3))
+    far = rng.uniform([-1, -1, -60.0], [1, 1, -40.0], (10, 3))
+    behind = rng.uniform([-2, -2, 1.01], [2, 2, 3.0], (10, 3))
+    on = np.c_[rng.uniform(-2, 2, (5, 2)), np.ones(5)]
+    o = np.array([0.3, -0.2, 0.1])
+    for P, back in ((np.vstack([near, far, behind, on]), slice(50, 60)),
+                    (np.vstack([far, behind, on, near[:5]]), slice(10, 20))):
+        PT = np.ascontiguousarray((P - o).T, dtype)
+        E, W = lt.illuminance_rows(A, PT, o)
+        assert E.dtype == dtype and W.dtype == dtype
+        assert np.all(E[back] == 0.0)                 # (a spread < 180 deg darkens more)
+        assert np.all(E[:back.start] > 0.0) or spread < math.pi
+        for k in range(len(P)):
+            e, w = lt.illuminance_rows(A, np.ascontiguousarray(PT[:, k:k + 1]), o)
+            assert e[0] == E[k] and np.array_equal(w[:, 0], W[:, k])
+
+
 def test_spread_zero_is_a_beam_and_spread_keeps_the_power():
     beam = area("SQUARE", size=1.0, z=1.0, spread=0.0)
     E = E_at(beam, (0.2, 0.3, -5.0), (0.6, 0.0, 0.0))[0]
