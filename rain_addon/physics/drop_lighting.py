@@ -52,12 +52,13 @@ class DropLight:
 
     E: np.ndarray         # (N, 3) lux per channel
     I: np.ndarray         # (N, 3) cd/m^2 per channel, the drops' radiance toward the camera
+    Y: np.ndarray         # (N,) lux, E's luminance (Rec.709)
     pairs: int = 0        # drop-light pairs that reached the visibility test
     skipped: int = 0      # pairs left out by the threshold (or adding nothing)
 
     @classmethod
     def none(cls, n: int) -> "DropLight":
-        return cls(E=np.zeros((n, 3)), I=np.zeros((n, 3)))
+        return cls(E=np.zeros((n, 3)), I=np.zeros((n, 3)), Y=np.zeros(n))
 
 
 def unoccluded(lights, P: np.ndarray) -> np.ndarray:
@@ -198,8 +199,11 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     if not sums:
         return dataclasses.replace(DropLight.none(n), skipped=len(lights) * n)
     groups = [(np.asarray(colour, np.float64), e, ep) for colour, (e, ep) in sums.items()]
+    Y = np.zeros(n)
+    for c, e, _ in groups:
+        Y += e * float(LUMA @ c)
     return DropLight(E=_by_channel([(c, e) for c, e, _ in groups]),
-                     I=_by_channel([(c, ep) for c, _, ep in groups]),
+                     I=_by_channel([(c, ep) for c, _, ep in groups]), Y=Y,
                      pairs=pairs, skipped=len(lights) * n - pairs)
 
 
@@ -240,12 +244,12 @@ def _kept_sums(lights, PT, E, cos_theta, skip, visibility):
 
 def _by_channel(terms) -> np.ndarray:
     """sum of colour (3,) times row (N,) over terms, as (N, 3), channel by channel."""
-    out = np.empty((3, len(terms[0][1])))
+    out = np.empty((3, len(terms[0][1])), terms[0][1].dtype)
     for ch in range(3):
-        np.multiply(terms[0][1], terms[0][0][ch], out=out[ch])
+        np.multiply(terms[0][1], float(terms[0][0][ch]), out=out[ch])
         for c, row in terms[1:]:
-            out[ch] += row * c[ch]
-    return out.T.copy()
+            out[ch] += row * float(c[ch])
+    return np.ascontiguousarray(out.T, np.float64)
 
 
 def strength_and_colour(emission) -> tuple[np.ndarray, np.ndarray]:

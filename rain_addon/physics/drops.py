@@ -35,7 +35,6 @@ import numpy as np
 from . import drop_lighting
 from .camera import CameraModel
 from .drop_culling import _camera_frame, cells_in_view, expected_count, in_view  # noqa: F401
-from .lights import LUMA
 from .drop_physics import (BIN_DV, BIN_MAX_DD, N0, diameter_for_speed,  # noqa: F401
                            fall_speed, mean_fall_velocity, mp_density, mp_lambda,
                            sample_diameter, size_bins)
@@ -239,7 +238,7 @@ def streak_layer(p, cam: CameraModel, t: float, exposure: float, shadow=None,
         emission += lit.I / r
     W = streak_width(cam, P, D, depth=drops.depth)
     layer = dataclasses.replace(
-        drops, E_R=E + lit.E @ LUMA if lit.pairs else E, widths=W,
+        drops, E_R=E + lit.Y if lit.pairs else E, widths=W,
         opacity=streak_opacity(D, speed, W, exposure, r, scale,
                                coverage=p.method != "CONVENTIONAL"),
         emission=emission, count_total=total, budget_scale=scale,

@@ -253,9 +253,4 @@ def _corner_offsets(shape) -> np.ndarray:
 
 def _trilinear(f: np.ndarray, corners: np.ndarray) -> np.ndarray:
     """Trilinear interpolation at fractions f (n, 3) in [0, 1) of corner values (8, n)."""
-    fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-    out = np.zeros(len(f))
-    for j, (a, b, c) in enumerate(_OFFSETS):
-        out += ((fx if a else 1 - fx) * (fy if b else 1 - fy) * (fz if c else 1 - fz)
-                * corners[j])
-    return out
+    return shadow_refine.lerp8(f, corners)

@@ -192,9 +192,9 @@ class Refinement:
         o = np.minimum(f.astype(np.int64), 1)
         half = s // 2
         kid = base + o * half
-        flat = ((slot * _N ** 3 + kid @ _STRIDE)[:, None]
-                + _CORNER_FLAT[None, :] * half)                        # (m, 8)
-        return _blend(f, o, self.nodes.reshape(-1)[flat].astype(np.float64))
+        k = slot * _N ** 3 + (kid[:, 0] * _N + kid[:, 1]) * _N + kid[:, 2]
+        flat = _CORNER_FLAT[:, None] * half[:, 0] + k                  # (8, m)
+        return lerp8(np.clip(f - o, 0.0, 1.0), self.nodes.reshape(-1)[flat].astype(np.float64))
 
     def _descend(self, slot, lf, i0, compute) -> np.ndarray:
         n = len(lf)
@@ -253,9 +253,13 @@ def _sub(level: int, q: np.ndarray) -> np.ndarray:
 
 def _blend(f, o, corners) -> np.ndarray:
     """Trilinear value (n,) of corners (n, 8) in the child octant o at the cell's
-    half-coordinates f (n, 3): lerps along z, then y, then x."""
-    t = np.clip(f - o, 0.0, 1.0)
-    c = corners.T                                     # (8, n), corner j = 4a + 2b + c
+    half-coordinates f (n, 3)."""
+    return lerp8(np.clip(f - o, 0.0, 1.0), np.ascontiguousarray(corners.T))
+
+
+def lerp8(t: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Trilinear value (n,) at fractions t (n, 3) of corner values c (8, n), corner j =
+    4a + 2b + c (x slowest): lerps along z, then y, then x."""
     tz = t[:, 2]
     z = c[0::2] + tz * (c[1::2] - c[0::2])            # (4, n): (a, b)
     y = z[0::2] + t[:, 1] * (z[1::2] - z[0::2])       # (2, n): a

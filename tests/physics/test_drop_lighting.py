@@ -150,6 +150,7 @@ def test_drop_light_is_the_sum_over_every_pair_and_independent_of_the_order():
     bound = np.stack(vis, axis=1) * keep * dl.unoccluded(bare, P)
     assert np.all(np.abs(out.E - V @ c) <= 1e-4 * (bound @ c))
     assert np.all(np.abs(out.I - (V * ph) @ c) <= 2e-3 * ((bound * ph) @ c))
+    np.testing.assert_allclose(out.Y, out.E @ lt.LUMA, rtol=1e-6)     # its luminance
     assert out.pairs == keep.sum() and out.skipped == keep.size - keep.sum()
     # The drops in another order give the same numbers, bit for bit, in that order.
     perm = np.random.default_rng(2).permutation(len(P))
