@@ -229,17 +229,26 @@ def _kept_sums(lights, PT, E, cos_theta, skip, visibility):
             tot_ep += e * phase(cos_theta[i])
         elif 2 * len(keep) > n:       # most drops: whole rows, 0 at the skipped pairs
             V = np.zeros(n, dt)
-            V[keep] = 1.0 if visibility is None else visibility(i, PT.take(keep, axis=1).T)
+            V[keep] = 1.0 if visibility is None else visibility(i, _columns(PT, keep))
             e = E[i] * V
             tot_e += e
             tot_ep += e * phase(cos_theta[i])
         else:
             e = E[i].take(keep)
             if visibility is not None:
-                e *= np.asarray(visibility(i, PT.take(keep, axis=1).T), dt)
+                e *= np.asarray(visibility(i, _columns(PT, keep)), dt)
             tot_e[keep] += e
             tot_ep[keep] += e * phase(cos_theta[i].take(keep))
     return sums, pairs
+
+
+def _columns(PT: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """The points keep of PT (3, N) as (n, 3) column-major (row by row: numpy's take along
+    the second axis of a (3, N) is half again slower)."""
+    out = np.empty((3, len(keep)), PT.dtype)
+    for c in range(3):
+        np.take(PT[c], keep, out=out[c])
+    return out.T
 
 
 def _by_channel(terms) -> np.ndarray:

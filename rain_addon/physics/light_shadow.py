@@ -94,7 +94,7 @@ class LightShadow:
         P = np.asarray(P, np.float64).reshape(-1, 3)
         if not self.light.cast_shadow or self.blocked is None or len(P) == 0:
             return np.ones(len(P))
-        g = P / self.h
+        g = P * (1.0 / self.h)
         i0 = np.floor(g).astype(np.int64)
         lo, hi = i0.min(axis=0), i0.max(axis=0) + 1
         self._cover(lo, hi)
