@@ -127,7 +127,10 @@ class LightShadow:
         elif len(cut) and self.refine and self._keyed:
             if len(self.fine) > shadow_refine.MAX_SLOTS:   # a long camera move: start again
                 self.fine = shadow_refine.Refinement()
-            vals, whole = self.fine.answer(g[cut], i0[cut], corners[:, cut], self._fine_nodes)
+            every = len(cut) == len(out)          # (the usual case: no copies)
+            vals, whole = self.fine.answer(g if every else g[cut], i0 if every else i0[cut],
+                                           corners if every else corners[:, cut],
+                                           self._fine_nodes)
             if whole.any():                      # smooth as they are: their corners' blend
                 w = cut[whole]
                 vals[whole] = _trilinear(g[w] - i0[w], corners[:, w])

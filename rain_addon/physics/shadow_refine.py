@@ -107,10 +107,9 @@ class Refinement:
         const = (vt == 0.0) | (vt == 1.0)
         out[const] = vt[const]
         kid = np.nonzero(vt == CHILD)[0]
-        if len(kid):
-            size = _SIZE[level[kid]]
-            out[kid] = self._child_value(slot[kid], lf[kid], q[kid, level[kid]] * size[:, None],
-                                         size[:, None])
+        if len(kid):                   # the sub-cell's corner: li with its low bits cleared
+            size = _SIZE[level[kid]][:, None]
+            out[kid] = self._child_value(slot[kid], lf[kid], li[kid] & -size, size)
         whole = vt == SELF
         rest = np.nonzero(np.isnan(out) & ~whole)[0]
         if len(rest):
