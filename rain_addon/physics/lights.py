@@ -109,10 +109,13 @@ def validate(light: Light) -> None:
             raise RainError(f"{who}: {field} = {v!r} must be a finite number >= 0")
     if len(light.color) != 3 or not all(math.isfinite(c) and c >= 0.0 for c in light.color):
         raise RainError(f"{who}: colour {tuple(light.color)!r} must be three finite numbers >= 0")
-    M = np.asarray(light.axes, np.float64).reshape(3, 3)
-    if not (np.all(np.isfinite(M)) and np.all(np.isfinite(light.position))):
+    # In plain Python (a frame reads every light: numpy's per-call cost would dominate).
+    a = [float(x) for x in light.axes]
+    if len(a) != 9 or not all(math.isfinite(x) for x in a + [float(x) for x in light.position]):
         raise RainError(f"{who}: its transform is not finite")
-    if light.kind in ("SPOT", "SUN") and not abs(np.linalg.det(M)) > 1e-300:
+    det = (a[0] * (a[4] * a[8] - a[5] * a[7]) - a[1] * (a[3] * a[8] - a[5] * a[6])
+           + a[2] * (a[3] * a[7] - a[4] * a[6]))
+    if light.kind in ("SPOT", "SUN") and not abs(det) > 1e-300:
         raise RainError(f"{who}: its transform is singular (a zero scale)")
 
 
