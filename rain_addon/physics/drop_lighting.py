@@ -33,7 +33,7 @@ import dataclasses
 import numpy as np
 
 from .drop_phase import phase
-from .lights import LUMA, Light, illuminance_rows, misses
+from .lights import LUMA, Light, illuminance_rows, misses_many
 from .photometry import LUMINOUS_EFFICACY
 
 #: Points per group whose bounding ball decides whether a light is evaluated there.
@@ -84,8 +84,9 @@ def _shares(lights, PT: np.ndarray, view, origin=None):
         return E, C, live
     # The balls in float64 (of points exactly as PT has them): they hold every point.
     centres, radii = _group_balls(PT.astype(np.float64, copy=False))
+    reaches = ~misses_many(lights, centres, radii, origin)
     for i, light in enumerate(lights):
-        reach = ~misses(light, centres, radii, origin)
+        reach = reaches[i]
         if not reach.any():
             continue
         live.append(i)

@@ -191,26 +191,43 @@ def misses(light: Light, centres, radii, origin=None) -> np.ndarray:
     from ``origin``, None: the world's): its illuminance there is exactly 0, as it does not
     emit, the ball lies behind an area light's emitting side or outside a spot's cone (a
     rotation times a uniform scale; 1e-9 margins)."""
+    return misses_many([light], centres, radii, origin)[0]
+
+
+def misses_many(lights, centres, radii, origin=None) -> np.ndarray:
+    """``misses`` of each of the lights, (L, K); the spots' cones tested together."""
+    C = np.asarray(centres, np.float64).reshape(3, -1)
     R = np.asarray(radii, np.float64).reshape(-1)
-    out = np.zeros(len(R), bool)
-    if not light.emits:
-        return ~out
-    if light.kind in ("POINT", "SUN"):
-        return out
-    q = np.asarray(centres, np.float64).reshape(3, -1) - _centre(light, origin, np.float64)[:, None]
-    dist = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+    out = np.zeros((len(lights), len(R)), bool)
+    cones = []
+    for i, light in enumerate(lights):
+        if not light.emits:
+            out[i] = True
+        elif light.kind == "AREA":
+            q = C - _centre(light, origin, np.float64)[:, None]
+            dist = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+            n = area_frame(light)[3]
+            out[i] = n[0] * q[0] + n[1] * q[1] + n[2] * q[2] + R < -1e-9 * (1.0 + dist + R)
+        elif light.kind == "SPOT" and _uniform_axis(tuple(light.axes)) is not None:
+            cones.append(i)
+    if cones:
+        out[cones] = _cone_misses([lights[i] for i in cones], C, R, origin)
+    return out
+
+
+def _cone_misses(spots, C: np.ndarray, R: np.ndarray, origin) -> np.ndarray:
+    """(S, K): balls (centres C (3, K), radii R) wholly outside each spot's cone."""
+    S = np.array([_centre(lt, origin, np.float64) for lt in spots])[:, :, None]   # (S, 3, 1)
+    A = np.array([_uniform_axis(tuple(lt.axes)) for lt in spots])[:, :, None]
+    half = np.array([min(0.5 * float(lt.spot_size), math.pi / 2) for lt in spots])[:, None]
+    q = C[None] - S                                                            # (S, 3, K)
+    dist = np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2])
     slack = 1e-9 * (1.0 + dist + R)
-    if light.kind == "AREA":
-        n = area_frame(light)[3]
-        return n[0] * q[0] + n[1] * q[1] + n[2] * q[2] + R < -slack
-    axis = _uniform_axis(tuple(light.axes)) if light.kind == "SPOT" else None
-    if axis is None:
-        return out
     apart = dist > R + slack                      # the apex outside the ball
-    beta = np.arccos(np.clip((axis[0] * q[0] + axis[1] * q[1] + axis[2] * q[2])
-                             / np.where(apart, dist, 1.0), -1.0, 1.0))
-    spread = np.arcsin(np.clip(R / np.where(apart, dist, 1.0), 0.0, 1.0))
-    half = min(0.5 * float(light.spot_size), math.pi / 2)
+    d = np.where(apart, dist, 1.0)
+    beta = np.arccos(np.clip((A[:, 0] * q[:, 0] + A[:, 1] * q[:, 1] + A[:, 2] * q[:, 2]) / d,
+                             -1.0, 1.0))
+    spread = np.arcsin(np.clip(R / d, 0.0, 1.0))
     return apart & (beta - spread > half + 1e-9)
 
 
