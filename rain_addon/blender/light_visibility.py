@@ -18,7 +18,7 @@ import hashlib
 import numpy as np
 
 from ..physics.drop_lighting import skipped, unoccluded
-from ..physics.light_shadow import MAX_NODES, LightShadow, exact
+from ..physics.light_shadow import MAX_NODES, FrameLookup, LightShadow, exact
 from ..physics.lights import LUMA
 from . import units
 from .geometry import (GEOMETRY_TYPES, Occluder, _worker_count, is_own, scene_depsgraph,
@@ -143,6 +143,7 @@ def for_frame(scene, p, depsgraph=None):
     def visibility(i, P):
         return order[i](P)
     visibility.shadows = order
+    visibility.frame = lambda P: FrameLookup(order, P)
     return lights, visibility
 
 

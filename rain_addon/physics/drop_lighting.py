@@ -217,6 +217,7 @@ def _kept_sums(lights, PT, E, cos_theta, skip, visibility):
     work runs down contiguous columns (half the time of 3-wide rows)."""
     sums: dict = {}
     pairs, n, dt = 0, PT.shape[1], E.dtype
+    vis = _visible(visibility, PT)
     for i in range(len(lights)):
         keep = np.flatnonzero(~skip[i])
         if not len(keep):
@@ -225,22 +226,33 @@ def _kept_sums(lights, PT, E, cos_theta, skip, visibility):
         tot_e, tot_ep = sums.setdefault(tuple(lights[i].color), (np.zeros(n, dt),
                                                                  np.zeros(n, dt)))
         if len(keep) == n:
-            e = E[i] if visibility is None else E[i] * np.asarray(visibility(i, PT.T), dt)
+            e = E[i] if vis is None else E[i] * np.asarray(vis(i, None), dt)
             tot_e += e
             tot_ep += e * phase(cos_theta[i])
         elif 2 * len(keep) > n:       # most drops: whole rows, 0 at the skipped pairs
             V = np.zeros(n, dt)
-            V[keep] = 1.0 if visibility is None else visibility(i, _columns(PT, keep))
+            V[keep] = 1.0 if vis is None else vis(i, keep)
             e = E[i] * V
             tot_e += e
             tot_ep += e * phase(cos_theta[i])
         else:
             e = E[i].take(keep)
-            if visibility is not None:
-                e *= np.asarray(visibility(i, _columns(PT, keep)), dt)
+            if vis is not None:
+                e *= np.asarray(vis(i, keep), dt)
             tot_e[keep] += e
             tot_ep[keep] += e * phase(cos_theta[i].take(keep))
     return sums, pairs
+
+
+def _visible(visibility, PT):
+    """``(i, keep) -> fractions`` of light i at the drops keep (indices, None: all) of PT
+    (3, N): through ``visibility.frame(points).at`` (every light read at once) when the caller
+    offers it, else ``visibility(i, points)``; None without visibility."""
+    if visibility is None:
+        return None
+    if hasattr(visibility, "frame"):
+        return visibility.frame(PT.T).at
+    return lambda i, keep: visibility(i, PT.T if keep is None else _columns(PT, keep))
 
 
 def _columns(PT: np.ndarray, keep: np.ndarray) -> np.ndarray:

@@ -25,6 +25,7 @@ geometry) is visible everywhere.
 from __future__ import annotations
 
 import functools
+import itertools
 
 import numpy as np
 
@@ -89,6 +90,7 @@ class LightShadow:
         self._whole = np.zeros((0, 3), np.int64)   # cut cells blended as they are (WHOLE)
         self._keyed = True             # the last call's cells fit shadow_refine's keys
         self.refine = True             # False: cut cells blend their corners (a comparison)
+        self.serial, self.version = next(_SERIALS), 0    # which lattice, which of its states
 
     def __call__(self, P) -> np.ndarray:
         P = np.asarray(P, np.float64).reshape(-1, 3)
@@ -98,13 +100,18 @@ class LightShadow:
         i0 = np.floor(g).astype(np.int64)
         lo, hi = i0.min(axis=0), i0.max(axis=0) + 1
         self._cover(lo, hi)
-        self._keyed = shadow_refine.fits(lo, hi)         # the refinement can key these cells
+        return self._answer(P, g, i0, None, shadow_refine.fits(lo, hi))
+
+    def _answer(self, P, g, i0, flat, keyed: bool) -> np.ndarray:
+        """The answer at drops P (n, 3) with lattice coordinates g and cells i0 inside the grid
+        (their flat indices, None: found here); ``keyed``: the refinement can key them."""
+        self._keyed = keyed
         self.counts["known"] += len(P)
         if self.grid.size > STATE_NODES_PER_DROP * len(P):     # the cells' values cost more
             return self._corner_answer(P, g, i0)
         # Most drops lie in cells whose eight known corners agree: one look-up each; cut cells
         # found smooth as they are (WHOLE) blend their corners.
-        out = self._cell_state()[self._flat(i0)].astype(np.float64)
+        out = self._cell_state()[self._flat(i0) if flat is None else flat].astype(np.float64)
         w = np.nonzero(out == WHOLE)[0]
         if len(w):
             out[w] = _trilinear(g[w] - i0[w], self._corners(i0[w]))
@@ -168,6 +175,7 @@ class LightShadow:
     def changed(self) -> None:
         """Nodes were written into the grid (the cells' agreed values are out of date)."""
         self._state = None
+        self.version += 1
 
     def _flat(self, i0: np.ndarray) -> np.ndarray:
         sy, sz = self.grid.shape[1], self.grid.shape[2]
@@ -245,6 +253,77 @@ class LightShadow:
             self.changed()
             vals = grid[flat]
         return vals
+
+
+class FrameLookup:
+    """Several lights' lattices (one spacing) at one frame's drops P (N, 3), world: every grid
+    grown to one box, the drops' cells found once, and for each cell one word whose bit i says
+    that light i's eight corners there are all 1 (another: all 0). ``at(i, keep)`` then reads
+    light i at the drops keep (indices, None: all) from those words, and asks its lattice only
+    at the drops of its other cells: the numbers its own call gives. Past 64 lights, or grids
+    that would pass MAX_NODES together, each light is asked alone."""
+
+    def __init__(self, shadows, P):
+        self.shadows = shadows
+        self.P = np.asarray(P, np.float64).reshape(-1, 3)
+        self.lit = None
+        live = [i for i, s in enumerate(shadows[:64]) if s.light.cast_shadow
+                and s.blocked is not None]
+        if not live or not len(self.P) or len({shadows[i].h for i in live}) != 1:
+            return
+        g = self.P * (1.0 / shadows[live[0]].h)
+        i0 = np.floor(g).astype(np.int64)
+        lo, hi = i0.min(axis=0), i0.max(axis=0) + 1
+        for s in (shadows[i] for i in live):
+            if s.lo is not None:
+                lo = np.minimum(lo, s.lo)
+                hi = np.maximum(hi, s.lo + np.array(s.grid.shape) - 1)
+        if np.prod((hi - lo + 1).astype(np.float64)) > MAX_NODES:
+            return
+        for i in live:
+            shadows[i]._cover(lo, hi)             # (every grid: exactly the box lo..hi)
+        self.g, self.i0, self.keyed = g, i0, shadow_refine.fits(lo, hi)
+        self.flat = shadows[live[0]]._flat(i0)
+        lit, dark = _agreed_words(shadows, live)
+        self.lit, self.dark = lit[self.flat], dark[self.flat]
+
+    def at(self, i: int, keep=None) -> np.ndarray:
+        sh = self.shadows[i]
+        if self.lit is None or i >= 64 or not sh.light.cast_shadow or sh.blocked is None:
+            return sh(self.P if keep is None else self.P[keep])
+        bit = np.int64(1) << np.int64(i)
+        lit = self.lit if keep is None else self.lit.take(keep)
+        known = (lit | (self.dark if keep is None else self.dark.take(keep))) & bit
+        out = ((lit & bit) != 0).astype(np.float64)
+        rest = np.flatnonzero(known == 0)
+        sh.counts["known"] += len(out) - len(rest)
+        if len(rest):
+            idx = rest if keep is None else keep.take(rest)
+            out[rest] = sh._answer(self.P[idx], self.g[idx], self.i0[idx], self.flat.take(idx),
+                                   self.keyed)
+        return out
+
+
+_SERIALS = itertools.count()
+#: The last words of agreed cells: ((serial, version) of each light, ...) -> (lit, dark).
+_WORDS: dict = {}
+
+
+def _agreed_words(shadows, live) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell of the (common) grid, int64 words: bit i set where light i's cell state is 1
+    (lit) or 0 (dark); kept while no light's lattice changes."""
+    key = tuple((i, shadows[i].serial, shadows[i].version) for i in live)
+    if key not in _WORDS:
+        lit = np.zeros(shadows[live[0]].grid.size, np.int64)
+        dark = np.zeros(lit.shape, np.int64)
+        for i in live:
+            st = shadows[i]._cell_state()
+            bit = np.int64(1) << np.int64(i)
+            lit |= np.where(st == 1.0, bit, np.int64(0))
+            dark |= np.where(st == 0.0, bit, np.int64(0))
+        _WORDS.clear()
+        _WORDS[key] = (lit, dark)
+    return _WORDS[key]
 
 
 @functools.lru_cache(maxsize=64)

@@ -319,3 +319,34 @@ def test_cells_agreed_values_answer_as_the_corners_do(monkeypatch, exact_edges):
     for a, b in zip(got[0][0], got[1][0]):
         np.testing.assert_array_equal(a, b)
     assert got[0][1] == got[1][1] and got[0][1]["known"] > 2 * got[0][1]["nodes"] > 0
+
+
+def test_one_frame_lookup_for_every_light_answers_as_each_lattice_does():
+    # Four lights over one roof edge (two point lights, a soft one, one that casts no shadow),
+    # each asked at its own subset of a frame's drops: through FrameLookup (the grids grown to
+    # one box, one of them holding other cells before, the cells' agreement read from one
+    # word per cell) and through each light's own lattice, made anew: the same bits.
+    lights = [lt.Light("P", "POINT", (0.3, 0.2, 3.0), EYE, power=100.0),
+              lt.Light("Q", "POINT", (-1.0, 0.5, 1.6), EYE, power=100.0),
+              lt.Light("S", "POINT", (-0.4, 0.0, 2.5), EYE, power=50.0, radius=0.4),
+              lt.Light("N", "POINT", (0.0, 0.0, 3.0), EYE, power=10.0, cast_shadow=False)]
+    rng = np.random.default_rng(11)
+    P = rng.uniform([-1.5, -1.0, 0.0], [1.5, 1.0, 0.9], (3000, 3))
+    keeps = [None, np.flatnonzero(rng.uniform(size=len(P)) < 0.7),
+             np.flatnonzero(rng.uniform(size=len(P)) < 0.4), np.arange(10)]
+
+    def shadows():
+        out = [light_shadow.LightShadow(L, 0.25, plane_blocker(0.1)) for L in lights]
+        out[2](P[:5] + 4.0)                         # a grid that already holds other cells
+        return out
+    mine = shadows()
+    for _ in range(2):                               # the second time from the kept words
+        look = light_shadow.FrameLookup(mine, P)
+        for i, keep in enumerate(keeps):
+            Q = P if keep is None else P[keep]
+            np.testing.assert_array_equal(look.at(i, keep), shadows()[i](Q))
+    assert look.lit is not None                      # (the words were read)
+    a, b = look.shadows[0], look.shadows[2]
+    assert np.array_equal(a.lo, b.lo) and a.grid.shape == b.grid.shape
+    hard, soft = look.at(0), look.at(2)              # (both sides of the edge, a penumbra)
+    assert 0.2 < np.mean(hard == 1.0) < 0.9 and np.mean((soft > 0) & (soft < 1)) > 0.05
