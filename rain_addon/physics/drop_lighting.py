@@ -67,7 +67,7 @@ def unoccluded(lights, P: np.ndarray) -> np.ndarray:
     return _shares(lights, PT, None)[0].T
 
 
-def _shares(lights, PT: np.ndarray, view, origin=None):
+def _shares(lights, PT: np.ndarray, view, origin=None, out=None):
     """(E, C, live): the unoccluded shares E (L, N) lux of white light at points PT (3, N)
     taken from ``origin`` (None: the world's), in PT's dtype, and with the unit directions
     ``view`` (3, N) from the points to the camera the cosines C (L, N) of the scattering
@@ -77,8 +77,13 @@ def _shares(lights, PT: np.ndarray, view, origin=None):
     their bounding balls; 0 elsewhere, exactly its value) when they are few (SPARSE), an area
     light in blocks of BLOCK points."""
     n = PT.shape[1]
-    E = np.zeros((len(lights), n), PT.dtype)
-    C = None if view is None else np.zeros(E.shape, PT.dtype)
+    if out is None:
+        E = np.zeros((len(lights), n), PT.dtype)
+        C = None if view is None else np.zeros(E.shape, PT.dtype)
+    else:
+        E, C = out
+        E[:] = 0.0
+        C[:] = 0.0
     live = []
     if n == 0:
         return E, C, live
@@ -189,13 +194,16 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     cam = np.asarray(camera_position, np.float64).reshape(3)
     PT = np.ascontiguousarray((P - cam).T, np.float32)     # (3, N) offsets
     view = -PT / np.maximum(np.sqrt(PT[0] ** 2 + PT[1] ** 2 + PT[2] ** 2), 1e-12)
-    E, cos_theta, live = _shares(lights, PT, view, cam)
+    E, cos_theta, live = _shares(lights, PT, view, cam, _frame_rows(len(lights), n)[:2])
     luma = np.array([[float(LUMA[0] * r + LUMA[1] * g + LUMA[2] * b)] for r, g, b in
                      (lights[i].color for i in live)], np.float32)
     # The rule over the lights that reach a drop (the others' 0 shares change no sum).
     skip = np.ones(E.shape, bool)
     if live:
-        skip[live] = _skipped_rows(E[live] * luma, E_sky, threshold)
+        Y = _frame_rows(len(lights), n)[2][:len(live)]      # E[live] * luma, row by row
+        for j, i in enumerate(live):
+            np.multiply(E[i], luma[j, 0], out=Y[j])
+        skip[live] = _skipped_rows(Y, E_sky, threshold)
     sums, pairs = _kept_sums(lights, np.ascontiguousarray(P.T), E, cos_theta, skip, visibility)
     if not sums:
         return dataclasses.replace(DropLight.none(n), skipped=len(lights) * n)
@@ -206,6 +214,20 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     return DropLight(E=_by_channel([(c, e) for c, e, _ in groups]),
                      I=_by_channel([(c, ep) for c, _, ep in groups]), Y=Y,
                      pairs=pairs, skipped=len(lights) * n - pairs)
+
+
+#: The shares', cosines' and luminances' rows of the last frames, (3, L, capacity) float32:
+#: reused, so a frame takes no fresh pages from the system for them.
+_ROWS: list = [np.zeros((3, 0, 0), np.float32)]
+
+
+def _frame_rows(L: int, n: int):
+    """Views (L, n) of the reused rows for one frame's shares, cosines and luminances."""
+    buf = _ROWS[0]
+    if buf.shape[1] < L or buf.shape[2] < n:
+        buf = np.zeros((3, max(L, buf.shape[1]), max(n, int(1.25 * buf.shape[2]))), np.float32)
+        _ROWS[0] = buf
+    return buf[0, :L, :n], buf[1, :L, :n], buf[2, :L, :n]
 
 
 def _kept_sums(lights, PT, E, cos_theta, skip, visibility):

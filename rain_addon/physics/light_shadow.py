@@ -260,20 +260,21 @@ class FrameLookup:
     grown to one box, the drops' cells found once, and for each cell one word whose bit i says
     that light i's eight corners there are all 1 (another: all 0). ``at(i, keep)`` then reads
     light i at the drops keep (indices, None: all) from those words, and asks its lattice only
-    at the drops of its other cells: the numbers its own call gives. Past 64 lights, or grids
+    at the drops of its other cells: the numbers its own call gives. Past 63 lights, or grids
     that would pass MAX_NODES together, each light is asked alone."""
 
     def __init__(self, shadows, P):
         self.shadows = shadows
         self.P = np.asarray(P, np.float64).reshape(-1, 3)
         self.lit = None
-        live = [i for i, s in enumerate(shadows[:64]) if s.light.cast_shadow
+        live = [i for i, s in enumerate(shadows[:63]) if s.light.cast_shadow
                 and s.blocked is not None]
         if not live or not len(self.P) or len({shadows[i].h for i in live}) != 1:
             return
-        g = self.P * (1.0 / shadows[live[0]].h)
-        i0 = np.floor(g).astype(np.int64)
-        lo, hi = i0.min(axis=0), i0.max(axis=0) + 1
+        self.inv_h = inv_h = 1.0 / shadows[live[0]].h
+        P = self.P                        # (the rounding is monotonic: the cells' range first)
+        lo = np.floor(P.min(axis=0) * inv_h).astype(np.int64)
+        hi = np.floor(P.max(axis=0) * inv_h).astype(np.int64) + 1
         for s in (shadows[i] for i in live):
             if s.lo is not None:
                 lo = np.minimum(lo, s.lo)
@@ -282,16 +283,22 @@ class FrameLookup:
             return
         for i in live:
             shadows[i]._cover(lo, hi)             # (every grid: exactly the box lo..hi)
-        self.g, self.i0, self.keyed = g, i0, shadow_refine.fits(lo, hi)
-        self.flat = shadows[live[0]]._flat(i0)
+        self.keyed = shadow_refine.fits(lo, hi)
+        _, sy, sz = shadows[live[0]].grid.shape
+        flat = np.zeros(len(P), np.int64)            # column by column: no (N, 3) arrays
+        for c, stride in ((0, sy), (1, sz), (2, 1)):
+            flat += np.floor(P[:, c] * inv_h).astype(np.int64) - lo[c]
+            if stride > 1:
+                flat *= stride
+        self.flat = flat
         lit, dark = _agreed_words(shadows, live)
-        self.lit, self.dark = lit[self.flat], dark[self.flat]
+        self.lit, self.dark = lit.take(self.flat), dark.take(self.flat)
 
     def at(self, i: int, keep=None) -> np.ndarray:
         sh = self.shadows[i]
-        if self.lit is None or i >= 64 or not sh.light.cast_shadow or sh.blocked is None:
+        if self.lit is None or i >= 63 or not sh.light.cast_shadow or sh.blocked is None:
             return sh(self.P if keep is None else self.P[keep])
-        bit = np.int64(1) << np.int64(i)
+        bit = self.lit.dtype.type(1 << i)
         lit = self.lit if keep is None else self.lit.take(keep)
         known = (lit | (self.dark if keep is None else self.dark.take(keep))) & bit
         out = ((lit & bit) != 0).astype(np.float64)
@@ -299,31 +306,40 @@ class FrameLookup:
         sh.counts["known"] += len(out) - len(rest)
         if len(rest):
             idx = rest if keep is None else keep.take(rest)
-            out[rest] = sh._answer(self.P[idx], self.g[idx], self.i0[idx], self.flat.take(idx),
+            P = self.P[idx]
+            g = P * self.inv_h                    # (as the cells were found above)
+            out[rest] = sh._answer(P, g, np.floor(g).astype(np.int64), self.flat.take(idx),
                                    self.keyed)
         return out
 
 
 _SERIALS = itertools.count()
-#: The last words of agreed cells: ((serial, version) of each light, ...) -> (lit, dark).
+#: The words of agreed cells: {"grid": (lo, shape, lights), "versions": {i: (serial,
+#: version)}, "lit", "dark"}, brought up to date light by light.
 _WORDS: dict = {}
 
 
 def _agreed_words(shadows, live) -> tuple[np.ndarray, np.ndarray]:
-    """Per cell of the (common) grid, int64 words: bit i set where light i's cell state is 1
-    (lit) or 0 (dark); kept while no light's lattice changes."""
-    key = tuple((i, shadows[i].serial, shadows[i].version) for i in live)
-    if key not in _WORDS:
-        lit = np.zeros(shadows[live[0]].grid.size, np.int64)
-        dark = np.zeros(lit.shape, np.int64)
-        for i in live:
+    """Per cell of the (common) grid, words (int32 for up to 31 lights, else int64): bit i
+    set where light i's cell state is 1 (lit) or 0 (dark); a light's bits are redone when its
+    lattice changes, all of them when the grid or the lights do."""
+    s0 = shadows[live[0]]
+    grid = (tuple(s0.lo), s0.grid.shape, tuple((i, shadows[i].serial) for i in live))
+    if _WORDS.get("grid") != grid:
+        dtype = np.int32 if live[-1] < 31 else np.int64
+        _WORDS.update(grid=grid, versions={}, lit=np.zeros(s0.grid.size, dtype),
+                      dark=np.zeros(s0.grid.size, dtype))
+    lit, dark, versions = _WORDS["lit"], _WORDS["dark"], _WORDS["versions"]
+    for i in live:
+        if versions.get(i) != shadows[i].version:
             st = shadows[i]._cell_state()
-            bit = np.int64(1) << np.int64(i)
-            lit |= np.where(st == 1.0, bit, np.int64(0))
-            dark |= np.where(st == 0.0, bit, np.int64(0))
-        _WORDS.clear()
-        _WORDS[key] = (lit, dark)
-    return _WORDS[key]
+            bit = lit.dtype.type(1 << i)
+            lit &= ~bit
+            dark &= ~bit
+            lit |= np.where(st == 1.0, bit, lit.dtype.type(0))
+            dark |= np.where(st == 0.0, bit, lit.dtype.type(0))
+            versions[i] = shadows[i].version
+    return lit, dark
 
 
 @functools.lru_cache(maxsize=64)
