@@ -285,10 +285,10 @@ def night_street(res=(1920, 1080), rate: float = 100.0, n_lights: int = 10):
 def _timed_update(sc) -> tuple[float, dict]:
     """Wall seconds of one update, and its steps' timings with its process CPU seconds."""
     from rain_addon.blender import streaks
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0, h0 = time.perf_counter(), time.process_time(), time.thread_time()
     streaks.update(sc, force=True)
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
-    return dt, dict(streaks.LAST_TIMINGS, cpu=dc)
+    return dt, dict(streaks.LAST_TIMINGS, cpu=dc, thread=time.thread_time() - h0)
 
 
 MODES = (("no lights", False, False), ("10 lights, lattice", True, False),
@@ -305,7 +305,7 @@ def run_frame(repeats: int) -> None:
     api.build_streaks(sc)
     build = time.perf_counter() - t0
     nodes = light_visibility.frame_stats(sc)["nodes"]
-    keys = ("inputs", "cells", "generate", "cull", "light", "quads", "upload", "cpu")
+    keys = ("inputs", "cells", "generate", "cull", "light", "quads", "upload", "thread", "cpu")
     rows = {m[0]: [] for m in MODES}
     for i in range(repeats + 1):
         sc.frame_set(10 + i)
@@ -328,14 +328,17 @@ def run_frame(repeats: int) -> None:
     print("| step (ms, median) | " + " | ".join(m[0] for m in MODES) + " |")
     print("|---|" + "---:|" * len(MODES))
     arr = {k: np.array(v) * 1e3 for k, v in rows.items()}
-    for j, k in enumerate(("update (wall)",) + keys[:-1] + ("update (process CPU)",)):
+    for j, k in enumerate(("update (wall)",) + keys[:-2] + ("update (its thread's CPU)",
+                                                            "update (process CPU)")):
         print(f"| {k} | " + " | ".join(f"{np.median(arr[m[0]][:, j]):.2f}" for m in MODES)
               + " |")
     base, cpu = np.median(arr[MODES[0][0]][:, 0]), np.median(arr[MODES[0][0]][:, -1])
+    own = np.median(arr[MODES[0][0]][:, -2])
     for name, _, _ in MODES[1:]:
         print(f"\n{name}: {np.median(arr[name][:, 0]) / base:.2f} x the update without lights "
-              f"(wall), {np.median(arr[name][:, -1]) / cpu:.2f} x (process CPU) (medians; "
-              "target <= 2)")
+              f"(wall), {np.median(arr[name][:, -2]) / own:.2f} x (its thread's CPU), "
+              f"{np.median(arr[name][:, -1]) / cpu:.2f} x (process CPU, with numpy's BLAS "
+              "threads) (medians; target <= 2)")
     print(f"\nrays for every drop-light pair, no lattice (one update): "
           f"{_rays_only_update(sc) * 1e3:.0f} ms")
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")

@@ -124,15 +124,17 @@ def test_a_lamp_lights_drops_by_inverse_square_colour_and_phase(scene):
     assert len(P) > 200 and d["light_pairs"] == len(P)
     v = np.array([0.0, 3.0, 3.0]) - P
     dist = np.linalg.norm(v, axis=1)
-    # Nothing blocks: E = 110 P / (4 pi d^2) per unit of colour.
+    # Nothing blocks: E = 110 P / (4 pi d^2) per unit of colour (the lights' part is worked
+    # in float32 on the drops' offsets from the camera: 1e-6).
     E = LUMINOUS_EFFICACY * 800.0 / (4 * math.pi * dist ** 2)
-    np.testing.assert_allclose(d["E_R_lights"], E[:, None] * rgb, rtol=1e-9)
-    np.testing.assert_allclose(d["E_R"], d["E_R_sky"] + d["E_R_lights"] @ LUMA, rtol=1e-12)
+    np.testing.assert_allclose(d["E_R_lights"], E[:, None] * rgb, rtol=1e-6)
+    np.testing.assert_allclose(d["E_R"], d["E_R_sky"] + d["E_R_lights"] @ LUMA, rtol=1e-6)
     # The drop's radiance: p(Theta) E, Theta between the lamp's light and the way to the camera.
     cam = camera_model(scene).position
     view = (cam - P) / np.linalg.norm(cam - P, axis=1, keepdims=True)
     cos_t = np.einsum("ij,ij->i", -v / dist[:, None], view)
-    np.testing.assert_allclose(d["I_lights"], (E * phase(cos_t))[:, None] * rgb, rtol=1e-9)
+    # (float32: the phase's steepest bins turn the angle's rounding into up to 1e-5)
+    np.testing.assert_allclose(d["I_lights"], (E * phase(cos_t))[:, None] * rgb, rtol=2e-5)
     r = scene.rain.drop_reflectance
     np.testing.assert_allclose(d["emission"], scene.rain.drop_k * d["E_R_sky"][:, None]
                                + d["I_lights"] / r, rtol=1e-12)
