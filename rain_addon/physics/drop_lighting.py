@@ -245,8 +245,10 @@ def _kept_sums(lights, PT, E, cos_theta, skip, visibility):
         if not len(keep):
             continue
         pairs += len(keep)
-        tot_e, tot_ep = sums.setdefault(tuple(lights[i].color), (np.zeros(n, dt),
-                                                                 np.zeros(n, dt)))
+        colour = tuple(lights[i].color)
+        if colour not in sums:
+            sums[colour] = (np.zeros(n, dt), np.zeros(n, dt))
+        tot_e, tot_ep = sums[colour]
         if len(keep) == n:
             e = E[i] if vis is None else E[i] * np.asarray(vis(i, None), dt)
             tot_e += e
