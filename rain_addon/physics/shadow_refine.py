@@ -95,15 +95,10 @@ class Refinement:
         slot = self._slots(i0, corners)
         lf = (g - i0) * float(1 << _D)            # in finest units within the cell: [0, 2^D)
         out = np.full(len(g), np.nan)
-        # Every level's sub-cell at once (floor(lf / size) by shifts: lf >= 0, sizes powers
-        # of 2); the first verdict that is not SPLIT answers.
+        # Level by level over the drops still SPLIT (floor(lf / size) by shifts: lf >= 0,
+        # sizes powers of 2); the first verdict that is not SPLIT answers.
         li = np.minimum(lf.astype(np.int64), (1 << _D) - 1)
-        q = li[:, None, :] >> (_D - np.arange(_D))[None, :, None]      # (n, D, 3)
-        sub = _OFFSET[None, :_D] + (q[..., 0] * _COUNT + q[..., 1]) * _COUNT + q[..., 2]
-        width = self.verdicts.shape[1]
-        v = self.verdicts.reshape(-1)[slot[:, None] * width + sub]     # (n, D)
-        level = np.argmax(v != SPLIT, axis=1)
-        vt = v.reshape(-1).take(np.arange(0, v.size, _D) + level)
+        level, vt = self._levels(slot, li)
         const = (vt == 0.0) | (vt == 1.0)
         out[const] = vt[const]
         kid = np.nonzero(vt == CHILD)[0]
@@ -116,6 +111,27 @@ class Refinement:
             out[rest] = self._descend(slot[rest], lf[rest], i0[rest], compute)
             whole[rest] = np.isnan(out[rest])
         return out, whole
+
+    def _levels(self, slot, li):
+        """(level, verdict) (n,) each: the first level whose sub-cell at the finest-unit
+        position li (n, 3) in each drop's slot is not SPLIT (level 0 and SPLIT if none)."""
+        n = len(li)
+        level, vt = np.zeros(n, np.int64), np.full(n, SPLIT, self.verdicts.dtype)
+        flat = self.verdicts.reshape(-1)
+        base = slot * self.verdicts.shape[1]
+        act = np.arange(n)
+        x, y, z = li[:, 0], li[:, 1], li[:, 2]
+        for lv in range(_D):
+            s, c = _D - lv, int(_COUNT[lv])
+            v = flat.take(base + _OFFSET[lv] + ((x >> s) * c + (y >> s)) * c + (z >> s))
+            done = np.flatnonzero(v != SPLIT)
+            level[act[done]] = lv
+            vt[act[done]] = v.take(done)
+            keep = np.flatnonzero(v == SPLIT)
+            if not len(keep):
+                break
+            act, base, x, y, z = act[keep], base[keep], x[keep], y[keep], z[keep]
+        return level, vt
 
     def _slots(self, i0, corners) -> np.ndarray:
         """Each drop's slot, making slots (the eight corners filled in) for new cells."""
