@@ -387,7 +387,7 @@ def run_spacing(n_points: int = 1500) -> None:
         for lt_, Q, W in zip(lights, picks, want):
             sh = light_shadow.LightShadow(lt_, fac * p.lattice_spacing, blocked)
             if not refine:
-                sh._refinable = lambda i0: False
+                sh.refine = False
             errs.append(np.abs(sh(Q) - W))
             nodes, cut = nodes + sh.counts["nodes"], cut + sh.counts["interpolated"]
             fine += sh.counts["fine"]
