@@ -326,3 +326,35 @@ def test_a_lamp_of_a_centimetre_scene_in_metres():
                       0.01)
     assert (sq.size, sq.size_y) == pytest.approx((0.02, 0.03))
     np.testing.assert_array_equal(sq.axes, 2 * np.eye(3).ravel())       # the object's scale
+
+
+def test_a_disk_lights_a_point_beside_its_plane_from_its_side():
+    # A point 10 m off a disk light's axis, 1 mm in front of its plane: Lambert's vector
+    # irradiance there lies almost in the plane, toward the disk (its component along the
+    # normal, ~1e-4 of it, is lost in the polygon's float32 rounding: the direction must come
+    # from the outline's orientation, not from that component's sign).
+    D = area("DISK", size=1.0, z=0.0)
+    P = np.array([[10.0, 0.0, -0.001], [0.0, -9.0, -0.002], [7.0, 7.0, -0.001]])
+    for dtype in (np.float64, np.float32):
+        E, W = lt.illuminance_rows(D, np.ascontiguousarray(P.T, dtype))
+        toward = -P[:, :2] / np.linalg.norm(P[:, :2], axis=1)[:, None]
+        assert np.all(E > 0) and np.all(np.sum(W[:2].T * toward, axis=1) > 0.99)
+
+
+def test_a_narrow_cone_edge_in_float32():
+    # A 1 degree spot with a 1% blend: its smoothstep spans 4e-7 of cos(phi), seven float32
+    # steps of cos near 1 (cos(phi) in float32 was 15% off there). Measured as 1 - cos =
+    # |v + axis|^2 / 2 the float32 rows stay within 5e-4 of the light's on-axis value of the
+    # float64 ones across the edge: what is left is the position's own rounding (3e-8 m of a
+    # 0.3 m offset moves the 4e-5 rad wide edge by 1.5e-4 of its width; Cycles shades in
+    # float32 too).
+    S = light("SPOT", (0.0, 0.0, 5.0), power=1000.0, spot_size=math.radians(1.0),
+              spot_blend=0.01)
+    a = np.linspace(0.4960, 0.5005, 400) * math.pi / 180.0       # across the blend
+    P = np.c_[5.0 * np.tan(a), np.zeros_like(a), np.zeros_like(a)]
+    o = np.array([0.3, 0.2, 0.1])
+    E64 = lt.illuminance_rows(S, np.ascontiguousarray(P.T))[0]
+    E32 = lt.illuminance_rows(S, np.ascontiguousarray((P - o).T, np.float32), o)[0]
+    inside = (E64 > 0) & (E64 < E64.max())
+    assert E64[0] == E64.max() and E64[-1] == 0.0 and inside.sum() > 50   # (across the edge)
+    assert np.max(np.abs(E32 - E64)) < 5e-4 * E64.max()
