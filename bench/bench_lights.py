@@ -2,6 +2,7 @@
 
     .venv/bin/python -m bench.bench_lights [--probes] [--phase] [--frame] [--spacing]
                                            [--determinism] [--samples 1024] [--repeats 9]
+                                           [--bare-update]
 
 --probes: E_R from each light (the add-on: physics/lights.py with its shadow lattice and rays)
   against Cycles' irradiance on a small diffuse probe facing the light at the same point
@@ -14,7 +15,11 @@
   1.33) under a sun, at several scattering angles.
 --frame: per-frame streak update (generation, lighting, upload: cells..upload as in
   bench_streaks) at 1920x1080, 100 mm/h, on a night street with 10 lights against the same
-  frame with none, interleaved in one run (medians); target <= 2x.
+  frame with none, interleaved in one run (medians); target <= 2x. The update is called as
+  the frame handler calls it: with the scene's depsgraph, evaluated first (untimed), as a
+  frame change does before frame_change_post. --bare-update calls it without one (its first
+  look at the depsgraph then evaluates the streak mesh the last update wrote, a cost the frame
+  without lights, which never looks, does not pay: the earlier stops' protocol).
 --spacing: the visibility lattice at half and at the map's spacing against exact rays at the
   frame's drops (error of the visible fraction, nodes cast).
 --determinism: the same frame of the lit street in two fresh processes: identical arrays.
@@ -282,11 +287,21 @@ def night_street(res=(1920, 1080), rate: float = 100.0, n_lights: int = 10):
     return sc, kinds
 
 
+#: How the timed update is called: as the frame handler calls it (the scene's depsgraph
+#: evaluated first, not timed, and handed over: a frame change evaluates it before
+#: frame_change_post), or bare (--bare-update: the update's own first look at the depsgraph
+#: then evaluates the streak mesh the last update wrote; the earlier stops' figures).
+AS_HANDLER = [True]
+
+
 def _timed_update(sc) -> tuple[float, dict]:
-    """Wall seconds of one update, and its steps' timings with its process CPU seconds."""
+    """Wall seconds of one update, and its steps' timings with its process and thread CPU
+    seconds (see AS_HANDLER)."""
     from rain_addon.blender import streaks
+    from rain_addon.blender.geometry import scene_depsgraph
+    dg = scene_depsgraph(sc) if AS_HANDLER[0] else None
     t0, c0, h0 = time.perf_counter(), time.process_time(), time.thread_time()
-    streaks.update(sc, force=True)
+    streaks.update(sc, dg, force=True)
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
     return dt, dict(streaks.LAST_TIMINGS, cpu=dc, thread=time.thread_time() - h0)
 
@@ -319,7 +334,9 @@ def run_frame(repeats: int) -> None:
     d = api.streaks_for_frame(sc, sc.frame_current)
     st = light_visibility.frame_stats(sc)
     print(f"\n## Per-frame streak update, 1920x1080, 100 mm/h, {len(kinds)} lights "
-          f"({', '.join(sorted(set(kinds)))}), {repeats} frames, interleaved\n")
+          f"({', '.join(sorted(set(kinds)))}), {repeats} frames, interleaved, called "
+          + ("as the frame handler calls it (depsgraph evaluated first)\n" if AS_HANDLER[0]
+             else "bare (--bare-update)\n"))
     print(f"build_streaks {build:.1f} s, of it the visibility lattice's {nodes:,} nodes; "
           f"drops per frame {len(d['ids']):,}, lit drop-light pairs {d['light_pairs']:,}; "
           f"over the run {st['known']:,} answers read from the lattice, "
@@ -429,7 +446,10 @@ def main(argv=None) -> None:
         ap.add_argument(f"--{flag}", action="store_true")
     ap.add_argument("--samples", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=9)
+    ap.add_argument("--bare-update", action="store_true",
+                    help="--frame: call the update bare, not as the frame handler does")
     a = ap.parse_args(argv)
+    AS_HANDLER[0] = not a.bare_update
     every = not (a.probes or a.phase or a.frame or a.spacing or a.determinism)
     rain_addon.register()
     if a.probes or every:
