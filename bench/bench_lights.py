@@ -373,11 +373,15 @@ def _rays_only_update(sc) -> float:
             return np.ones(len(P))
         return light_shadow.exact(self.light, P, self.blocked)
     sc.rain.use_lights, sc.rain.light_exact = True, False       # (the hook's redraw first)
+    at = light_shadow.FrameLookup.at
     light_shadow.LightShadow.__call__ = rays
+    light_shadow.FrameLookup.at = lambda self, i, keep=None: self.shadows[i](
+        self.P if keep is None else self.P[keep])           # (no answer from the lattice)
     try:
         return _timed_update(sc)[0]
     finally:
         light_shadow.LightShadow.__call__ = call
+        light_shadow.FrameLookup.at = at
 
 
 def run_spacing(n_points: int = 1500) -> None:
