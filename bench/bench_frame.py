@@ -60,7 +60,7 @@ from rain_addon import api  # noqa: E402
 from rain_addon.blender import (compositor, keys, streak_layer, streak_slot,  # noqa: E402
                                 streaks, world)
 
-from . import legacy_layer  # noqa: E402
+from . import legacy_layer, streak_view_layer  # noqa: E402
 
 
 def _street(scene):
@@ -113,6 +113,7 @@ def build(a):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     bounds = (_street if a.scene == "street" else _city)(scene)
+    streak_view_layer.gather_scene_objects(scene)     # the S cases exclude collections
     _settings(scene, a)
     api.setup_sky_world(scene)
     scene.world.cycles.sampling_method = "NONE"
@@ -132,15 +133,17 @@ def _load(path) -> np.ndarray:
 
 
 def _file_output(scene, out, prefix, sources):
-    """Write Render Layers outputs ``sources`` {item: (node, output name)} next to the frame."""
+    """Write Render Layers outputs ``sources`` {item: (node, output name) or socket} next to
+    the frame."""
     tree = scene.compositing_node_group
     fo = tree.nodes.new("CompositorNodeOutputFile")
     fo[_BENCH] = True
     fo.directory, fo.file_name = out + "/", prefix
     fo.format.media_type, fo.format.file_format, fo.format.color_depth = "IMAGE", "OPEN_EXR", "32"
-    for item, (node, name) in sources.items():
+    for item, src in sources.items():
         fo.file_output_items.new("RGBA", item)
-        tree.links.new(node.outputs[name], fo.inputs[item])
+        tree.links.new(src if isinstance(src, bpy.types.NodeSocket)
+                       else src[0].outputs[src[1]], fo.inputs[item])
 
 
 _STATS: list = []
@@ -186,8 +189,9 @@ def _on_stats(msg) -> None:
 
 def _render(scene, path) -> tuple[float, ...]:
     """Render a still: (wall s, CPU s, wall s of sampling, wall s after the last sample:
-    compositing and saving). The sampling is read from render_stats ('Sample 0/' to
-    'Finished', summed over the view layers)."""
+    compositing and saving, render threads' CPU s, wall s of sampling the view layers after
+    the first). The sampling is read from render_stats ('Sample 0/' to 'Finished', summed over
+    the view layers)."""
     scene.render.filepath = path
     _STATS.clear()
     _THREADS.clear()
@@ -196,18 +200,20 @@ def _render(scene, path) -> tuple[float, ...]:
     bpy.ops.render.render(write_still=True)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     threads = sum(v - before.get(k, 0.0) for k, v in _THREADS.items())
-    sampling, start, last = 0.0, None, t
+    sampling, start, last, layers = 0.0, None, t, []
     for ts, m in _STATS:
         if "| Sample 0/" in m and start is None:
             start = ts
         elif m.endswith("| Finished") and start is not None:
+            layers.append(ts - start)
             sampling, start, last = sampling + ts - start, None, ts
-    return wall, cpu, sampling, t + wall - last, threads
+    return wall, cpu, sampling, t + wall - last, threads, sum(layers[1:])
 
 
 def _prepare(scene, case: str, out: str, last: bool) -> None:
     """Set the scene up for a case (with the pass outputs on the last round)."""
     _drop_outputs(scene)
+    streak_view_layer.remove(scene)
     scene.cycles.debug_use_spatial_splits = False
     case, _, bounces = case.partition("@")      # A@0: A with that many bounces
     scene.cycles.max_bounces = int(bounces) if bounces else _BOUNCES
@@ -236,6 +242,10 @@ def _prepare(scene, case: str, out: str, last: bool) -> None:
         _ablate(scene, case[2:], rl)
     elif case.startswith("C-"):
         _c_variant(scene, case[2:])
+    elif case[0] == "S":           # the streaks' own layer, depth-tested (S<n>: n samples)
+        sources = streak_view_layer.build(scene, int(case[1:] or 0))
+        if last:
+            _file_output(scene, out, f"{case}_", sources)
     if scene.render.engine != "CYCLES":
         streaks._object(scene).data.update()  # EEVEE culls by the bounds (until they follow)
 
@@ -362,6 +372,45 @@ def pixels(out: str, i: int, eevee: bool = False) -> dict:
             "noise floor": _stats(A1 - A, streak)}
 
 
+def pixels_s(out: str, i: int, case: str, eevee: bool = False) -> dict:
+    """The last round's S (case ``case``) against C, today's composite: over the streak pixels
+    (either's streak alpha > 0), those at occlusion edges and all others; the streak light and
+    alpha the slot reads; the pixels whose composite differs by > 0.01 in a channel."""
+    C, S, A = (_load(os.path.join(out, f"{k}{i}.exr"))[..., :3] for k in ("C", case, "A"))
+    A1 = _load(os.path.join(out, "A_seed1.exr"))[..., :3]
+    c_light = _load(os.path.join(out, "C_light.exr"))[..., :3]
+    c_alpha = _load(os.path.join(out, "C_alpha.exr"))[..., 3 if eevee else 0]
+    s_light = _load(os.path.join(out, f"{case}_light.exr"))[..., :3]
+    s_alpha, s_raw = (_load(os.path.join(out, f"{case}_{k}.exr"))[..., 0]
+                      for k in ("alpha", "raw"))
+    streak = (c_alpha > 0) | (s_raw > 0)
+    edges = _edges(_load(os.path.join(out, f"{case}_depth.exr"))[..., 0])
+    d = S - C
+    big = np.abs(d).max(axis=-1) > 0.01
+    size = float(np.sqrt(np.mean((C - A)[streak] ** 2))) if streak.any() else 0.0
+    return {"streak_px": int(streak.sum()), "edge_px": int((streak & edges).sum()),
+            "streak_size_rms": size, "differ": (int(big.sum()), int((big & streak).sum()),
+                                                int((big & streak & edges).sum())),
+            "S-C streak": _stats(d, streak), "S-C edge": _stats(d, streak & edges),
+            "S-C other": _stats(d, ~streak),
+            "light S-C": _stats(s_light - c_light, streak),
+            "alpha S-C": _stats(s_alpha - c_alpha, streak),
+            "alpha masked off": _stats(s_raw - s_alpha, streak),
+            "noise floor": _stats(A1 - A, streak)}
+
+
+def _report_s(a, out: str, case: str) -> None:
+    p = pixels_s(out, a.rounds - 1, case, a.engine != "CYCLES")
+    n, ns, ne = p.pop("differ")
+    print(f"  pixels {case} vs C: {p.pop('streak_px')} streak pixels ({p.pop('edge_px')} at "
+          f"occlusion edges); RMS of what the streaks add there (C - A): "
+          f"{p['streak_size_rms']:.4g}; composite differs by > 0.01 at {n} pixels ({ns} "
+          f"streak pixels, {ne} of them at edges)")
+    size = p.pop("streak_size_rms") or 1.0
+    for k, (mx, rms) in p.items():
+        print(f"  {k:<16} max {mx:.4g}  RMS {rms:.4g}  (RMS / streaks' {rms / size:.3f})")
+
+
 def _options(argv):
     ap = argparse.ArgumentParser()
     ap.add_argument("--scene", choices=("street", "city"), default="street")
@@ -403,10 +452,12 @@ def _report(a, times: dict, out: str) -> None:
     per = {k: np.array(v)[:, 1] / np.array(times["A"])[:, 1] for k, v in times.items()}
     thr = {k: np.array(v)[:, 4] / np.array(times["A"])[:, 4] for k, v in times.items()}
     labels = {"A": "no rain", "B": "earlier streak layer", "C": "streak passes",
-              "L0": "layer, streaks only", "L4": "layer, 4 samples", "H": "C, streaks hidden"}
+              "L0": "layer, streaks only", "L4": "layer, 4 samples", "H": "C, streaks hidden",
+              "S": "streaks' own layer"}
     for k in med:
         base, _, bounces = k.partition("@")
         label = labels.get(base) or (f"H less {base[2:]}" if base.startswith("H-")
+                                     else f"S, {base[1:]} samples" if base[0] == "S"
                                      else f"C with {base[2:]}")
         label += f", {bounces} bounces" if bounces else ""
         print(f"  {k:<5} {label:<22} wall {med[k][0]:7.2f} s ({med[k][0] / med['A'][0]:.3f})   "
@@ -452,8 +503,10 @@ def main(argv=None) -> None:
                 print(f"    {k}: first render {warm[0]:.2f} s (untimed)", flush=True)
         print(f"  round {i + 1}: " + ", ".join(
             f"{k} {times[k][-1][0]:.2f} s (CPU {times[k][-1][1]:.2f} s, sampling "
-            f"{times[k][-1][2]:.2f} s)" for k in cases), flush=True)
-    if "B" in cases:
+            f"{times[k][-1][2]:.2f} s" + (f", of it the second layer {times[k][-1][5]:.2f} s)"
+                                           if times[k][-1][5] else ")")
+            for k in cases), flush=True)
+    if "B" in cases or any(k[0] == "S" for k in cases):
         _prepare(scene, "A", out, False)                   # the noise floor: another seed
         scene.cycles.seed = 1
         _render(scene, os.path.join(out, "A_seed1.exr"))
@@ -463,6 +516,8 @@ def main(argv=None) -> None:
           f"{a.threads or 'auto'}, {a.rounds} rounds (medians; best: the least CPU time), "
           f"{a.warm} untimed renders first, load average {os.getloadavg()[0]:.1f}:")
     _report(a, times, out)
+    for k in [k for k in cases if k[0] == "S" and "@" not in k] if "C" in cases else ():
+        _report_s(a, out, k)
     rain_addon.unregister()
 
 
