@@ -40,6 +40,15 @@ bounces (X@0: camera rays and their transparent steps only). --border F renders 
 of the frame (the whole frame's streaks, fewer pixels) and --prime an untimed render first. Each
 case also prints the least sampling time over the rounds (the render least disturbed by other
 processes) and the CPU time of the render threads (read from /proc in the render_stats handler).
+
+Issue 14's first way out: --cases A,C,S,S4 times S, the streaks in a view layer of their own
+(bench/streak_view_layer.py: only the rain collection in it, no world, S<n> at n samples),
+occluded per pixel by a depth test in the compositor; each round's line gives the second
+layer's own sampling time. With C and an S case, the last round's S composite and streak
+passes are compared with C's (pixels_s: max and RMS over the streak pixels, at occlusion
+edges and elsewhere, and the count of pixels differing by > 0.01). The user's objects linked
+straight into the scene collection are moved into a collection first (for every case: a view
+layer cannot exclude them).
 """
 
 from __future__ import annotations
