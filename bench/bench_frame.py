@@ -194,16 +194,23 @@ _THREADS: dict = {}
 def _on_stats(msg) -> None:
     _STATS.append((time.perf_counter(), str(msg)))
     _THREADS.update(_thread_times())     # the render threads end with the render: read them now
+    if str(msg).endswith("| Finished"):  # a view layer done: the render threads' CPU so far
+        _LAYER_CPU.append(sum(_THREADS.values()))
+
+
+_LAYER_CPU: list = []
 
 
 def _render(scene, path) -> tuple[float, ...]:
     """Render a still: (wall s, CPU s, wall s of sampling, wall s after the last sample:
     compositing and saving, render threads' CPU s, wall s of sampling the view layers after
-    the first). The sampling is read from render_stats ('Sample 0/' to 'Finished', summed over
-    the view layers)."""
+    the first, render threads' CPU s to the end of the first layer, and after it). The
+    sampling is read from render_stats ('Sample 0/' to 'Finished', summed over the view
+    layers)."""
     scene.render.filepath = path
     _STATS.clear()
     _THREADS.clear()
+    _LAYER_CPU.clear()
     before = _thread_times()
     t, c = time.perf_counter(), time.process_time()
     bpy.ops.render.render(write_still=True)
@@ -216,7 +223,9 @@ def _render(scene, path) -> tuple[float, ...]:
         elif m.endswith("| Finished") and start is not None:
             layers.append(ts - start)
             sampling, start, last = sampling + ts - start, None, ts
-    return wall, cpu, sampling, t + wall - last, threads, sum(layers[1:])
+    first = _LAYER_CPU[0] - sum(before.get(k, 0.0) for k in _THREADS) if _LAYER_CPU else 0.0
+    later = _LAYER_CPU[-1] - _LAYER_CPU[0] if _LAYER_CPU else 0.0
+    return wall, cpu, sampling, t + wall - last, threads, sum(layers[1:]), first, later
 
 
 def _prepare(scene, case: str, out: str, last: bool) -> None:
@@ -512,7 +521,10 @@ def main(argv=None) -> None:
                 print(f"    {k}: first render {warm[0]:.2f} s (untimed)", flush=True)
         print(f"  round {i + 1}: " + ", ".join(
             f"{k} {times[k][-1][0]:.2f} s (CPU {times[k][-1][1]:.2f} s, sampling "
-            f"{times[k][-1][2]:.2f} s" + (f", of it the second layer {times[k][-1][5]:.2f} s)"
+            f"{times[k][-1][2]:.2f} s" + (f", of it the second layer {times[k][-1][5]:.2f} s; "
+                                           f"render threads' CPU first layer "
+                                           f"{times[k][-1][6]:.2f} s, second "
+                                           f"{times[k][-1][7]:.2f} s)"
                                            if times[k][-1][5] else ")")
             for k in cases), flush=True)
     if "B" in cases or any(k[0] == "S" for k in cases):
