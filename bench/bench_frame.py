@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import tempfile
 import time
@@ -62,6 +63,7 @@ import time
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="rain_bench_"))
 
 import bpy  # noqa: E402
+import mathutils  # noqa: E402
 import numpy as np  # noqa: E402
 
 import rain_addon  # noqa: E402
@@ -117,11 +119,26 @@ def _settings(scene, a) -> None:
     scene.rain.rain_rate = _RATE[0] = a.rate
 
 
+def _occluder(scene, d: float) -> None:
+    """A plane ``d`` m in front of the camera over the left half of its view (among the
+    streaks: occlusion at its edge, down the middle of the frame, slanted by 1/50 so that it
+    crosses pixels at every offset)."""
+    me = bpy.data.meshes.new("bench occluder")
+    me.from_pydata([(-50.0, -50.0, 0.0), (-1.0, -50.0, 0.0), (1.0, 50.0, 0.0),
+                    (-50.0, 50.0, 0.0)], [], [(0, 1, 2, 3)])
+    ob = bpy.data.objects.new("bench occluder", me)
+    scene.collection.objects.link(ob)
+    bpy.context.view_layer.update()           # the camera's matrix_world from its transform
+    ob.matrix_world = scene.camera.matrix_world @ mathutils.Matrix.Translation((0.0, 0.0, -d))
+
+
 def build(a):
     rain_addon.register()
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     bounds = (_street if a.scene == "street" else _city)(scene)
+    if a.occluder:
+        _occluder(scene, a.occluder)
     streak_view_layer.gather_scene_objects(scene)     # the S cases exclude collections
     _settings(scene, a)
     api.setup_sky_world(scene)
@@ -194,7 +211,8 @@ _THREADS: dict = {}
 def _on_stats(msg) -> None:
     _STATS.append((time.perf_counter(), str(msg)))
     _THREADS.update(_thread_times())     # the render threads end with the render: read them now
-    if str(msg).endswith("| Finished"):  # a view layer done: the render threads' CPU so far
+    ee = re.search(r"Rendering (\d+) / (\d+) samples", str(msg))
+    if str(msg).endswith("| Finished") or (ee and ee[1] == ee[2]):   # a view layer done
         _LAYER_CPU.append(sum(_THREADS.values()))
 
 
@@ -206,7 +224,7 @@ def _render(scene, path) -> tuple[float, ...]:
     compositing and saving, render threads' CPU s, wall s of sampling the view layers after
     the first, render threads' CPU s to the end of the first layer, and after it). The
     sampling is read from render_stats ('Sample 0/' to 'Finished', summed over the view
-    layers)."""
+    layers; EEVEE: 'Rendering 1 / N samples' to 'Rendering N / N samples')."""
     scene.render.filepath = path
     _STATS.clear()
     _THREADS.clear()
@@ -218,9 +236,10 @@ def _render(scene, path) -> tuple[float, ...]:
     threads = sum(v - before.get(k, 0.0) for k, v in _THREADS.items())
     sampling, start, last, layers = 0.0, None, t, []
     for ts, m in _STATS:
-        if "| Sample 0/" in m and start is None:
+        ee = re.search(r"Rendering (\d+) / (\d+) samples", m)     # EEVEE's messages
+        if ("| Sample 0/" in m or (ee and ee[1] == "1")) and start is None:
             start = ts
-        elif m.endswith("| Finished") and start is not None:
+        elif (m.endswith("| Finished") or (ee and ee[1] == ee[2])) and start is not None:
             layers.append(ts - start)
             sampling, start, last = sampling + ts - start, None, ts
     first = _LAYER_CPU[0] - sum(before.get(k, 0.0) for k in _THREADS) if _LAYER_CPU else 0.0
@@ -455,6 +474,9 @@ def _options(argv):
     ap.add_argument("--border", type=float, default=1.0,
                     help="render only the middle of the frame, this fraction of its width and "
                     "height (a quicker render with the whole frame's streaks)")
+    ap.add_argument("--occluder", type=float, default=0.0,
+                    help="a plane this many metres in front of the camera over the left half "
+                    "of the view (streaks hidden by it: the S cases' depth test at its edge)")
     ap.add_argument("--prime", action="store_true",
                     help="one untimed render of A before the rounds (the process's first "
                     "render is slower than the later ones)")
