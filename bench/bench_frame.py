@@ -46,7 +46,8 @@ Issue 14's first way out: --cases A,C,S,S4 times S, the streaks in a view layer 
 occluded per pixel by a depth test in the compositor; each round's line gives the second
 layer's own sampling time. With C and an S case, the last round's S composite and streak
 passes are compared with C's (pixels_s: max and RMS over the streak pixels, at occlusion
-edges and elsewhere, and the count of pixels differing by > 0.01). The user's objects linked
+edges and elsewhere, and the count of pixels differing by > 0.01); --occluder D puts a plane D
+m in front of the camera over half the view, among the streaks. The user's objects linked
 straight into the scene collection are moved into a collection first (for every case: a view
 layer cannot exclude them).
 """
