@@ -194,15 +194,14 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     cam = np.asarray(camera_position, np.float64).reshape(3)
     PT = np.ascontiguousarray((P - cam).T, np.float32)     # (3, N) offsets
     view = -PT / np.maximum(np.sqrt(PT[0] ** 2 + PT[1] ** 2 + PT[2] ** 2), 1e-12)
-    E, cos_theta, live = _shares(lights, PT, view, cam, _frame_rows(len(lights), n)[:2])
-    luma = np.array([[float(LUMA[0] * r + LUMA[1] * g + LUMA[2] * b)] for r, g, b in
-                     (lights[i].color for i in live)], np.float32)
+    rows = _frame_rows(len(lights), n)
+    E, cos_theta, live = _shares(lights, PT, view, cam, rows[:2])
     # The rule over the lights that reach a drop (the others' 0 shares change no sum).
     skip = np.ones(E.shape, bool)
     if live:
-        Y = _frame_rows(len(lights), n)[2][:len(live)]      # E[live] * luma, row by row
+        Y = rows[2][:len(live)]                             # E[live] * luminance, row by row
         for j, i in enumerate(live):
-            np.multiply(E[i], luma[j, 0], out=Y[j])
+            np.multiply(E[i], _luma(lights[i].color), out=Y[j])
         skip[live] = _skipped_rows(Y, E_sky, threshold)
     sums, pairs = _kept_sums(lights, np.ascontiguousarray(P.T), E, cos_theta, skip, visibility)
     if not sums:
@@ -210,7 +209,7 @@ def drop_light(lights: list[Light], P, camera_position, E_sky, threshold: float,
     groups = [(np.asarray(colour, np.float64), e, ep) for colour, (e, ep) in sums.items()]
     Y = np.zeros(n)
     for c, e, _ in groups:
-        Y += e * float(LUMA @ c)
+        Y += e * _luma(c)
     return DropLight(E=_by_channel([(c, e) for c, e, _ in groups]),
                      I=_by_channel([(c, ep) for c, _, ep in groups]), Y=Y,
                      pairs=pairs, skipped=len(lights) * n - pairs)
@@ -286,6 +285,11 @@ def _columns(PT: np.ndarray, keep: np.ndarray) -> np.ndarray:
     for c in range(3):
         np.take(PT[c], keep, out=out[c])
     return out.T
+
+
+def _luma(colour) -> float:
+    """Rec.709 luminance of a linear colour (3,)."""
+    return float(LUMA @ np.asarray(colour, np.float64))
 
 
 def _by_channel(terms) -> np.ndarray:

@@ -88,7 +88,6 @@ class LightShadow:
         self.cast_nodes = None
         self._state = None             # the cells' agreed value (see _cell_state)
         self._whole = np.zeros((0, 3), np.int64)   # cut cells blended as they are (WHOLE)
-        self._keyed = True             # the last call's cells fit shadow_refine's keys
         self.refine = True             # False: cut cells blend their corners (a comparison)
         self.serial, self.version = next(_SERIALS), 0    # which lattice, which of its states
 
@@ -105,10 +104,9 @@ class LightShadow:
     def _answer(self, P, g, i0, flat, keyed: bool) -> np.ndarray:
         """The answer at drops P (n, 3) with lattice coordinates g and cells i0 inside the grid
         (their flat indices, None: found here); ``keyed``: the refinement can key them."""
-        self._keyed = keyed
         self.counts["known"] += len(P)
         if self.grid.size > STATE_NODES_PER_DROP * len(P):     # the cells' values cost more
-            return self._corner_answer(P, g, i0)
+            return self._corner_answer(P, g, i0, keyed)
         # Most drops lie in cells whose eight known corners agree: one look-up each; cut cells
         # found smooth as they are (WHOLE) blend their corners.
         out = self._cell_state()[self._flat(i0) if flat is None else flat].astype(np.float64)
@@ -119,11 +117,12 @@ class LightShadow:
             self.counts["known"] -= len(w)
         rest = np.nonzero(np.isnan(out))[0]
         if len(rest):
-            out[rest] = self._corner_answer(P[rest], g[rest], i0[rest])
+            out[rest] = self._corner_answer(P[rest], g[rest], i0[rest], keyed)
         return out
 
-    def _corner_answer(self, P, g, i0) -> np.ndarray:
-        """The answer at drops in cells whose corners disagree or are not all known yet."""
+    def _corner_answer(self, P, g, i0, keyed: bool) -> np.ndarray:
+        """The answer at drops in cells whose corners disagree or are not all known yet
+        (``keyed``: the refinement can key their cells)."""
         corners = self._corners(i0)                                   # (8, n)
         lo, hi = np.minimum.reduce(corners), np.maximum.reduce(corners)
         out = (lo == 1.0).astype(np.float64)
@@ -131,7 +130,7 @@ class LightShadow:
         if len(cut) and self.exact_edges:
             out[cut] = exact(self.light, P[cut], self.blocked)
             self.counts["exact"] += len(cut)
-        elif len(cut) and self.refine and self._keyed:
+        elif len(cut) and self.refine and keyed:
             if len(self.fine) > shadow_refine.MAX_SLOTS:   # a long camera move: start again
                 self.fine = shadow_refine.Refinement()
             every = len(cut) == len(out)          # (the usual case: no copies)
@@ -314,8 +313,8 @@ class FrameLookup:
 
 
 _SERIALS = itertools.count()
-#: The words of agreed cells: {"grid": (lo, shape, lights), "versions": {i: (serial,
-#: version)}, "lit", "dark"}, brought up to date light by light.
+#: The words of agreed cells: {"grid": (lo, shape, (i, serial) of each light), "versions":
+#: {i: the lattice version its bits were made from}, "lit", "dark"}.
 _WORDS: dict = {}
 
 

@@ -40,7 +40,7 @@ import math
 import numpy as np
 
 from .area_lights import (FAR_FIELD, POLYGON_EDGES, SPREAD_NODES,  # noqa: F401 - the models'
-                          _area, _area_rows, area_frame, outline,       # one namespace
+                          _area_rows, area_frame, outline,              # one namespace
                           polygon_vector_irradiance, spread_factor, sunflower, surface_samples)
 from .errors import RainError
 
@@ -267,12 +267,7 @@ def _point_rows(light: Light, PT: np.ndarray, origin=None):
     else:
         v /= d
     if light.kind == "SPOT":
-        axis = _uniform_axis(tuple(light.axes))
-        if axis is None or light.spot_size <= 0.0:
-            E *= _spot_rows(light, -v)
-        else:           # v is a unit vector: 1 - cos(phi) = |v + axis|^2 / 2 directly
-            qx, qy, qz = v[0] + float(axis[0]), v[1] + float(axis[1]), v[2] + float(axis[2])
-            E *= _cone_q(light, 0.5 * (qx * qx + qy * qy + qz * qz))
+        E *= _spot_rows(light, -v, unit=True)
     return E, v
 
 
@@ -310,17 +305,25 @@ def spot_attenuation(light: Light, rays: np.ndarray) -> np.ndarray:
     return _spot_rows(light, np.asarray(rays, np.float64).reshape(-1, 3).T)
 
 
-def _spot_rows(light: Light, rays: np.ndarray) -> np.ndarray:
-    """spot_attenuation of rays as rows of components (3, N)."""
+def _spot_rows(light: Light, rays: np.ndarray, unit: bool = False) -> np.ndarray:
+    """spot_attenuation of rays as rows of components (3, N) (``unit``: unit vectors)."""
     half = 0.5 * float(light.spot_size)
     if half <= 0.0:
         return np.zeros(rays.shape[1], rays.dtype)
     axis = _uniform_axis(tuple(light.axes))
-    if axis is not None:        # a rotation times a uniform scale: the angle in world space
-        n = np.sqrt(rays[0] * rays[0] + rays[1] * rays[1] + rays[2] * rays[2])
-        ax, ay, az = (float(a) for a in axis)
-        cos_phi = (ax * rays[0] + ay * rays[1] + az * rays[2]) / np.where(
-            n > 0, n, 1.0)
+    if axis is not None:        # a rotation times a uniform scale: the angle in world space,
+        zero = None             # as 1 - cos(phi) = |u - axis|^2 / 2 of the ray's direction u
+        if unit:
+            u = rays
+        else:
+            n = np.sqrt(rays[0] * rays[0] + rays[1] * rays[1] + rays[2] * rays[2])
+            zero = n == 0.0
+            u = rays / np.where(zero, 1.0, n)
+        qx, qy, qz = u[0] - float(axis[0]), u[1] - float(axis[1]), u[2] - float(axis[2])
+        q = 0.5 * (qx * qx + qy * qy + qz * qz)
+        if zero is not None and zero.any():
+            q[zero] = 1.0       # no direction: cos(phi) = 0
+        return _cone_q(light, q)
     else:
         local = (_inverse_axes(tuple(light.axes)) @ rays).astype(rays.dtype)     # (3, N)
         n = np.sqrt(local[0] * local[0] + local[1] * local[1] + local[2] * local[2])
