@@ -39,11 +39,22 @@ def _render_hidden_objects(scene) -> set:
     return {o.name for o in scene.objects} - visible
 
 
-def is_own(ob) -> bool:
+def is_own(ob, own=None) -> bool:
+    """Whether an object is the add-on's own (tagged, or in its collection; ``own``: the
+    collection's objects from own_objects, for many objects at once)."""
     ob = ob.original if hasattr(ob, "original") else ob
     if ob.get(keys.OWNED):
         return True
+    if own is not None:
+        return ob.as_pointer() in own
     return any(c.name == RAIN_COLLECTION for c in ob.users_collection)
+
+
+def own_objects() -> set:
+    """Pointers of the objects in the add-on's collection (is_own's test, read once: an
+    object's users_collection walks every collection of the file)."""
+    return {o.as_pointer() for c in bpy.data.collections if c.name == RAIN_COLLECTION
+            for o in c.objects}
 
 
 def scene_depsgraph(scene):
@@ -100,7 +111,7 @@ def scene_triangles(scene, depsgraph=None,
     ``depsgraph``: the scene's own by default (scene_depsgraph)."""
     if depsgraph is None:
         depsgraph = scene_depsgraph(scene)
-    hidden = _render_hidden_objects(scene)
+    hidden, own = _render_hidden_objects(scene), own_objects()
     local_cache: dict = {}
     verts, tris = [], []
     n = 0
@@ -110,7 +121,7 @@ def scene_triangles(scene, depsgraph=None,
             continue
         orig = ob.original
         src = inst.parent.original if inst.is_instance and inst.parent else orig
-        if orig.hide_render or src.hide_render or src.name in hidden or is_own(orig):
+        if orig.hide_render or src.hide_render or src.name in hidden or is_own(orig, own):
             continue
         if casts_shadow and not getattr(orig, "visible_shadow", True):
             continue

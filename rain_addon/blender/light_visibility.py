@@ -21,8 +21,8 @@ from ..physics.drop_lighting import skipped, unoccluded
 from ..physics.light_shadow import MAX_NODES, FrameLookup, LightShadow, exact
 from ..physics.lights import LUMA
 from . import units
-from .geometry import (GEOMETRY_TYPES, Occluder, _worker_count, is_own, scene_depsgraph,
-                       scene_triangles)
+from .geometry import (GEOMETRY_TYPES, Occluder, _worker_count, is_own, own_objects,
+                       scene_depsgraph, scene_triangles)
 from .lights import light_digest, scene_lights
 
 #: m: a shadow ray stops this short of its point on the light (a light on a wall, a shop
@@ -45,12 +45,13 @@ def geometry_token(scene, depsgraph) -> str:
     """A cheap hash of where the shadow-casting geometry is (names, data and world matrices,
     and the unit scale that turns them into the occluder's metres)."""
     h = hashlib.sha1(repr(units.scale(scene)).encode())
+    own = own_objects()
     for inst in depsgraph.object_instances:
         ob = inst.object
         if ob.type not in GEOMETRY_TYPES:
             continue
         orig = ob.original
-        if orig.hide_render or is_own(orig) or not getattr(orig, "visible_shadow", True):
+        if orig.hide_render or is_own(orig, own) or not getattr(orig, "visible_shadow", True):
             continue
         h.update(f"{orig.name}|{ob.data.name if ob.data else ''}|{inst.is_instance}".encode())
         h.update(np.asarray(inst.matrix_world, np.float64).tobytes())

@@ -46,28 +46,45 @@ def _allowed(scene):
 def light_from_blender(name: str, data, matrix) -> Light:
     """A physics Light from a Blender light datablock and its world matrix (4x4), in scene
     units."""
-    M = np.asarray(matrix, np.float64).reshape(4, 4)
-    color = np.asarray(data.color, np.float64)
-    if getattr(data, "use_temperature", False):
-        color = color * blackbody_rgb(float(data.temperature))
     kind = data.type
-    kw = dict(name=name, kind=kind, position=tuple(M[:3, 3]), axes=tuple(M[:3, :3].ravel()),
-              color=tuple(float(c) for c in color),
-              power=float(data.energy) * 2.0 ** float(getattr(data, "exposure", 0.0)),
-              normalize=bool(getattr(data, "normalize", True)),
-              cast_shadow=bool(data.use_shadow))
+    temperature = (float(data.temperature) if getattr(data, "use_temperature", False)
+                   else None)
     if kind in ("POINT", "SPOT"):
-        kw.update(radius=float(data.shadow_soft_size),
-                  soft_falloff=bool(getattr(data, "use_soft_falloff", True)))
-    if kind == "SPOT":
-        kw.update(spot_size=float(data.spot_size), spot_blend=float(data.spot_blend))
+        shape = (float(data.shadow_soft_size), bool(getattr(data, "use_soft_falloff", True)))
+        if kind == "SPOT":
+            shape += (float(data.spot_size), float(data.spot_blend))
     elif kind == "AREA":
-        kw.update(shape=data.shape, size=float(data.size), size_y=float(data.size_y),
-                  spread=float(data.spread))
+        shape = (data.shape, float(data.size), float(data.size_y), float(data.spread))
     elif kind == "SUN":
-        kw.update(angle=float(data.angle))
-    elif kind not in ("POINT",):
+        shape = (float(data.angle),)
+    else:
         raise RainError(f"light '{name}': unknown light type {kind!r}")
+    return _light((name, kind, tuple(np.asarray(matrix, np.float64).ravel().tolist()),
+                   tuple(float(c) for c in data.color), temperature, float(data.energy),
+                   float(getattr(data, "exposure", 0.0)), bool(getattr(data, "normalize", True)),
+                   bool(data.use_shadow), shape))
+
+
+@functools.lru_cache(maxsize=256)
+def _light(raw: tuple) -> Light:
+    """The Light of light_from_blender's values (kept: a frame reads the last frame's lights
+    again; a light refused is refused again, as errors are not kept)."""
+    name, kind, m, color, temperature, energy, exposure, normalize, shadow, shape = raw
+    M = np.asarray(m).reshape(4, 4)
+    color = np.asarray(color, np.float64)
+    if temperature is not None:
+        color = color * blackbody_rgb(temperature)
+    kw = dict(name=name, kind=kind, position=tuple(M[:3, 3]), axes=tuple(M[:3, :3].ravel()),
+              color=tuple(float(c) for c in color), power=energy * 2.0 ** exposure,
+              normalize=normalize, cast_shadow=shadow)
+    if kind in ("POINT", "SPOT"):
+        kw.update(radius=shape[0], soft_falloff=shape[1])
+    if kind == "SPOT":
+        kw.update(spot_size=shape[2], spot_blend=shape[3])
+    elif kind == "AREA":
+        kw.update(shape=shape[0], size=shape[1], size_y=shape[2], spread=shape[3])
+    elif kind == "SUN":
+        kw.update(angle=shape[0])
     return Light(**kw)
 
 

@@ -7,7 +7,7 @@ trilinear interpolant there. Where every one lies within SMOOTH_TOL of it (a pen
 than the cell) the drop takes that interpolant (the caller's, SELF), a sub-cell's drop the
 trilinear value of its child. Otherwise (a shadow's
 edge narrower than the cell: a lamp post, an eave, a small light's penumbra) the drop's child
-cell is taken in turn: agreed corners answer at once, cut ones are tested again, down to
+cell is taken in turn: corners all 1 (or all 0) answer at once, the others are tested again, down to
 REFINE_LEVELS halvings, where the finest cell's trilinear value is the answer. So the error
 stays within about SMOOTH_TOL wherever the shadow varies smoothly at the finest cell's size,
 and a hard edge is blurred over at most spacing / 2**REFINE_LEVELS.
@@ -15,8 +15,10 @@ and a hard edge is blurred over at most spacing / 2**REFINE_LEVELS.
 Each cut cell a drop meets gets a slot: its (2^D + 1)^3 finest-lattice nodes (D =
 REFINE_LEVELS; world-fixed points, each value the light's visible fraction there,
 light_shadow.exact) and the verdicts of its sub-cells, computed the first time a drop (or the
-set-up) needs them and kept. A drop's answer depends only on its position, whatever was
-computed before, in any process.
+set-up) needs them and kept, with a table of the finest cells that says which verdict
+(level and kind) answers there once it is known: a drop whose verdict is known takes one
+look-up, not a walk down the levels. A drop's answer depends only on its position, whatever
+was computed before, in any process.
 """
 
 from __future__ import annotations
@@ -35,10 +37,12 @@ REFINE_LEVELS = 4
 SMOOTH_TOL = 0.02
 #: Verdicts on sub-cells met by drops: SPLIT (descend to the drop's child), CHILD (answer
 #: the child's trilinear value), SELF (a lattice cell that is smooth as it is: the caller
-#: blends its corners), or the value all eight corners agree on (0 or 1).
+#: blends its corners), or the value all eight corners agree on (0 or 1: corners that agree on
+#: another value, a light partly hidden from the whole cell, are tested like any other).
 SPLIT, CHILD, SELF, UNKNOWN = 2, 3, 4, -1
 #: A light's slots are dropped (and made again as drops need them) past this many: about
-#: 10 KB each (float16 node values: 1/2048 of the light, far below the lattice's error).
+#: 14 KB each (float16 node values: 1/2048 of the light, far below the lattice's error; one
+#: byte per finest cell for the table of answering verdicts).
 MAX_SLOTS = 4096
 
 _D = REFINE_LEVELS
@@ -52,6 +56,9 @@ _OFFSET = np.cumsum([0] + [8 ** k for k in range(_D)])
 _SIZE = 1 << (_D - np.arange(_D))
 _COUNT = 1 << np.arange(_D)
 _BITS = 18          # per axis for cell keys; node keys take _BITS + _D (63 bits in all)
+_CELLS = 1 << (3 * _D)                           # finest cells per slot
+#: A finest cell's entry in the table: level * _LEVEL + verdict (0, 1, CHILD, SELF), or -1.
+_LEVEL = 8
 
 
 def _cell_keys(i0: np.ndarray) -> np.ndarray:
@@ -80,6 +87,7 @@ class Refinement:
         self.slot_of = np.zeros(0, np.int64)      # the slot of each key
         self.nodes = np.zeros((0, _N ** 3), np.float16)   # NaN: not known yet
         self.verdicts = np.zeros((0, int(_OFFSET[-1])), np.int8)   # UNKNOWN: not judged yet
+        self.table = np.zeros((0, _CELLS), np.int8)   # the answering verdict per finest cell
         self.used = 0
 
     def __len__(self) -> int:
@@ -114,24 +122,13 @@ class Refinement:
 
     def _levels(self, slot, li):
         """(level, verdict) (n,) each: the first level whose sub-cell at the finest-unit
-        position li (n, 3) in each drop's slot is not SPLIT (level 0 and SPLIT if none)."""
-        n = len(li)
-        level, vt = np.zeros(n, np.int64), np.full(n, SPLIT, self.verdicts.dtype)
-        flat = self.verdicts.reshape(-1)
-        base = slot * self.verdicts.shape[1]
-        act = np.arange(n)
-        x, y, z = li[:, 0], li[:, 1], li[:, 2]
-        for lv in range(_D):
-            s, c = _D - lv, int(_COUNT[lv])
-            v = flat.take(base + _OFFSET[lv] + ((x >> s) * c + (y >> s)) * c + (z >> s))
-            done = np.flatnonzero(v != SPLIT)
-            level[act[done]] = lv
-            vt[act[done]] = v.take(done)
-            keep = np.flatnonzero(v == SPLIT)
-            if not len(keep):
-                break
-            act, base, x, y, z = act[keep], base[keep], x[keep], y[keep], z[keep]
-        return level, vt
+        position li (n, 3) in each drop's slot is not SPLIT (its entry in the table; UNKNOWN
+        where that sub-cell is not judged yet)."""
+        c = 1 << _D
+        code = self.table.reshape(-1).take(slot * _CELLS + (li[:, 0] * c + li[:, 1]) * c
+                                           + li[:, 2]).astype(np.int64)
+        known = code >= 0
+        return np.where(known, code // _LEVEL, 0), np.where(known, code % _LEVEL, UNKNOWN)
 
     def _slots(self, i0, corners) -> np.ndarray:
         """Each drop's slot, making slots (the eight corners filled in) for new cells."""
@@ -155,7 +152,7 @@ class Refinement:
     def _grow(self, n: int) -> None:
         if n > len(self.nodes):
             m = max(n, len(self.nodes) * 3 // 2, 64)
-            for name, fill in (("nodes", np.nan), ("verdicts", UNKNOWN)):
+            for name, fill in (("nodes", np.nan), ("verdicts", UNKNOWN), ("table", -1)):
                 old = getattr(self, name)
                 new = np.full((m, old.shape[1]), fill, old.dtype)
                 new[:len(old)] = old
@@ -226,11 +223,11 @@ class Refinement:
             local = (base[:, None, :] + _P27[None, :, :] * (s // 2)).reshape(-1, 3)
             V = self._values(np.repeat(sl, 27), local, np.repeat(i0[active], 27, axis=0),
                              compute).reshape(len(active), 27)
-            agree = V[:, _CORNERS].min(axis=1) == V[:, _CORNERS].max(axis=1)
+            agree = _agreed(V[:, _CORNERS].min(axis=1), V[:, _CORNERS].max(axis=1))
             smooth = np.abs(V - _trilinear27(V[:, _CORNERS])).max(axis=1) <= SMOOTH_TOL
             verdict = np.where(agree, V[:, 0], np.where(
                 smooth, SELF if level == 0 else CHILD, np.where(last, CHILD, SPLIT)))
-            self._record(sl, _sub(level, q), verdict)
+            self._record(sl, level, q, verdict)
             out[active[agree]] = V[agree, 0]
             if level == 0:                        # smooth as it is: the caller blends it
                 whole = smooth & ~agree
@@ -246,18 +243,35 @@ class Refinement:
             done = ~agree & (smooth | last)
             out[active[done]] = _blend(f[done], o[done], corners[done])
             split = ~agree & ~done
-            kid_agree = split & (lo == hi)        # the child's verdict: its corners' value
+            kid_agree = split & _agreed(lo, hi)   # the child's verdict: its corners' value
             if kid_agree.any():
-                self._record(sl[kid_agree], _sub(level + 1, 2 * q[kid_agree] + o[kid_agree]),
+                self._record(sl[kid_agree], level + 1, 2 * q[kid_agree] + o[kid_agree],
                              lo[kid_agree])
                 out[active[kid_agree]] = lo[kid_agree]
             active = active[split & ~kid_agree]
         return out
 
-    def _record(self, slot, sub, verdict) -> None:
+    def _record(self, slot, level: int, q, verdict) -> None:
+        """Verdicts on the level's sub-cells at integer positions q (m, 3) of their slots
+        (kept as first given), and in the table those that answer (not SPLIT)."""
+        sub = _sub(level, q)
         cur = self.verdicts[slot, sub]
         new = cur == UNKNOWN
         self.verdicts[slot[new], sub[new]] = verdict[new]
+        end = np.flatnonzero(new & (verdict != SPLIT))
+        if len(end):
+            s, c = 1 << (_D - level), 1 << _D
+            a = np.arange(s)
+            block = ((a[:, None, None] * c + a[None, :, None]) * c + a[None, None, :]).ravel()
+            first = (q[end] * s) @ np.array([c * c, c, 1])
+            flat = (slot[end] * _CELLS + first)[:, None] + block[None, :]
+            code = (level * _LEVEL + verdict[end]).astype(np.int8)
+            self.table.reshape(-1)[flat] = code[:, None]
+
+
+def _agreed(lo, hi) -> np.ndarray:
+    """Values whose least and greatest (n,) are both 1 or both 0."""
+    return (lo == hi) & ((lo == 0.0) | (lo == 1.0))
 
 
 def _sub(level: int, q: np.ndarray) -> np.ndarray:

@@ -163,7 +163,7 @@ def _descent_reference(light, blocked, h, P):
     for p in P:
         lo_corner, size = np.floor(p / h) * h, h
         corners = val(lo_corner + c8 * size, np.float32)
-        if corners.min() == corners.max():
+        if corners.min() == corners.max() and corners[0] in (0.0, 1.0):
             out.append(corners[0])
             continue
         V = val(lo_corner + pts27 * size)
@@ -178,8 +178,9 @@ def _descent_reference(light, blocked, h, P):
             kid = lo_corner + o * size / 2
             kc = val(kid + c8 * size / 2)
             t = np.clip((p - lo_corner) / size * 2.0 - o, 0, 1)
-            if np.abs(V - pred).max() <= tol or level == D - 1 or kc.min() == kc.max():
-                out.append(kc[0] if kc.min() == kc.max() else tri(t, kc))
+            agreed = kc.min() == kc.max() and kc[0] in (0.0, 1.0)
+            if np.abs(V - pred).max() <= tol or level == D - 1 or agreed:
+                out.append(kc[0] if agreed else tri(t, kc))
                 break
             lo_corner, size, corners = kid, size / 2, kc
     return np.array(out)
@@ -201,6 +202,22 @@ def test_refined_cells_answer_as_the_descent_written_out():
     assert sh.counts["interpolated"] > 100
     # Answered again from the verdicts the first call left: the same bits.
     np.testing.assert_array_equal(sh(P), got)
+
+
+def test_corners_agreeing_on_a_part_of_the_light_answer_it_every_time(monkeypatch):
+    # A light a quarter hidden from a whole region (an area light partly behind a wall's edge,
+    # far off): every node sees 0.75 of it. The cells' corners agree on 0.75, which is not a
+    # verdict (only all lit or all dark are): a later frame's drops, answered from the kept
+    # verdicts, must get 0.75 as the first frame's did.
+    L = lt.Light("L", "POINT", (0.0, 0.0, 3.0), EYE, power=100.0, radius=0.3)
+    monkeypatch.setattr(light_shadow, "exact",
+                        lambda light, P, blocked: np.full(len(np.asarray(P)), 0.75))
+    sh = light_shadow.LightShadow(L, 0.5, plane_blocker(0.0))
+    rng = np.random.default_rng(12)
+    for _ in range(3):
+        P = rng.uniform(-1.0, 1.0, (200, 3))
+        np.testing.assert_array_equal(sh(P), 0.75)
+    assert sh.counts["interpolated"] == 600
 
 
 def test_dropping_the_slots_changes_no_answer(monkeypatch):
