@@ -104,11 +104,13 @@ def phase(cos_theta, n: float = WATER_IOR, polarized: bool = True) -> np.ndarray
     dt = np.float32 if c.dtype == np.float32 else np.float64
     total = _totals(float(n), bool(polarized), dt)
     # Bins are uniform in Theta: index and fraction directly (np.interp's search is slower).
-    x = np.clip(c.reshape(-1).astype(dt, copy=False), -1.0, 1.0)
+    x = np.maximum(c.reshape(-1).astype(dt, copy=False), -1.0)    # (np.clip, without its
+    np.minimum(x, 1.0, out=x)                                     # wrapper's cost)
     np.arccos(x, out=x)
     x *= BINS / math.pi
     x -= 0.5
-    np.clip(x, 0.0, BINS - 1.0, out=x)
+    np.maximum(x, 0.0, out=x)
+    np.minimum(x, BINS - 1.0, out=x)
     i = x.astype(np.int64)
     np.minimum(i, BINS - 2, out=i)
     f = x - i.astype(dt)

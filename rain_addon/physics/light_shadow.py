@@ -88,6 +88,7 @@ class LightShadow:
         self.cast_nodes = None
         self._state = None             # the cells' agreed value (see _cell_state)
         self._whole = np.zeros((0, 3), np.int64)   # cut cells blended as they are (WHOLE)
+        self._whole_keys = np.zeros(0, np.int64)   # their keys (shadow_refine), sorted
         self.refine = True             # False: cut cells blend their corners (a comparison)
         self.serial, self.version = next(_SERIALS), 0    # which lattice, which of its states
 
@@ -106,24 +107,27 @@ class LightShadow:
         (their flat indices, None: found here); ``keyed``: the refinement can key them."""
         self.counts["known"] += len(P)
         if self.grid.size > STATE_NODES_PER_DROP * len(P):     # the cells' values cost more
-            return self._corner_answer(P, g, i0, keyed)
+            return self._corner_answer(P, g, i0, keyed, flat)
         # Most drops lie in cells whose eight known corners agree: one look-up each; cut cells
         # found smooth as they are (WHOLE) blend their corners.
-        out = self._cell_state()[self._flat(i0) if flat is None else flat].astype(np.float64)
+        if flat is None:
+            flat = self._flat(i0)
+        out = self._cell_state()[flat].astype(np.float64)
         w = np.nonzero(out == WHOLE)[0]
         if len(w):
-            out[w] = _trilinear(g[w] - i0[w], self._corners(i0[w]))
+            out[w] = _trilinear(g[w] - i0[w], self._corners(i0[w], flat.take(w)))
             self.counts["interpolated"] += len(w)
             self.counts["known"] -= len(w)
         rest = np.nonzero(np.isnan(out))[0]
         if len(rest):
-            out[rest] = self._corner_answer(P[rest], g[rest], i0[rest], keyed)
+            out[rest] = self._corner_answer(P[rest], g[rest], i0[rest], keyed, flat.take(rest))
         return out
 
-    def _corner_answer(self, P, g, i0, keyed: bool) -> np.ndarray:
+    def _corner_answer(self, P, g, i0, keyed: bool, flat=None) -> np.ndarray:
         """The answer at drops in cells whose corners disagree or are not all known yet
-        (``keyed``: the refinement can key their cells)."""
-        corners = self._corners(i0)                                   # (8, n)
+        (``keyed``: the refinement can key their cells; ``flat``: the cells' flat indices,
+        None: found here)."""
+        corners = self._corners(i0, flat)                             # (8, n)
         lo, hi = np.minimum.reduce(corners), np.maximum.reduce(corners)
         out = (lo == 1.0).astype(np.float64)
         cut = np.nonzero((lo < 1.0) & (hi > 0.0))[0]
@@ -160,7 +164,16 @@ class LightShadow:
 
     def _add_whole(self, i0: np.ndarray) -> None:
         """Cut cells i0 (m, 3) the refinement found smooth as they are: marked WHOLE in the
-        cells' state (kept across grid changes: a fact about the nodes' values)."""
+        cells' state (kept across grid changes: a fact about the nodes' values); the usual
+        case, cells marked on an earlier frame, costs a look-up."""
+        keys = shadow_refine._cell_keys(i0)
+        j = np.searchsorted(self._whole_keys, keys)
+        known = j < len(self._whole_keys)
+        known[known] = self._whole_keys[j[known]] == keys[known]
+        if known.all():
+            return
+        i0 = i0[~known]
+        self._whole_keys = np.unique(np.concatenate([self._whole_keys, keys[~known]]))
         self._whole = np.unique(np.concatenate([self._whole, i0]), axis=0)
         if self._state is not None:
             self._mark_whole(self._state, i0)
@@ -238,11 +251,13 @@ class LightShadow:
         self.grid = np.full(tuple(hi - lo + 1), np.nan, np.float32)
         self.changed()
 
-    def _corners(self, i0: np.ndarray) -> np.ndarray:
-        """(8, N) node values around each drop, computing the nodes not yet known."""
-        flat = _corner_offsets(self.grid.shape)[:, None] + self._flat(i0)[None, :]
+    def _corners(self, i0: np.ndarray, flat=None) -> np.ndarray:
+        """(8, N) node values around each drop (``flat``: its cell's flat index, None: found
+        here), computing the nodes not yet known."""
+        flat = _corner_offsets(self.grid.shape)[:, None] + (
+            self._flat(i0) if flat is None else flat)[None, :]
         grid = self.grid.reshape(-1)
-        vals = grid[flat]
+        vals = grid.take(flat)
         missing = np.isnan(vals)
         if missing.any():
             todo = np.unique(flat[missing])

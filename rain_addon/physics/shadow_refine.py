@@ -206,7 +206,8 @@ class Refinement:
         kid = base + o * half
         k = slot * _N ** 3 + (kid[:, 0] * _N + kid[:, 1]) * _N + kid[:, 2]
         flat = _CORNER_FLAT[:, None] * half[:, 0] + k                  # (8, m)
-        return lerp8(np.clip(f - o, 0.0, 1.0), self.nodes.reshape(-1)[flat].astype(np.float64))
+        # (f - o is in [0, 1] already: lf in [0, 2^D], base <= lf, o = 1 where f reaches 2)
+        return lerp8(f - o, self.nodes.reshape(-1).take(flat).astype(np.float64))
 
     def _descend(self, slot, lf, i0, compute) -> np.ndarray:
         n = len(lf)
