@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import math
 
 import numpy as np
 
@@ -287,16 +288,23 @@ class FrameLookup:
             return
         self.inv_h = inv_h = 1.0 / shadows[live[0]].h
         P = self.P                        # (the rounding is monotonic: the cells' range first)
-        lo = np.floor(P.min(axis=0) * inv_h).astype(np.int64)
-        hi = np.floor(P.max(axis=0) * inv_h).astype(np.int64) + 1
+        # The box in plain Python (a few numbers per light: numpy's per-call cost would count).
+        lo = [math.floor(v * inv_h) for v in P.min(axis=0).tolist()]
+        hi = [math.floor(v * inv_h) + 1 for v in P.max(axis=0).tolist()]
         for s in (shadows[i] for i in live):
             if s.lo is not None:
-                lo = np.minimum(lo, s.lo)
-                hi = np.maximum(hi, s.lo + np.array(s.grid.shape) - 1)
-        if np.prod((hi - lo + 1).astype(np.float64)) > MAX_NODES:
+                slo = s.lo.tolist()
+                lo = [min(a, b) for a, b in zip(lo, slo)]
+                hi = [max(a, b + m - 1) for a, b, m in zip(hi, slo, s.grid.shape)]
+        shape = tuple(b - a + 1 for a, b in zip(lo, hi))
+        if math.prod(shape) > MAX_NODES:
             return
-        for i in live:
-            shadows[i]._cover(lo, hi)             # (every grid: exactly the box lo..hi)
+        box = np.array(lo, np.int64), np.array(hi, np.int64)
+        for i in live:                            # every grid: exactly the box lo..hi
+            s = shadows[i]
+            if s.lo is None or s.grid.shape != shape or s.lo.tolist() != lo:
+                s._cover(*box)
+        lo, hi = box
         self.keyed = shadow_refine.fits(lo, hi)
         _, sy, sz = shadows[live[0]].grid.shape
         flat = np.zeros(len(P), np.int64)            # column by column: no (N, 3) arrays

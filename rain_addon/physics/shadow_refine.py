@@ -14,8 +14,8 @@ and a hard edge is blurred over at most spacing / 2**REFINE_LEVELS.
 
 Each cut cell a drop meets gets a slot: its (2^D + 1)^3 finest-lattice nodes (D =
 REFINE_LEVELS; world-fixed points, each value the light's visible fraction there,
-light_shadow.exact) and the verdicts of its sub-cells, computed the first time a drop (or the
-set-up) needs them and kept, with a table of the finest cells that says which verdict
+light_shadow.exact), computed the first time a drop (or the set-up) needs them and kept, and
+the verdicts of its sub-cells, kept as a table of its finest cells that says which verdict
 (level and kind) answers there once it is known: a drop whose verdict is known takes one
 look-up, not a walk down the levels. A drop's answer depends only on its position, whatever
 was computed before, in any process.
@@ -42,7 +42,7 @@ SMOOTH_TOL = 0.02
 SPLIT, CHILD, SELF, UNKNOWN = 2, 3, 4, -1
 #: A light's slots are dropped (and made again as drops need them) past this many: about
 #: 14 KB each (float16 node values: 1/2048 of the light, far below the lattice's error; one
-#: byte per finest cell for the table of answering verdicts).
+#: byte per finest cell for the table of verdicts).
 MAX_SLOTS = 4096
 
 _D = REFINE_LEVELS
@@ -50,8 +50,6 @@ _N = (1 << _D) + 1                               # nodes per axis in a slot
 _CHILD = np.array([[(o + c) @ np.array([9, 3, 1]) for c in _C8] for o in _C8])
 _STRIDE = np.array([_N * _N, _N, 1])
 _CORNER_FLAT = _C8 @ _STRIDE                      # the corners' offsets, in unit steps
-#: Where each level's sub-cells start in a slot's verdicts: 1 + 8 + 64 + ...
-_OFFSET = np.cumsum([0] + [8 ** k for k in range(_D)])
 #: Each level's sub-cell size (finest units) and sub-cells per axis.
 _SIZE = 1 << (_D - np.arange(_D))
 _COUNT = 1 << np.arange(_D)
@@ -86,7 +84,6 @@ class Refinement:
         self.keys = np.zeros(0, np.int64)         # sorted cell keys
         self.slot_of = np.zeros(0, np.int64)      # the slot of each key
         self.nodes = np.zeros((0, _N ** 3), np.float16)   # NaN: not known yet
-        self.verdicts = np.zeros((0, int(_OFFSET[-1])), np.int8)   # UNKNOWN: not judged yet
         self.table = np.zeros((0, _CELLS), np.int8)   # the answering verdict per finest cell
         self.used = 0
 
@@ -152,7 +149,7 @@ class Refinement:
     def _grow(self, n: int) -> None:
         if n > len(self.nodes):
             m = max(n, len(self.nodes) * 3 // 2, 64)
-            for name, fill in (("nodes", np.nan), ("verdicts", UNKNOWN), ("table", -1)):
+            for name, fill in (("nodes", np.nan), ("table", -1)):
                 old = getattr(self, name)
                 new = np.full((m, old.shape[1]), fill, old.dtype)
                 new[:len(old)] = old
@@ -253,32 +250,23 @@ class Refinement:
         return out
 
     def _record(self, slot, level: int, q, verdict) -> None:
-        """Verdicts on the level's sub-cells at integer positions q (m, 3) of their slots
-        (kept as first given), and in the table those that answer (not SPLIT)."""
-        sub = _sub(level, q)
-        cur = self.verdicts[slot, sub]
-        new = cur == UNKNOWN
-        self.verdicts[slot[new], sub[new]] = verdict[new]
-        end = np.flatnonzero(new & (verdict != SPLIT))
+        """Verdicts on the level's sub-cells at integer positions q (m, 3) of their slots: in
+        the table, those that answer (a SPLIT one is the deeper verdicts under it), as first
+        given (a sub-cell's verdict depends only on its nodes: the same whenever made)."""
+        s, c = 1 << (_D - level), 1 << _D
+        first = slot * _CELLS + (q * s) @ np.array([c * c, c, 1])
+        table = self.table.reshape(-1)
+        end = np.flatnonzero((verdict != SPLIT) & (table.take(first) < 0))
         if len(end):
-            s, c = 1 << (_D - level), 1 << _D
             a = np.arange(s)
             block = ((a[:, None, None] * c + a[None, :, None]) * c + a[None, None, :]).ravel()
-            first = (q[end] * s) @ np.array([c * c, c, 1])
-            flat = (slot[end] * _CELLS + first)[:, None] + block[None, :]
             code = (level * _LEVEL + verdict[end]).astype(np.int8)
-            self.table.reshape(-1)[flat] = code[:, None]
+            table[first[end][:, None] + block[None, :]] = code[:, None]
 
 
 def _agreed(lo, hi) -> np.ndarray:
     """Values whose least and greatest (n,) are both 1 or both 0."""
     return (lo == hi) & ((lo == 0.0) | (lo == 1.0))
-
-
-def _sub(level: int, q: np.ndarray) -> np.ndarray:
-    """Index in a slot's verdicts of the level's sub-cells at integer positions q (m, 3)."""
-    n = 1 << level
-    return _OFFSET[level] + (q[:, 0] * n + q[:, 1]) * n + q[:, 2]
 
 
 def _blend(f, o, corners) -> np.ndarray:
