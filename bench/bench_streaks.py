@@ -67,13 +67,16 @@ def _mesh(name, verts, faces):
     return ob
 
 
+#: The scene's lone roofs (open squares 3 m wide: centre (x, y) and height z, m).
+ROOFS = (((-4.0, 2.0), 3.0), ((3.0, 6.0), 4.0), ((-2.0, 12.0), 5.0))
+
+
 def build_scene(res, rate: float = 100.0, lens: float = 50.0,
                 wind=(0.0, 0.0)) -> bpy.types.Scene:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     sc = bpy.context.scene
     _mesh("ground", [(-80, -80, 0), (80, -80, 0), (80, 80, 0), (-80, 80, 0)], [(0, 1, 2, 3)])
-    for i, (x, y) in enumerate(((-4, 2), (3, 6), (-2, 12))):
-        z = 3.0 + i
+    for i, ((x, y), z) in enumerate(ROOFS):
         _mesh(f"roof{i}", [(x - 1.5, y - 1.5, z), (x + 1.5, y - 1.5, z), (x + 1.5, y + 1.5, z),
                            (x - 1.5, y + 1.5, z)], [(0, 1, 2, 3)])
     cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
@@ -205,13 +208,25 @@ def main(argv=None) -> None:
     rain_addon.unregister()
 
 
-def exact_cost(res, rate: float, spacing: float, repeats: int, options: bool = False) -> None:
-    """Issue 14, target 4: one frame's streaks with and without the exact answers."""
+#: The Exact Near Walls scene's two buildings (closed boxes: min and max corner, m).
+BUILDINGS = (("building_left", (-9.0, -4.0, 0.0), (-4.0, 30.0, 8.0)),
+             ("building_right", (3.5, -4.0, 0.0), (8.0, 30.0, 6.0)))
+
+
+def exact_scene(res, rate: float, spacing: float) -> bpy.types.Scene:
+    """build_scene with the two buildings along the street, set for an adaptive map with
+    Exact Near Walls at ``spacing`` (m)."""
     from tests.blender.scenes import box
     sc = build_scene(res, rate)
-    box(sc, "building_left", (-9.0, -4.0, 0.0), (-4.0, 30.0, 8.0))
-    box(sc, "building_right", (3.5, -4.0, 0.0), (8.0, 30.0, 6.0))
+    for name, lo, hi in BUILDINGS:
+        box(sc, name, lo, hi)
     sc.rain.map_mode, sc.rain.map_exact, sc.rain.lattice_spacing = "ADAPTIVE", True, spacing
+    return sc
+
+
+def exact_cost(res, rate: float, spacing: float, repeats: int, options: bool = False) -> None:
+    """Issue 14, target 4: one frame's streaks with and without the exact answers."""
+    sc = exact_scene(res, rate, spacing)
     t0 = time.perf_counter()
     api.bake_ambient_map(sc, progress=lambda f, m: None)
     bake_s = time.perf_counter() - t0

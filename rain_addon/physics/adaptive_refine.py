@@ -152,17 +152,21 @@ class PointStore:
 
 
 class _Leaves:
-    """The leaves chosen so far: level, min corner (finest units) and hard flag of each."""
+    """The leaves chosen so far: level, min corner (finest units) and hard flag of each, and
+    the indicator (lux) of the cell whose test made it (0: known exactly, never tested)."""
 
     def __init__(self):
         self.level: list[np.ndarray] = []
         self.ijk: list[np.ndarray] = []
         self.hard: list[np.ndarray] = []
+        self.ind: list[np.ndarray] = []
 
-    def add(self, level: int, ijk: np.ndarray, hard: np.ndarray | None = None) -> None:
+    def add(self, level: int, ijk: np.ndarray, hard: np.ndarray | None = None,
+            ind: np.ndarray | None = None) -> None:
         self.level.append(np.full(len(ijk), level))
         self.ijk.append(ijk)
         self.hard.append(np.zeros(len(ijk), bool) if hard is None else hard)
+        self.ind.append(np.zeros(len(ijk)) if ind is None else ind)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if not self.level:
@@ -200,7 +204,6 @@ class _Refinement:
         self.last_cost = 1.0  # mean cost of a point at the latest level
         self.store = PointStore()
         self.leaves = _Leaves()
-        self.indicators: list[tuple[np.ndarray, np.ndarray]] = []  # (indicator, level)
         active = yield from self._root_level()
         for L in range(self.D):
             if len(active) == 0:
@@ -273,7 +276,6 @@ class _Refinement:
         pk = self.keys(active[:, None, :] + (s // 2) * _P27[None])
         E27, v27, n27 = yield from self._test_values(pk)
         ind = cell_indicator(E27, v27, n27)
-        self.indicators.append((ind, np.full(len(ind), L)))
         cut27 = ~v27.all(axis=1)
         # What the children could not resolve, (C, 8): the cell's indicator above the
         # tolerance, or geometry cutting the cell (or, with cut_children, the child itself).
@@ -288,7 +290,7 @@ class _Refinement:
             _, known = self.store.find(need)
             if (~known).any():
                 yield from self._evaluate(need[~known])
-        return self._add_leaves(L, active, split, hard)
+        return self._add_leaves(L, active, split, hard, ind)
 
     def _test_values(self, pk: np.ndarray):
         """E, valid and noise (C, 27) at the cells' test points (keys pk): the new ones
@@ -333,7 +335,7 @@ class _Refinement:
                 split[keep] = True
         return split
 
-    def _add_leaves(self, L, active, split, hard) -> np.ndarray:
+    def _add_leaves(self, L, active, split, hard, ind) -> np.ndarray:
         """Record the leaves level L's cells make and return the cells to test next.
 
         Screened: an accepted cell is one leaf (its corners are known); at the finest level the
@@ -343,14 +345,16 @@ class _Refinement:
         acc = ~split
         if not self.opts.screen:
             if acc.any():
-                self.leaves.add(L + 1, children[acc].reshape(-1, 3), hard[acc].reshape(-1))
+                self.leaves.add(L + 1, children[acc].reshape(-1, 3), hard[acc].reshape(-1),
+                                np.repeat(ind[acc], 8))
             return children[split].reshape(-1, 3)
         if acc.any():
-            self.leaves.add(L, active[acc], hard[acc].any(axis=1))
+            self.leaves.add(L, active[acc], hard[acc].any(axis=1), ind[acc])
         if L + 1 < self.D:
             return children[split].reshape(-1, 3)
         if split.any():
-            self.leaves.add(L + 1, children[split].reshape(-1, 3), hard[split].reshape(-1))
+            self.leaves.add(L + 1, children[split].reshape(-1, 3), hard[split].reshape(-1),
+                            np.repeat(ind[split], 8))
         return np.zeros((0, 3), np.int64)
 
     def _surface(self, leaves):
@@ -378,8 +382,7 @@ class _Refinement:
         amap.info = {"points": int(len(st)), "cost": float(self.spent),
                      "leaves": int(len(leaf_level)), "max_level": int(self.D),
                      "root_cell": float(self.rvec.max()), "min_cell": float(self.unit.max())}
-        ind = self.indicators
-        amap._indicators = (np.concatenate([c[0] for c in ind]) if ind else np.zeros(0),
-                            np.concatenate([c[1] for c in ind]) if ind else np.zeros(0, np.int64))
+        # Diagnostics (not stored): per leaf, the indicator (lux) of the test that made it.
+        amap._leaf_indicator = np.concatenate(self.leaves.ind) if self.leaves.ind else np.zeros(0)
         amap._eval_keys = np.concatenate(st.order)
         return amap

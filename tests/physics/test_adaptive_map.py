@@ -366,3 +366,26 @@ def test_known_points_are_not_asked_for_again():
     np.testing.assert_array_equal(m.vkeys, full.vkeys)
     np.testing.assert_array_equal(m.vE, full.vE)
     assert dims.prod() > len(some)
+
+
+def test_each_leaf_records_the_indicator_of_the_test_that_made_it():
+    """The per-leaf indicator (a diagnostic: bench_exact_hard sorts the hard drops by it) is
+    the indicator of the leaf's parent cell, recomputed here from the closed form at that
+    cell's 27 test points; a leaf with every corner outside the wall is hard exactly when it
+    is above the tolerance (refinement stopped by the budget or the finest level)."""
+    from rain_addon.physics.adaptive_lattice import _P27
+    tol = 0.005
+    m = drive(refine_iter(LO, HI, 4.0, 0.25, tol=tol, budget=3000, cut_children=True),
+              wall_field, inside_wall)
+    ind = m._leaf_indicator
+    assert ind.shape == m.leaf_level.shape
+    D = m.max_level
+    s = 2 ** (D - m.leaf_level + 1)  # the parent's size, finest units
+    parent = m.leaf_ijk // s[:, None] * s[:, None]
+    P27 = m.origin + (parent[:, None, :] + (s[:, None, None] // 2) * _P27[None]) * m.unit
+    flat = P27.reshape(-1, 3)
+    want = cell_indicator(wall_field(flat).reshape(-1, 27), ~inside_wall(flat).reshape(-1, 27))
+    np.testing.assert_allclose(ind, want, rtol=1e-12, atol=1e-15)
+    clear = m.vvalid[m._corner_index(np.arange(len(ind)))].all(axis=1)
+    assert (clear & m.leaf_hard).any() and (clear & ~m.leaf_hard).any()
+    np.testing.assert_array_equal(m.leaf_hard[clear], ind[clear] > tol)
