@@ -144,7 +144,7 @@ def _skipped_rows(Y: np.ndarray, E_sky, threshold: float) -> np.ndarray:
     total = np.array(E_sky, np.float64).reshape(-1) + (Y.sum(axis=0) if L else 0.0)
     lim = (float(threshold) * total).astype(Y.dtype)
     skip = Y <= lim
-    # (Y * skip: the same row-by-row sum as ``where=skip``, at a tenth of its cost)
+    # (Y * skip: the same row-by-row sum as ``where=skip``, which numpy runs far slower)
     small = (Y * skip).sum(axis=0) if L else np.zeros(n, Y.dtype)
     # Far beyond the rounding of a running sum of L shares (float64 1e-12, float32 1e-5), so
     # a drop taken as easy is one whose sorted running sum stays within the limit too.
