@@ -65,7 +65,7 @@ def light_from_blender(name: str, data, matrix) -> Light:
                    bool(data.use_shadow), shape))
 
 
-@functools.lru_cache(maxsize=256)
+@functools.lru_cache(maxsize=4096)
 def _light(raw: tuple) -> Light:
     """The Light of light_from_blender's values (kept: a frame reads the last frame's lights
     again; a light refused is refused again, as errors are not kept)."""
