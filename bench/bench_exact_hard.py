@@ -2,7 +2,7 @@
 target 4: a frame with Exact Near Walls <= 1.5x the same frame without them).
 
     .venv/bin/python -m bench.bench_exact_hard [--repeats 3] [--frame 12] [--ref 600]
-                                               [--configs default,h/4,h/8]
+                                               [--configs default,h/4,h/8] [--uncut]
 
 The scene, map and frame of bench_streaks' ``--exact-repeats`` (exact_scene: two buildings
 along the street, three lone roofs, 3840x2160, 100 mm/h, adaptive map of the near region at
@@ -22,7 +22,8 @@ the fixed part is what a frame with few hard drops still pays). Then acceptance 
 (accept): a hard leaf is kept interpolated when the indicator of the test that made it is
 at most K times the tolerance, a cut one only at the finest level (its ghost values
 extrapolate from a test at the parent's spacing, and coarser cut leaves next to a
-wall-ground corner err by 25% there). Per rule: the hard drops left, the error of the drops
+wall-ground corner err by 25% there); with ``--uncut``, also the same K with a cut leaf
+kept hard at every level ('K 8 uncut'). Per rule: the hard drops left, the error of the drops
 it hands to the interpolant against the exact answers and, at ``--ref`` of the hard drops,
 against 4,096 directions (the exact answer's own error beside it, for scale), and the
 frame's cost with the exact answers against without them (streaks.update, cells through
@@ -146,12 +147,14 @@ def leaf_cut(amap) -> np.ndarray:
     return ~amap.vvalid[j].all(axis=1)
 
 
-def accept(amap, hard0: np.ndarray, K: float | None, tol: float) -> np.ndarray:
-    """The hard flags under rule K (see the module docstring)."""
+def accept(amap, hard0: np.ndarray, K: float | None, tol: float,
+           uncut_only: bool = False) -> np.ndarray:
+    """The hard flags under rule K (see the module docstring); with ``uncut_only`` a cut leaf
+    stays hard at every level (only leaves with no corner inside geometry are handed over)."""
     if K is None:
         return hard0.copy()
-    ok = (amap._leaf_indicator <= K * tol) & (~leaf_cut(amap)
-                                              | (amap.leaf_level == amap.max_level))
+    finest = np.zeros_like(hard0) if uncut_only else amap.leaf_level == amap.max_level
+    ok = (amap._leaf_indicator <= K * tol) & (~leaf_cut(amap) | finest)
     return hard0 & ~ok
 
 
@@ -268,15 +271,19 @@ def run_config(sc, name: str, consts: dict, a) -> None:
           f"a cut one only at the finest level); errors of the drops it hands to the "
           f"interpolant; reference 4096 directions at {len(s)} of the hard drops; load "
           f"average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    for K in RULES:
-        flags = accept(amap, hard0, K, tol)
+    rules = [(K, False) for K in RULES]
+    if a.uncut:
+        rules += [(K, True) for K in RULES if K is not None]
+    for K, uncut_only in rules:
+        flags = accept(amap, hard0, K, tol, uncut_only)
         set_hard(amap, flags)
         left = amap.hard(Ph)
         moved = ~left & ~inside
         ref = moved & ins
         t = timed(sc, amap, exact, a.frame, a.repeats)
         on, off = t["on"], t["off"]
-        print(f"    K {'today' if K is None else f'{K:g}':>5}: {int(flags.sum()):6,d} hard leaves"
+        name = "today" if K is None else f"{K:g}" + (" uncut" if uncut_only else "")
+        print(f"    K {name:>5}: {int(flags.sum()):6,d} hard leaves"
               f", {left.sum():6,d} hard drops; handed over {moved.sum():6,d}: against the exact"
               f" {_err(dv[moved])}; at {ref.sum()} against 4096: interpolant "
               f"{_err((Ei - Eref)[ref] / Emax)}, exact {_err((Eh - Eref)[ref] / Emax)}")
@@ -306,6 +313,8 @@ def main(argv=None) -> None:
     ap.add_argument("--ref", type=int, default=600)
     ap.add_argument("--spacing", type=float, default=1.0)
     ap.add_argument("--configs", default=",".join(CONFIGS))
+    ap.add_argument("--uncut", action="store_true",
+                    help="after RULES, the same K with only uncut leaves handed over")
     a = ap.parse_args(argv)
     rain_addon.register()
     sc = exact_scene((3840, 2160), 100.0, a.spacing)
