@@ -289,6 +289,15 @@ def run_config(sc, name: str, consts: dict, a) -> None:
               f"{_err((Ei - Eref)[ref] / Emax)}, exact {_err((Eh - Eref)[ref] / Emax)}")
         where = ", ".join(f"{L} {np.sum(left & (lab == L)):,}" for L in LABELS)
         print(f"           hard drops left: {where}")
+        if uncut_only and moved.any():
+            by = "; ".join(f"{L} {np.sum(moved & (lab == L)):,}: {_err(dv[moved & (lab == L)])}"
+                           for L in LABELS if np.any(moved & (lab == L)))
+            print(f"           handed over by place, against the exact: {by}")
+            w = np.flatnonzero(moved)[np.argmax(np.abs(dv[moved]))]
+            print(f"           the worst: at {np.round(Ph[w], 2).tolist()} m ({lab[w]}, level "
+                  f"{amap.leaf_level[leaf[w]]} of {amap.max_level}, indicator {r[w]:.1f} x "
+                  f"tolerance), interpolant {Ei[w]:.0f} lux, exact {Eh[w]:.0f}, largest E "
+                  f"{Emax:.0f}")
         print(f"           frame with exact answers {on[0]:8.1f} ms wall {on[1]:8.1f} CPU, without "
               f"{off[0]:6.1f} wall {off[1]:6.1f} CPU: {on[0] / off[0]:.1f}x wall, "
               f"{on[1] / off[1]:.1f}x CPU (target <= 1.5x)")
