@@ -50,13 +50,16 @@ def light_from_blender(name: str, data, matrix) -> Light:
     temperature = (float(data.temperature) if getattr(data, "use_temperature", False)
                    else None)
     if kind in ("POINT", "SPOT"):
-        shape = (float(data.shadow_soft_size), bool(getattr(data, "use_soft_falloff", True)))
+        shape = (("radius", float(data.shadow_soft_size)),
+                 ("soft_falloff", bool(getattr(data, "use_soft_falloff", True))))
         if kind == "SPOT":
-            shape += (float(data.spot_size), float(data.spot_blend))
+            shape += (("spot_size", float(data.spot_size)),
+                      ("spot_blend", float(data.spot_blend)))
     elif kind == "AREA":
-        shape = (data.shape, float(data.size), float(data.size_y), float(data.spread))
+        shape = (("shape", data.shape), ("size", float(data.size)),
+                 ("size_y", float(data.size_y)), ("spread", float(data.spread)))
     elif kind == "SUN":
-        shape = (float(data.angle),)
+        shape = (("angle", float(data.angle)),)
     else:
         raise RainError(f"light '{name}': unknown light type {kind!r}")
     return _light((name, kind, tuple(np.asarray(matrix, np.float64).ravel().tolist()),
@@ -67,8 +70,9 @@ def light_from_blender(name: str, data, matrix) -> Light:
 
 @functools.lru_cache(maxsize=4096)
 def _light(raw: tuple) -> Light:
-    """The Light of light_from_blender's values (kept: a frame reads the last frame's lights
-    again; a light refused is refused again, as errors are not kept)."""
+    """The Light of light_from_blender's values, its shape as (field, value) pairs (kept: a
+    frame reads the last frame's lights again; a light refused is refused again, as errors are
+    not kept)."""
     name, kind, m, color, temperature, energy, exposure, normalize, shadow, shape = raw
     M = np.asarray(m).reshape(4, 4)
     color = np.asarray(color, np.float64)
@@ -77,14 +81,7 @@ def _light(raw: tuple) -> Light:
     kw = dict(name=name, kind=kind, position=tuple(M[:3, 3]), axes=tuple(M[:3, :3].ravel()),
               color=tuple(float(c) for c in color), power=energy * 2.0 ** exposure,
               normalize=normalize, cast_shadow=shadow)
-    if kind in ("POINT", "SPOT"):
-        kw.update(radius=shape[0], soft_falloff=shape[1])
-    if kind == "SPOT":
-        kw.update(spot_size=shape[2], spot_blend=shape[3])
-    elif kind == "AREA":
-        kw.update(shape=shape[0], size=shape[1], size_y=shape[2], spread=shape[3])
-    elif kind == "SUN":
-        kw.update(angle=shape[0])
+    kw.update(shape)
     return Light(**kw)
 
 

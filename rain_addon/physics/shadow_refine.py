@@ -52,7 +52,6 @@ _STRIDE = np.array([_N * _N, _N, 1])
 _CORNER_FLAT = _C8 @ _STRIDE                      # the corners' offsets, in unit steps
 #: Each level's sub-cell size (finest units) and sub-cells per axis.
 _SIZE = 1 << (_D - np.arange(_D))
-_COUNT = 1 << np.arange(_D)
 _BITS = 18          # per axis for cell keys; node keys take _BITS + _D (63 bits in all)
 _CELLS = 1 << (3 * _D)                           # finest cells per slot
 #: A finest cell's entry in the table: level * _LEVEL + verdict (0, 1, CHILD, SELF), or -1.
